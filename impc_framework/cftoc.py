@@ -1,0 +1,383 @@
+"""The linearized convex finite-time optimal control problem of iteration j (Eq. (16)).
+
+Compiled once per (model, N, m_cbf, γ) into one DPP-compliant ``cvxpy.Problem``; every
+quantity that changes between iterations is a ``cp.Parameter`` whose values live in one flat
+vector ``theta`` laid out as CVXPY's canonicalization expects. :class:`ParametricQP` takes
+CVXPY's affine map ``theta → (q, A, l, u)`` once, so an iteration costs a few sparse
+matrix-vector products instead of a re-canonicalization.
+
+Decision vector ``z = [x_0, …, x_N, u_0, …, u_{N−1}, ω]`` (states row by row).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cvxpy as cp
+import cvxpy.settings as cps
+import numpy as np
+import scipy.sparse as sp
+
+from impc_framework.config import MPCConfig
+from impc_framework.errors import SpecError
+from impc_framework.model.barriers import Model
+from impc_framework.solvers.protocol import QPData
+
+
+def shift_coefficients(gamma: tuple[float, ...] | list[float], order: int) -> np.ndarray:
+    """Coefficients ``c_{ν,i}``, ``ν = 0..i−1``, of ``∏_{s=1}^{i−1} (E − (1 − γ_s))``.
+
+    ``ψ_{i−1}(x_k) = Σ_ν c_{ν,i} ψ_0(x_{k+ν})`` (the DCBF chain, Eq. (7), unrolled);
+    ``c_{i−1,i} = 1``.
+    """
+    coeffs = np.array([1.0])  # highest power first
+    for s in range(order - 1):
+        coeffs = np.convolve(coeffs, [1.0, -(1.0 - gamma[s])])
+    return coeffs[::-1]
+
+
+def z_coefficients(gamma: tuple[float, ...] | list[float]) -> np.ndarray:
+    """The paper's ``Z_{ν,i}`` (Eq. (15)) as a matrix ``(m_cbf, m_cbf)``, row ``i−1``, column ``ν``.
+
+    ``Z_{0,i} = c_{0,i}``, ``Z_{ν,i} = −c_{ν,i}`` for ``1 ≤ ν ≤ i−1``. Eq. (15) as printed has
+    ``+c_{ν,i}`` for ``1 ≤ ν ≤ i−2``; the signs here follow from the polynomial.
+    """
+    m = len(gamma)
+    Z = np.zeros((m, m))
+    for i in range(1, m + 1):
+        c = shift_coefficients(gamma, i)
+        Z[i - 1, 0] = c[0]
+        Z[i - 1, 1:i] = -c[1:i]
+    return Z
+
+
+@dataclass(frozen=True)
+class Layout:
+    """Where each block lives in ``z``; ``slack[b][i−1]`` is the slice of ``ω`` of barrier b, order i.
+
+    Slack ``ω_{k,i}`` of a barrier exists for ``k = 1..N−i+1``: the steps at which every term
+    of the order-i condition lies in the horizon.
+    """
+
+    n: int
+    q: int
+    horizon: int
+    n_slack: int
+    slack: tuple[tuple[slice, ...], ...]
+
+    @property
+    def n_state_vars(self) -> int:
+        return (self.horizon + 1) * self.n
+
+    @property
+    def n_input_vars(self) -> int:
+        return self.horizon * self.q
+
+    @property
+    def size(self) -> int:
+        return self.n_state_vars + self.n_input_vars + self.n_slack
+
+    def unpack(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``X: (N+1, n)``, ``U: (N, q)``, ``omega: (n_barriers, m_cbf, N)`` (NaN where absent)."""
+        X = z[: self.n_state_vars].reshape(self.horizon + 1, self.n)
+        U = z[self.n_state_vars : self.n_state_vars + self.n_input_vars].reshape(
+            self.horizon, self.q
+        )
+        mcbf = len(self.slack[0]) if self.slack else 0
+        omega = np.full((len(self.slack), mcbf, self.horizon), np.nan)
+        base = self.n_state_vars + self.n_input_vars
+        for b, orders in enumerate(self.slack):
+            for i, sl in enumerate(orders):
+                omega[b, i, : sl.stop - sl.start] = z[base + sl.start : base + sl.stop]
+        return X, U, omega
+
+
+class ParametricQP:
+    """CVXPY's affine map from the parameter vector to OSQP-form QP data, taken once.
+
+    For the compiled DPP problem, CVXPY's canonicalization is ``theta ↦ (P, q, A, b)`` with
+    ``A z + b ∈ {0}^{n_eq} × R_+^{n_ineq}`` and ``theta`` the parameter values with a trailing 1.
+    We keep the structurally nonzero rows of those tensors as CSR matrices, so that the data
+    of a new ``theta`` is ``M @ theta``.
+    """
+
+    def __init__(self, problem: cp.Problem) -> None:
+        data, _, _ = problem.get_problem_data(cp.OSQP)
+        prog = data[cps.PARAM_PROB]
+        self.prog = prog
+        n = prog.x.size
+        m = prog.constr_size
+        self.n_eq = prog.cone_dims.zero
+        self.param_size = prog.total_param_size
+        self.param_cols = dict(prog.param_id_to_col)
+        self.var_cols = dict(prog.var_id_to_col)
+        tensor_A = sp.csr_matrix(prog.A)
+        rows = np.unique(tensor_A.nonzero()[0])
+        entry_row, entry_col = rows % m, rows // m
+        in_A = entry_col < n
+        # CSC order: by column, then row.
+        order = np.lexsort((entry_row[in_A], entry_col[in_A]))
+        a_rows = rows[in_A][order]
+        self._A_map = tensor_A[a_rows]
+        r, c = entry_row[in_A][order], entry_col[in_A][order]
+        self._A_pattern = sp.csc_matrix(
+            (np.ones(r.size), (r, c)), shape=(m, n)
+        )
+        self._A_pattern.sort_indices()
+        # b: every row of the offset column, zero where structurally absent.
+        b_rows = n * m + np.arange(m)
+        self._b_map = tensor_A[b_rows]
+        tensor_q = sp.csr_matrix(prog.q)
+        self._q_map = tensor_q[:n]
+        self._d_map = tensor_q[n]
+        theta = self.theta_template()
+        P_full = sp.csr_matrix(prog.P @ theta).reshape((n, n), order="F") if prog.P is not None \
+            else sp.csr_matrix((n, n))
+        P_upper = sp.triu(sp.csc_matrix(P_full), format="csc")
+        P_upper.eliminate_zeros()
+        self.P = P_upper
+        self.n_var, self.n_con = n, m
+        if prog.P is not None and sp.csr_matrix(prog.P)[:, :-1].nnz:
+            raise SpecError("cftoc", "P(theta)", "the quadratic cost must not depend on parameters")
+
+    def theta_template(self) -> np.ndarray:
+        """A parameter vector of zeros with its trailing constant 1."""
+        theta = np.zeros(self.param_size + 1)
+        theta[self.param_cols[-1]] = 1.0
+        return theta
+
+    def data(self, theta: np.ndarray) -> QPData:
+        """QP data for parameter vector ``theta``; ``A`` shares one fixed sparsity pattern."""
+        q, A_data, l, u = self.vectors(theta)
+        A = sp.csc_matrix((A_data, self._A_pattern.indices, self._A_pattern.indptr),
+                          shape=self._A_pattern.shape)
+        return QPData(self.P, q, A, l, u, n_eq=self.n_eq)
+
+    def vectors(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``(q, A.data, l, u)`` for ``theta``: the only work of an iteration's update."""
+        b = self._b_map @ theta
+        l = -b
+        u = np.full(self.n_con, np.inf)
+        u[: self.n_eq] = l[: self.n_eq]
+        return self._q_map @ theta, self._A_map @ theta, l, u
+
+    def objective_offset(self, theta: np.ndarray) -> float:
+        """Constant term of the objective."""
+        return float(self._d_map @ theta)
+
+
+class CFTOC:
+    """Eq. (16) for one (model, N, m_cbf, γ), compiled once.
+
+    Parameters
+    ----------
+    model
+        System and barriers.
+    config
+        Horizon, DHOCBF order and rates, weights, references.
+
+    Notes
+    -----
+    Parameters (all vectors, so that each maps to a contiguous block of ``theta``):
+    ``x0 (n,)``; ``a (N·L_A,)`` and ``b (N·L_B,)`` the structural nonzeros of ``A_k``, ``B_k``;
+    ``r (N·n,)`` the affine residual of the dynamics; per barrier ``G (N+1)·L_h``, ``e (N+1,)``
+    of ``ψ̃_0(x_k) = G_k · x_k[idx] + e_k`` and ``h0`` = ``ψ̃_0(x_0)``.
+    """
+
+    def __init__(self, model: Model, config: MPCConfig) -> None:
+        system = model.system
+        if config.mcbf > 0 and model.barriers and config.mcbf > model.min_relative_degree:
+            raise SpecError(
+                "mpc.mcbf", config.mcbf,
+                f"must not exceed the relative degree of every barrier {model.relative_degrees}",
+            )
+        for name, ref, size in (("mpc.target", config.target, system.n),
+                                ("mpc.input_ref", config.input_ref, system.q)):
+            if np.shape(ref) != (size,):
+                raise SpecError(name, ref, f"needs {size} entries")
+        self.model, self.config = model, config
+        n, q, N, m = system.n, system.q, config.horizon, config.mcbf
+        nb = len(model.barriers) if m > 0 else 0
+        self.barriers = model.barriers[:nb] if nb else ()
+        slack, offset = [], 0
+        for _ in range(nb):
+            orders = []
+            for i in range(1, m + 1):
+                count = N - i + 1
+                orders.append(slice(offset, offset + count))
+                offset += count
+            slack.append(tuple(orders))
+        self.layout = Layout(n, q, N, offset, tuple(slack))
+        lay = self.layout
+        z = cp.Variable(lay.size, name="z")
+        self.z = z
+        xs = np.arange(lay.n_state_vars).reshape(N + 1, n)
+        us = lay.n_state_vars + np.arange(lay.n_input_vars).reshape(N, q)
+        ws = lay.n_state_vars + lay.n_input_vars
+
+        (ra, ca_), (rb, cb) = system.jacobian_sparsity
+        self.sparsity_A, self.sparsity_B = (ra, ca_), (rb, cb)
+        self.params: dict[str, cp.Parameter] = {
+            "x0": cp.Parameter(n, name="x0"),
+            "a": cp.Parameter(N * ra.size, name="a"),
+            "b": cp.Parameter(N * rb.size, name="b"),
+            "r": cp.Parameter(N * n, name="r"),
+        }
+        cons = [z[xs[0]] == self.params["x0"]]
+        dyn = z[xs[1:].ravel()] - self.params["r"]
+        for key, rows, cols, var_idx in (("a", ra, ca_, xs[:N]), ("b", rb, cb, us)):
+            if rows.size == 0:
+                continue
+            gather = var_idx[:, cols].ravel()
+            scatter = _scatter(np.arange(N)[:, None] * n + rows[None, :], N * n)
+            dyn = dyn - scatter @ cp.multiply(self.params[key], z[gather])
+        cons.append(dyn == 0)
+
+        for b, barrier in enumerate(self.barriers):
+            L = barrier.index.size
+            G = cp.Parameter((N + 1) * L, name=f"G{b}")
+            e = cp.Parameter(N + 1, name=f"e{b}")
+            h0 = cp.Parameter(name=f"h0_{b}")
+            self.params.update({f"G{b}": G, f"e{b}": e, f"h0_{b}": h0})
+            gather = xs[:, barrier.index].ravel()
+            psi = _scatter(np.repeat(np.arange(N + 1), L).reshape(N + 1, L), N + 1) @ \
+                cp.multiply(G, z[gather]) + e
+            for i in range(1, m + 1):
+                T, w_coef = _order_rows(config.gamma, i, N)
+                sl = lay.slack[b][i - 1]
+                w = z[ws + sl.start : ws + sl.stop]
+                cons.append(T @ psi - cp.multiply(h0 * w_coef, w) >= 0)
+
+        for lo, hi, idx in ((system.x_lower, system.x_upper, xs[1:]),
+                            (system.u_lower, system.u_upper, us)):
+            for bound, sign in ((lo, 1.0), (hi, -1.0)):
+                finite = np.isfinite(bound)
+                if finite.any():
+                    sel = idx[:, finite].ravel()
+                    rhs = np.tile(bound[finite], idx.shape[0])
+                    cons.append(sign * (z[sel] - rhs) >= 0)
+
+        weights, reference = self._cost(config, lay)
+        self.weights = weights
+        objective = cp.quad_form(z, weights, assume_PSD=True) - 2 * (weights @ reference) @ z \
+            + float(reference @ (weights @ reference))
+        self.problem = cp.Problem(cp.Minimize(objective), cons)
+        self.qp = ParametricQP(self.problem)
+        self.theta = self.qp.theta_template()
+        self._views = {}
+        for name, param in self.params.items():
+            col = self.qp.param_cols[param.id]
+            self._views[name] = self.theta[col : col + param.size]
+        self._z_col = self.qp.var_cols[z.id]
+
+        # Helpers of the hot loop, precomputed: A_k x̄_k from structural nonzeros.
+        self._scatter_A = _one_hot(ra, n)
+        self._scatter_B = _one_hot(rb, n)
+
+    @staticmethod
+    def _cost(config: MPCConfig, lay: Layout) -> tuple[sp.csc_matrix, np.ndarray]:
+        """Block-diagonal weight ``W`` and reference ``z_r``: cost ``(z − z_r)ᵀ W (z − z_r)``."""
+        N = lay.horizon
+        slack_weights = []
+        for orders in lay.slack:
+            for i, sl in enumerate(orders):
+                slack_weights.append(np.full(sl.stop - sl.start, config.S[i]))
+        blocks = [sp.kron(sp.eye(N), sp.csc_matrix(config.Q)), sp.csc_matrix(config.P),
+                  sp.kron(sp.eye(N), sp.csc_matrix(config.R))]
+        if slack_weights:
+            blocks.append(sp.diags(np.concatenate(slack_weights)))
+        W = sp.block_diag(blocks, format="csc")
+        W.eliminate_zeros()
+        reference = np.concatenate([np.tile(config.target, N + 1),
+                                    np.tile(config.input_ref, N),
+                                    np.full(lay.n_slack, config.omega_ref)])
+        return W, reference
+
+    # ------------------------------------------------------------------ hot loop
+    def set_parameters(
+        self,
+        x0: np.ndarray,
+        Xbar: np.ndarray,
+        Ubar: np.ndarray,
+        *,
+        linearization: str | None = None,
+    ) -> None:
+        """Linearize at the nominal ``Xbar: (N+1, n)``, ``Ubar: (N, q)`` and write ``theta``.
+
+        ``previous-iterate``: ``x_{k+1} − x̄_{k+1} = A_k (x_k − x̄_k) + B_k (u_k − ū_k)``, Eq. (16b)
+        as printed. ``sqp``: ``x_{k+1} = f(x̄_k, ū_k) + A_k δx_k + B_k δu_k`` (dynamically
+        consistent; a deviation from the paper).
+        """
+        mode = linearization or self.config.linearization
+        N = self.config.horizon
+        f_val, a_val, b_val = self.model.system.linearization_map(N)(Xbar[:N].T, Ubar.T)
+        a_val = np.asarray(a_val).T  # (N, L_A)
+        b_val = np.asarray(b_val).T
+        (_, ca_), (_, cb) = self.sparsity_A, self.sparsity_B
+        affine = (a_val * Xbar[:N, ca_]) @ self._scatter_A + (b_val * Ubar[:, cb]) @ self._scatter_B
+        target = np.asarray(f_val).T if mode == "sqp" else Xbar[1:]
+        views = self._views
+        views["x0"][:] = x0
+        views["a"][:] = a_val.ravel()
+        views["b"][:] = b_val.ravel()
+        views["r"][:] = (target - affine).ravel()
+        for b, barrier in enumerate(self.barriers):
+            G, e = barrier.linearize(Xbar)
+            views[f"G{b}"][:] = G.ravel()
+            views[f"e{b}"][:] = e
+            views[f"h0_{b}"][:] = G[0] @ x0[barrier.index] + e[0]
+
+    def qp_data(self) -> QPData:
+        """The QP for the current parameters (for set-up and for the reference checks)."""
+        return self.qp.data(self.theta)
+
+    def qp_vectors(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``(q, A.data, l, u)`` for the current parameters."""
+        return self.qp.vectors(self.theta)
+
+    def push_to_cvxpy(self) -> None:
+        """Copy ``theta`` into the ``cp.Parameter`` values (only the ``cvxpy`` path needs it)."""
+        for name, param in self.params.items():
+            param.value = self._views[name].reshape(param.shape).copy()
+
+    def unpack(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Split the solver's solution vector; see :meth:`Layout.unpack`."""
+        return self.layout.unpack(z[self._z_col : self._z_col + self.layout.size])
+
+    def analytic_size(self) -> tuple[int, int, int]:
+        """``(variables, equality rows, inequality rows)`` counted from the formulation."""
+        system, N = self.model.system, self.config.horizon
+        finite = (np.isfinite(system.x_lower).sum() + np.isfinite(system.x_upper).sum()) * N + (
+            np.isfinite(system.u_lower).sum() + np.isfinite(system.u_upper).sum()) * N
+        n_eq = system.n * (N + 1)
+        return self.layout.size, n_eq, int(self.layout.n_slack + finite)
+
+
+def _order_rows(gamma: tuple[float, ...], i: int, N: int) -> tuple[np.ndarray, np.ndarray]:
+    """Rows of the order-i condition (Eq. (14)) for ``k = 1..N−i+1``.
+
+    ``Σ_ν c_ν ψ̃_0(x_{k+ν}) − ρ^k Σ_{ν≥1} c_ν ψ̃_0(x_ν) ≥ ω_{k,i} c_0 ρ^k ψ̃_0(x_0)``,
+    ``ρ = 1 − γ_i``. Returns ``T: (N−i+1, N+1)`` acting on ``ψ̃_0`` and the factors
+    ``c_0 ρ^k`` of ``ω_{k,i} ψ̃_0(x_0)``.
+    """
+    c = shift_coefficients(gamma, i)
+    rho = 1.0 - gamma[i - 1]
+    ks = np.arange(1, N - i + 2)
+    T = np.zeros((ks.size, N + 1))
+    for row, k in enumerate(ks):
+        T[row, k : k + i] += c
+        T[row, 1:i] -= rho**k * c[1:]
+    return T, c[0] * rho**ks
+
+
+def _scatter(rows: np.ndarray, size: int) -> sp.csc_matrix:
+    """Sparse ``(size, rows.size)`` summing each entry into its row."""
+    rows = np.asarray(rows).ravel()
+    return sp.csc_matrix((np.ones(rows.size), (rows, np.arange(rows.size))), shape=(size, rows.size))
+
+
+def _one_hot(rows: np.ndarray, size: int) -> np.ndarray:
+    """Dense ``(rows.size, size)`` with a 1 at ``(l, rows[l])``."""
+    M = np.zeros((rows.size, size))
+    M[np.arange(rows.size), rows] = 1.0
+    return M

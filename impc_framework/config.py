@@ -1,0 +1,157 @@
+"""Frozen, validated configuration of the MPC: every default is written here once."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+
+from impc_framework.errors import SpecError
+
+CONVERGENCE_POLICIES = ("paper", "reference")
+DYNAMICS_LINEARIZATIONS = ("previous-iterate", "sqp")
+ACCURACY_TIERS = {"low": 1e-3, "mid": 1e-6, "high": 1e-9}
+SOLVE_PATHS = ("fast", "cvxpy")
+
+
+def weight_matrix(value: Any, size: int, field_name: str) -> np.ndarray:
+    """A cost weight from a scalar (``s·I``), a list (diagonal) or a list of lists (matrix).
+
+    Raises :class:`SpecError` unless the result is a symmetric positive semidefinite
+    ``(size, size)`` matrix.
+    """
+    try:
+        array = np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise SpecError(field_name, value, "must be a number, a list or a matrix") from exc
+    if array.ndim == 0:
+        matrix = float(array) * np.eye(size)
+    elif array.ndim == 1:
+        if array.shape != (size,):
+            raise SpecError(field_name, value, f"a diagonal needs {size} entries")
+        matrix = np.diag(array)
+    elif array.shape == (size, size):
+        matrix = array
+    else:
+        raise SpecError(field_name, value, f"must be {size}×{size}")
+    if not np.all(np.isfinite(matrix)):
+        raise SpecError(field_name, value, "must be finite")
+    if not np.allclose(matrix, matrix.T, atol=1e-12):
+        raise SpecError(field_name, value, "must be symmetric")
+    if size and np.linalg.eigvalsh(matrix).min() < -1e-10:
+        raise SpecError(field_name, value, "must be positive semidefinite")
+    return matrix
+
+
+@dataclass(frozen=True)
+class ConvergenceConfig:
+    """Stopping test of Algorithm 1.
+
+    ``paper``: ``e_abs = ‖X* − X̄‖ < abs`` OR ``e_abs / ‖X̄‖ < rel`` (the paper's text).
+    ``reference``: ``‖X* − X̄‖/‖X̄‖ ≤ rel`` AND ``RMS(X* − X̄) ≤ abs`` (the authors' code).
+    """
+
+    policy: str = "paper"
+    abs: float = 1e-4
+    rel: float = 1e-2
+    max_iterations: int = 1000
+
+    def __post_init__(self) -> None:
+        if self.policy not in CONVERGENCE_POLICIES:
+            raise SpecError(
+                "mpc.convergence.policy", self.policy,
+                f"must be one of {', '.join(CONVERGENCE_POLICIES)}",
+            )
+        for name in ("abs", "rel"):
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and value > 0):
+                raise SpecError(f"mpc.convergence.{name}", value, "must be a positive number")
+        if not (isinstance(self.max_iterations, int) and self.max_iterations >= 1):
+            raise SpecError(
+                "mpc.convergence.max_iterations", self.max_iterations, "must be an integer ≥ 1"
+            )
+
+    def converged(self, delta: float, nominal: float, size: int) -> bool:
+        """Apply the policy to ``‖X* − X̄‖`` (``delta``), ``‖X̄‖`` and the entry count."""
+        rel = delta / max(nominal, 1e-300)
+        if self.policy == "paper":
+            return delta < self.abs or rel < self.rel
+        return rel <= self.rel and delta / np.sqrt(size) <= self.abs
+
+
+@dataclass(frozen=True)
+class MPCConfig:
+    """Everything that defines one CFTOC (Eq. (16)) and the iteration around it.
+
+    Weights are matrices already: ``Q, P: (n, n)``, ``R: (q, q)``; ``S`` a scalar weight per
+    DHOCBF order ``(m_cbf,)`` (slacks of order ``i`` share ``S[i-1]``).
+    """
+
+    horizon: int
+    mcbf: int
+    gamma: tuple[float, ...]
+    Q: np.ndarray
+    R: np.ndarray
+    P: np.ndarray
+    S: tuple[float, ...]
+    target: np.ndarray
+    input_ref: np.ndarray
+    omega_ref: float = 1.0
+    convergence: ConvergenceConfig = field(default_factory=ConvergenceConfig)
+    linearization: str = "previous-iterate"
+    damping: float = 1.0
+    distance_states: tuple[int, ...] = ()
+    # The paper ran OSQP at eps 1e-3; at 1e-6 OSQP hits its iteration limit on these
+    # ill-conditioned QPs (S = 1000), so the tier that reproduces the paper is the default.
+    accuracy: str = "low"
+    path: str = "fast"
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.horizon, int) and self.horizon >= 1):
+            raise SpecError("mpc.horizon", self.horizon, "must be an integer ≥ 1")
+        if not (isinstance(self.mcbf, int) and self.mcbf >= 0):
+            raise SpecError("mpc.mcbf", self.mcbf, "must be an integer ≥ 0")
+        if len(self.gamma) != self.mcbf:
+            raise SpecError("mpc.gamma", list(self.gamma), f"needs one value per order ({self.mcbf})")
+        for g in self.gamma:
+            if not (0.0 < g <= 1.0):
+                raise SpecError("mpc.gamma", list(self.gamma), "every γ must lie in (0, 1]")
+        if len(self.S) != self.mcbf or any(not np.isfinite(s) or s < 0 for s in self.S):
+            raise SpecError("mpc.S", list(self.S), f"needs {self.mcbf} nonnegative weights")
+        if self.linearization not in DYNAMICS_LINEARIZATIONS:
+            raise SpecError(
+                "mpc.linearization", self.linearization,
+                f"must be one of {', '.join(DYNAMICS_LINEARIZATIONS)}",
+            )
+        if not (0.0 < self.damping <= 1.0):
+            raise SpecError("mpc.damping", self.damping, "must lie in (0, 1]; 1 means no damping")
+        if self.accuracy not in ACCURACY_TIERS:
+            raise SpecError("mpc.accuracy", self.accuracy, f"must be one of {list(ACCURACY_TIERS)}")
+        if self.path not in SOLVE_PATHS:
+            raise SpecError("mpc.path", self.path, f"must be one of {', '.join(SOLVE_PATHS)}")
+
+    @classmethod
+    def default(cls, name: str) -> Any:
+        """The default of a field, the one place it is written."""
+        return cls.__dataclass_fields__[name].default
+
+    def with_(self, **changes: Any) -> MPCConfig:
+        """A copy with some fields changed (validated again)."""
+        return replace(self, **changes)
+
+
+def gamma_tuple(value: float | Sequence[float], mcbf: int, field_name: str = "mpc.gamma") -> tuple:
+    """One γ per order from a scalar (all orders) or a list."""
+    if isinstance(value, int | float):
+        return (float(value),) * mcbf
+    try:
+        values = tuple(float(v) for v in value)
+    except (TypeError, ValueError) as exc:
+        raise SpecError(field_name, value, "must be a number or a list of numbers") from exc
+    if len(values) == 1:
+        return values * mcbf
+    if len(values) < mcbf:
+        raise SpecError(field_name, list(values), f"needs one value per order ({mcbf})")
+    return values[:mcbf]

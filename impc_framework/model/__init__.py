@@ -1,0 +1,28 @@
+"""What a system is: dynamics, barriers, spec files. Knows nothing of CVXPY."""
+
+from impc_framework.model.barriers import (
+    Barrier,
+    Circle,
+    Ellipse,
+    Halfspace,
+    Model,
+    relative_degree,
+)
+from impc_framework.model.expressions import FUNCTIONS, parse_expression
+from impc_framework.model.spec import Spec, builtin_specs, load_spec
+from impc_framework.model.system import System
+
+__all__ = [
+    "FUNCTIONS",
+    "Barrier",
+    "Circle",
+    "Ellipse",
+    "Halfspace",
+    "Model",
+    "Spec",
+    "System",
+    "builtin_specs",
+    "load_spec",
+    "parse_expression",
+    "relative_degree",
+]

@@ -1,0 +1,231 @@
+"""Dynamical systems: named states and inputs, a discrete-time map, box bounds.
+
+A continuous-time right-hand side is discretized here (forward Euler or RK4) so that every
+later layer sees only the map ``x_{k+1} = f(x_k, u_k)`` of the paper's Eq. (1).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from functools import cached_property
+
+import casadi as ca
+import numpy as np
+
+from impc_framework.errors import SpecError
+
+INTEGRATORS = ("euler", "rk4", "discrete")
+
+
+def _bounds(values: Sequence[float] | None, size: int, field: str, fill: float) -> np.ndarray:
+    if values is None:
+        return np.full(size, fill)
+    try:
+        array = np.asarray(values, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise SpecError(field, values, "must be a list of numbers") from exc
+    if array.ndim == 0:
+        array = np.full(size, float(array))
+    if array.shape != (size,):
+        raise SpecError(field, values, f"must have length {size}, one entry per name")
+    if np.isnan(array).any():
+        raise SpecError(field, values, "must not contain NaN")
+    return array
+
+
+class System:
+    """A discrete-time system ``x_{k+1} = f(x_k, u_k)`` with box bounds (paper Eq. (1)).
+
+    Parameters
+    ----------
+    states, inputs
+        Names of the state and input coordinates, ``n`` and ``q`` of them.
+    symbols
+        CasADi scalar symbols for every state and input name.
+    update
+        The discrete map as a CasADi column ``(n, 1)`` in the symbols.
+    dt
+        Sampling time (s); recorded, used by the integrators and by the NMPC paper variant.
+    integrator
+        How ``update`` was obtained: ``euler``, ``rk4`` or ``discrete``.
+    state_bounds, input_bounds
+        ``(lower, upper)`` pairs of arrays of shape ``(n,)`` and ``(q,)``; ``±inf`` for none.
+    """
+
+    def __init__(
+        self,
+        states: Sequence[str],
+        inputs: Sequence[str],
+        symbols: Mapping[str, ca.SX],
+        update: ca.SX,
+        *,
+        dt: float,
+        integrator: str,
+        state_bounds: tuple[np.ndarray, np.ndarray],
+        input_bounds: tuple[np.ndarray, np.ndarray],
+    ) -> None:
+        self.states = tuple(states)
+        self.inputs = tuple(inputs)
+        self.symbols = dict(symbols)
+        self.x = ca.vertcat(*(symbols[s] for s in self.states))
+        self.u = ca.vertcat(*(symbols[s] for s in self.inputs))
+        self.update = update
+        self.dt = dt
+        self.integrator = integrator
+        self.x_lower, self.x_upper = state_bounds
+        self.u_lower, self.u_upper = input_bounds
+        self._mapped: dict[tuple[str, int], ca.Function] = {}
+        if np.any(self.x_lower > self.x_upper):
+            raise SpecError("system.state_bounds", state_bounds, "lower must not exceed upper")
+        if np.any(self.u_lower > self.u_upper):
+            raise SpecError("system.input_bounds", input_bounds, "lower must not exceed upper")
+
+    @classmethod
+    def build(
+        cls,
+        states: Sequence[str],
+        inputs: Sequence[str],
+        dynamics: Mapping[str, ca.SX] | Sequence[ca.SX],
+        *,
+        symbols: Mapping[str, ca.SX],
+        dt: float,
+        integrator: str = "euler",
+        state_bounds: tuple[Sequence[float] | None, Sequence[float] | None] = (None, None),
+        input_bounds: tuple[Sequence[float] | None, Sequence[float] | None] = (None, None),
+    ) -> System:
+        """Build a system from a right-hand side (``euler``/``rk4``) or a map (``discrete``).
+
+        ``dynamics`` gives one expression per state, as a mapping keyed by state name or a
+        sequence in state order. For ``euler`` and ``rk4`` it is ``dx/dt``; for ``discrete``
+        it is ``x_{k+1}`` itself.
+        """
+        if integrator not in INTEGRATORS:
+            raise SpecError(
+                "system.integrator", integrator, f"must be one of {', '.join(INTEGRATORS)}"
+            )
+        if not (isinstance(dt, int | float) and np.isfinite(dt) and dt > 0):
+            raise SpecError("system.dt", dt, "must be a positive number of seconds")
+        if isinstance(dynamics, Mapping):
+            missing = [s for s in states if s not in dynamics]
+            extra = [k for k in dynamics if k not in states]
+            if missing or extra:
+                raise SpecError(
+                    "system.dynamics",
+                    sorted(dynamics),
+                    f"needs exactly one expression per state {list(states)}"
+                    + (f"; missing {missing}" if missing else "")
+                    + (f"; unknown {extra}" if extra else ""),
+                )
+            rhs = [dynamics[s] for s in states]
+        else:
+            rhs = list(dynamics)
+            if len(rhs) != len(states):
+                raise SpecError("system.dynamics", rhs, f"needs {len(states)} expressions")
+        x = ca.vertcat(*(symbols[s] for s in states))
+        u = ca.vertcat(*(symbols[s] for s in inputs))
+        g = ca.vertcat(*rhs)
+        if integrator == "discrete":
+            update = g
+        elif integrator == "euler":
+            update = x + dt * g
+        else:
+            field = ca.Function("rhs", [x, u], [g])
+            k1 = field(x, u)
+            k2 = field(x + dt / 2 * k1, u)
+            k3 = field(x + dt / 2 * k2, u)
+            k4 = field(x + dt * k3, u)
+            update = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        n, q = len(states), len(inputs)
+        return cls(
+            states,
+            inputs,
+            symbols,
+            update,
+            dt=float(dt),
+            integrator=integrator,
+            state_bounds=(
+                _bounds(state_bounds[0], n, "system.state_bounds.lower", -np.inf),
+                _bounds(state_bounds[1], n, "system.state_bounds.upper", np.inf),
+            ),
+            input_bounds=(
+                _bounds(input_bounds[0], q, "system.input_bounds.lower", -np.inf),
+                _bounds(input_bounds[1], q, "system.input_bounds.upper", np.inf),
+            ),
+        )
+
+    @property
+    def n(self) -> int:
+        """Number of states."""
+        return len(self.states)
+
+    @property
+    def q(self) -> int:
+        """Number of inputs."""
+        return len(self.inputs)
+
+    @cached_property
+    def f(self) -> ca.Function:
+        """``f(x, u) -> x_next``, the discrete map (Eq. (1))."""
+        return ca.Function("f", [self.x, self.u], [self.update], ["x", "u"], ["x_next"])
+
+    @cached_property
+    def jacobian_sparsity(self) -> tuple[tuple[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]:
+        """Structural nonzeros ``((rows_A, cols_A), (rows_B, cols_B))`` of ``∂f/∂x``, ``∂f/∂u``.
+
+        The order is the order of :attr:`linearization`'s nonzero outputs.
+        """
+        out = []
+        for var in (self.x, self.u):
+            rows, cols = ca.jacobian(self.update, var).sparsity().get_triplet()
+            out.append((np.asarray(rows, dtype=int), np.asarray(cols, dtype=int)))
+        return out[0], out[1]
+
+    @cached_property
+    def linearization(self) -> ca.Function:
+        """``(x, u) -> (f, A_nz, B_nz)``: the map and the structural nonzeros of A, B (Eq. (10)).
+
+        Structural zeros of the Jacobians are never parameters of the QP, so its sparsity is
+        that of the model, not of dense blocks.
+        """
+        jac_x = ca.jacobian(self.update, self.x)
+        jac_u = ca.jacobian(self.update, self.u)
+        a_nz = ca.vertcat(*jac_x.nonzeros()) if jac_x.nnz() else ca.SX(0, 1)
+        b_nz = ca.vertcat(*jac_u.nonzeros()) if jac_u.nnz() else ca.SX(0, 1)
+        return ca.Function("lin", [self.x, self.u], [self.update, a_nz, b_nz])
+
+    def linearization_map(self, horizon: int) -> ca.Function:
+        """:attr:`linearization` mapped over a horizon: inputs ``(n, N)``, ``(q, N)``."""
+        key = ("lin", horizon)
+        if key not in self._mapped:
+            self._mapped[key] = self.linearization.map(horizon)
+        return self._mapped[key]
+
+    def jacobians(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Dense ``A = ∂f/∂x`` ``(n, n)`` and ``B = ∂f/∂u`` ``(n, q)`` at one point (Eq. (10))."""
+        _, a_nz, b_nz = self.linearization(x, u)
+        (ra, ca_), (rb, cb) = self.jacobian_sparsity
+        A = np.zeros((self.n, self.n))
+        B = np.zeros((self.n, self.q))
+        A[ra, ca_] = np.asarray(a_nz).ravel()
+        B[rb, cb] = np.asarray(b_nz).ravel()
+        return A, B
+
+    def step(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """One step of the true nonlinear plant: ``x_next`` of shape ``(n,)``."""
+        return np.asarray(self.f(x, u)).ravel()
+
+    def rollout(self, x0: np.ndarray, U: np.ndarray) -> np.ndarray:
+        """States ``X: (N+1, n)`` from ``x0: (n,)`` under inputs ``U: (N, q)``."""
+        horizon = U.shape[0]
+        if horizon == 0:
+            return np.asarray(x0, dtype=float).reshape(1, self.n)
+        key = ("rollout", horizon)
+        if key not in self._mapped:
+            self._mapped[key] = self.f.mapaccum(horizon)
+        tail = np.asarray(self._mapped[key](x0, U.T)).T
+        return np.vstack([np.asarray(x0, dtype=float).reshape(1, self.n), tail])
+
+    def in_box(self, x: np.ndarray, tol: float = 1e-9) -> bool:
+        """Whether ``x: (n,)`` lies in the state box."""
+        return bool(np.all(x >= self.x_lower - tol) and np.all(x <= self.x_upper + tol))
+

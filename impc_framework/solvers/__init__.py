@@ -1,0 +1,28 @@
+"""The solver plugin interface, its statuses and the entry-point registry."""
+
+from impc_framework.solvers.protocol import (
+    QPData,
+    QPSolution,
+    QPSolver,
+    QPStatus,
+    SolverPlugin,
+    SolverSettings,
+    nan_solution,
+    status_from_table,
+)
+from impc_framework.solvers.registry import GROUP, get_solver, refresh, solver_names
+
+__all__ = [
+    "GROUP",
+    "QPData",
+    "QPSolution",
+    "QPSolver",
+    "QPStatus",
+    "SolverPlugin",
+    "SolverSettings",
+    "get_solver",
+    "nan_solution",
+    "refresh",
+    "solver_names",
+    "status_from_table",
+]

@@ -1,0 +1,65 @@
+"""Solver plugins, found only through the entry-point group ``impc_framework.solvers``."""
+
+from __future__ import annotations
+
+from functools import cache
+from importlib.metadata import EntryPoint, entry_points
+
+from impc_framework.errors import SolverNotFound
+from impc_framework.solvers.protocol import SolverPlugin
+
+GROUP = "impc_framework.solvers"
+
+# What to install for the solvers the project ships plugins for, when none is registered.
+_KNOWN = {
+    "osqp": "pip install -e ./plugins  (or: pip install 'impc-solvers[osqp]')",
+    "clarabel": "pip install -e ./plugins  (or: pip install 'impc-solvers[clarabel]')",
+    "piqp": "pip install -e ./plugins  (or: pip install 'impc-solvers[piqp]')",
+}
+
+
+@cache
+def _entry_points() -> dict[str, EntryPoint]:
+    return {ep.name: ep for ep in entry_points(group=GROUP)}
+
+
+@cache
+def _load(name: str) -> SolverPlugin:
+    plugin = _entry_points()[name].load()()
+    if not isinstance(plugin, SolverPlugin):
+        raise SolverNotFound(f"entry point {name!r} of {GROUP} does not implement SolverPlugin")
+    return plugin
+
+
+def refresh() -> None:
+    """Forget discovered plugins (after installing one at run time)."""
+    _entry_points.cache_clear()
+    _load.cache_clear()
+
+
+def solver_names() -> list[str]:
+    """Names of every registered plugin, installed solver package or not."""
+    return sorted(_entry_points())
+
+
+def get_solver(name: str) -> SolverPlugin:
+    """The plugin registered as ``name``, with its solver package importable.
+
+    Raises
+    ------
+    SolverNotFound
+        Naming the registered plugins, or what to install.
+    """
+    if name not in _entry_points():
+        hint = f"; install it with: {_KNOWN[name]}" if name in _KNOWN else ""
+        raise SolverNotFound(
+            f"solver: no plugin named {name!r} is registered (registered: "
+            f"{', '.join(solver_names()) or 'none'}){hint}"
+        )
+    plugin = _load(name)
+    if not plugin.available():
+        raise SolverNotFound(
+            f"solver: plugin {name!r} is registered but its package is missing; "
+            f"install it with: {plugin.install_hint}"
+        )
+    return plugin

@@ -1,0 +1,97 @@
+"""OSQP (ADMM) behind the plugin protocol, with a persistent solver and verified updates."""
+
+from __future__ import annotations
+
+import time
+from typing import Any, ClassVar
+
+import numpy as np
+
+from impc_framework.solvers import (
+    QPData,
+    QPSolution,
+    QPStatus,
+    SolverSettings,
+    nan_solution,
+    status_from_table,
+)
+from impc_solvers._base import PluginBase
+
+_STATUS = {
+    "solved": QPStatus.SOLVED,
+    "solved inaccurate": QPStatus.SOLVED_INACCURATE,
+    "primal infeasible": QPStatus.INFEASIBLE,
+    "primal infeasible inaccurate": QPStatus.INFEASIBLE,
+    "dual infeasible": QPStatus.DUAL_INFEASIBLE,
+    "dual infeasible inaccurate": QPStatus.DUAL_INFEASIBLE,
+    "maximum iterations reached": QPStatus.MAX_ITERATIONS,
+    "run time limit reached": QPStatus.TIME_LIMIT,
+}
+
+
+class OSQPPlugin(PluginBase):
+    """OSQP ≥ 1.0. Defaults: polishing off, 10 000 iterations, adaptive-ρ every 25 iterations.
+
+    OSQP's own default adapts ρ on a wall-clock schedule, which makes iteration counts depend
+    on the machine's load; a fixed interval keeps runs reproducible.
+    """
+
+    name = "osqp"
+    module = "osqp"
+    distribution = "osqp"
+    cvxpy_name = "OSQP"
+    defaults: ClassVar[dict[str, Any]] = {
+        "max_iter": 10_000,
+        "polishing": False,
+        "adaptive_rho_interval": 25,
+        "warm_starting": True,
+        "verbose": False,
+    }
+
+    def tier_options(self, tolerance: float) -> dict[str, Any]:
+        return {"eps_abs": tolerance, "eps_rel": tolerance}
+
+    def setup(self, qp: QPData, settings: SolverSettings) -> _OSQPSolver:
+        return _OSQPSolver(qp, settings)
+
+
+class _OSQPSolver:
+    def __init__(self, qp: QPData, settings: SolverSettings) -> None:
+        import osqp
+
+        self._solver = osqp.OSQP()
+        self._infinity = osqp.constant("OSQP_INFTY")
+        self._solver.setup(qp.P, qp.q, qp.A, self._clip(qp.l), self._clip(qp.u),
+                           **settings.options)
+        self.n, self.m = qp.n_var, qp.n_con
+
+    def _clip(self, v: np.ndarray) -> np.ndarray:
+        return np.clip(v, -self._infinity, self._infinity)
+
+    def update(self, *, q=None, l=None, u=None, Px=None, Ax=None) -> None:
+        # osqp.OSQP.update drops the C return code, and a rejected update leaves the old
+        # QP in place (cvxpy#2235): call the extension directly and check it.
+        ext = self._solver._solver
+        if q is not None or l is not None or u is not None:
+            code = ext.update_data_vec(
+                q=q, l=None if l is None else self._clip(l), u=None if u is None else self._clip(u)
+            )
+            if code != 0:
+                raise ValueError(f"OSQP rejected the vector update (code {code}); l ≤ u violated?")
+        if Px is not None or Ax is not None:
+            code = ext.update_data_mat(P_x=Px, P_i=None, A_x=Ax, A_i=None)
+            if code != 0:
+                raise ValueError(f"OSQP rejected the matrix update (code {code})")
+
+    def solve(self) -> QPSolution:
+        start = time.perf_counter()
+        result = self._solver.solve(raise_error=False)
+        wall = time.perf_counter() - start
+        info = result.info
+        status = status_from_table(_STATUS, info.status)
+        reported = float(info.solve_time)
+        extra = {"wall_time_s": wall, "setup_time_s": float(info.setup_time)}
+        if status is not QPStatus.SOLVED and status is not QPStatus.SOLVED_INACCURATE:
+            return nan_solution(self.n, self.m, status, info.status, reported, int(info.iter), extra)
+        return QPSolution(np.array(result.x), np.array(result.y), status, float(info.obj_val),
+                          int(info.iter), reported, info.status, extra)
