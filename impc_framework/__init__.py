@@ -3,6 +3,7 @@
 Flow: model → cftoc → controller → simulate → bench/report.
 """
 
+from impc_framework.baselines import NMPC
 from impc_framework.cftoc import CFTOC, shift_coefficients, z_coefficients
 from impc_framework.config import ConvergenceConfig, MPCConfig
 from impc_framework.controller import IterativeMPC, StepResult, StepStatus, Timings
@@ -34,6 +35,7 @@ __all__ = [
     "IterativeMPC",
     "MPCConfig",
     "Model",
+    "NMPC",
     "QPStatus",
     "SolverNotFound",
     "Spec",

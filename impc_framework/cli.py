@@ -9,7 +9,9 @@ from pathlib import Path
 import numpy as np
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.table import Table
+from typer.core import TyperGroup
 
 from impc_framework.errors import SolverNotFound, SpecError
 
@@ -23,7 +25,7 @@ _MULTI_VALUE = ("--gamma",)
 
 
 def _fail(message: str) -> None:
-    err_console.print(f"[bold red]error:[/] {message}", highlight=False)
+    err_console.print(f"[bold red]error:[/] {escape(message)}", highlight=False, soft_wrap=True)
     raise typer.Exit(code=2)
 
 
@@ -77,6 +79,8 @@ def simulate(
     accuracy: str = typer.Option(None, help="Solver accuracy tier: low, mid or high."),
     path: str = typer.Option(None, help="fast (persistent solver) or cvxpy (problem.solve)."),
     linearization: str = typer.Option(None, help="previous-iterate (Eq. 16b) or sqp."),
+    variant: str = typer.Option(None, help="NMPC formulation: clean or paper (nmpc only)."),
+    initial_guess: str = typer.Option(None, help="NMPC initial guess: rollout or zeros (nmpc only)."),
     json_path: Path = typer.Option(None, "--json", help="Write the run as JSON here."),
     plot: Path = typer.Option(None, help="Write a PNG of the trajectory here."),
 ) -> None:
@@ -92,7 +96,11 @@ def simulate(
     try:
         loaded = load_spec(spec, horizon=horizon, mcbf=mcbf, gamma=gamma or None,
                            solver=solver, **overrides)
-        controller = make_controller(loaded, method, solver)
+        nmpc_options = {k: v for k, v in {"variant": variant,
+                                          "initial_guess": initial_guess}.items() if v is not None}
+        if nmpc_options and method != "nmpc":
+            raise SpecError("method", method, "--variant and --initial-guess need --method nmpc")
+        controller = make_controller(loaded, method, solver, **nmpc_options)
         traj = run(controller, steps=steps)
     except (SpecError, SolverNotFound) as exc:
         _fail(str(exc))
@@ -148,6 +156,166 @@ def solvers(json_out: bool = typer.Option(False, "--json", help="Print JSON inst
                       str(row.get("supports_warm_start", "?")), str(row.get("supports_update", "?")),
                       "\n".join(f"{k}: {v}" for k, v in settings.items()) or row.get("error", ""))
     console.print(table)
+
+
+class _BenchGroup(TyperGroup):
+    """``impc bench SPEC …`` means ``impc bench run SPEC …``; ``export``/``summary`` stay."""
+
+    def parse_args(self, ctx, args):
+        if args and args[0] not in self.commands and args[0] not in ("--help", "-h"):
+            args = ["run", *args]
+        return super().parse_args(ctx, args)
+
+
+bench_app = typer.Typer(cls=_BenchGroup, no_args_is_help=True,
+                        help="Benchmark sweeps (configs × states) into a resumable SQLite store.")
+app.add_typer(bench_app, name="bench")
+
+
+def _listed(values: list[str] | None, cast: type, field: str) -> tuple | None:
+    """``--horizons 4,8 --horizons 12`` → ``(4, 8, 12)``; ``None`` when the flag is absent."""
+    if not values:
+        return None
+    try:
+        return tuple(cast(v) for value in values for v in value.split(",") if v.strip())
+    except ValueError:
+        raise SpecError(field, values, f"must be comma-separated {cast.__name__} values") from None
+
+
+def _summary_table(summary, title: str) -> Table:
+    table = Table(title=title)
+    for col in ("method", "solver", "N", "m_cbf", "γ", "trials", "mean ± std (ms)", "median",
+                "p90", "infeasible", "j_max", "iterations"):
+        table.add_column(col, justify="left" if col in ("method", "solver") else "right")
+    for r in summary.itertuples():
+        table.add_row(r.method, r.solver, str(r.horizon), str(r.mcbf), f"{r.gamma:g}",
+                      str(r.trials), f"{1e3 * r.mean_s:.2f} ± {1e3 * r.std_s:.2f}",
+                      f"{1e3 * r.median_s:.2f}", f"{1e3 * r.p90_s:.2f}",
+                      f"{100 * r.infeasible_rate:.1f} %", f"{100 * r.max_iterations_rate:.1f} %",
+                      f"{r.mean_iterations:.1f}")
+    return table
+
+
+@bench_app.command("run")
+def bench_run(
+    spec: str = typer.Argument(..., help="A .yaml/.toml spec file or a built-in name (unicycle)."),
+    methods: list[str] = typer.Option(None, help="impc,nmpc (default both)."),
+    solvers: list[str] = typer.Option(None, help="QP solvers of impc: osqp,clarabel,piqp "
+                                                  "(default the spec's)."),
+    horizons: list[str] = typer.Option(None, help="Horizons N (default 4,8,12,16,20,24)."),
+    mcbf: list[str] = typer.Option(None, help="DHOCBF orders (default 1,2)."),
+    gamma: list[str] = typer.Option(None, help="Decay rates, each for every order (default "
+                                               "0.4,0.6)."),
+    policy: str = typer.Option(None, help="Convergence policy paper or reference (default the "
+                                          "spec's)."),
+    accuracy: str = typer.Option(None, help="Solver accuracy tier low, mid or high."),
+    states: int = typer.Option(None, help="Sample this many states (uniform in the state box, "
+                                          "outside every barrier; default 1000)."),
+    seed: int = typer.Option(0, help="Seed of the state sampler."),
+    states_file: Path = typer.Option(None, help="CSV of states (as initial_states_1000.csv)."),
+    workers: int = typer.Option(None, help="Processes of the local pool (default one per core)."),
+    scheduler: str = typer.Option(None, help="Dask scheduler address (tcp://host:8786)."),
+    store: Path = typer.Option(None, help="SQLite store (default reports/bench.sqlite)."),
+    block: int = typer.Option(50, help="States per task (one task compiles once)."),
+    resume: bool = typer.Option(True, "--resume/--no-resume",
+                                help="Skip stored trials; --no-resume refuses a non-empty store."),
+    quick: bool = typer.Option(False, help="Smoke test: 20 states, N 4,12, m_cbf 2, γ 0.4."),
+    progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
+) -> None:
+    """Run one-time-step trials (the paper's Tables I and II) for every config × state."""
+    from impc_framework.bench import DEFAULT_STORE, Grid, SpecSource, StateSet, run_sweep
+    from impc_framework.bench import grid as g
+    from impc_framework.bench.sweep import DEFAULT_STATES, QUICK_STATES
+
+    try:
+        if states is not None and states_file is not None:
+            raise SpecError("states", states, "give either --states COUNT or --states-file CSV")
+        base = SpecSource.read(spec).load()
+        grid = Grid(
+            methods=_listed(methods, str, "methods") or Grid.methods,
+            solvers=_listed(solvers, str, "solvers") or (base.solver,),
+            horizons=_listed(horizons, int, "horizons")
+            or (g.QUICK_HORIZONS if quick else g.PAPER_HORIZONS),
+            mcbfs=_listed(mcbf, int, "mcbf") or (g.QUICK_MCBF if quick else g.PAPER_MCBF),
+            gammas=_listed(gamma, float, "gamma") or (g.QUICK_GAMMA if quick else g.PAPER_GAMMA),
+            policy=policy, accuracy=accuracy)
+        state_set = (StateSet.from_csv(states_file, base.model) if states_file is not None else
+                     StateSet.sample(base.model, states or (QUICK_STATES if quick
+                                                            else DEFAULT_STATES), seed))
+        result = run_sweep(spec, grid, state_set, store=store or DEFAULT_STORE, workers=workers,
+                           scheduler=scheduler, block_size=block, resume=resume,
+                           progress=progress)
+    except (SpecError, SolverNotFound) as exc:
+        _fail(str(exc))
+    except KeyboardInterrupt:
+        err_console.print("interrupted: every finished block is stored; run the same command "
+                          "to resume")
+        raise typer.Exit(code=130) from None
+    from impc_framework.bench import summarize
+
+    console.print(_summary_table(summarize(result.store, config_ids=result.config_ids),
+                                 f"{base.name}: one time step per trial, {len(state_set.states)} "
+                                 f"states ({state_set.source}); times over feasible trials"))
+    console.print(f"{result.inserted} new trials, {result.skipped} already stored, in "
+                  f"{result.wall_time_s:.1f} s ({result.trials_per_s:.1f} trials/s, "
+                  f"{result.executor}); store {result.store} (run {result.run_id})")
+
+
+@bench_app.command("summary")
+def bench_summary(store: Path = typer.Argument(..., help="A store written by `impc bench`.")):
+    """Print the per-cell statistics of a store (also while a sweep is writing it)."""
+    from impc_framework.bench import summarize
+
+    try:
+        summary = summarize(store)
+    except SpecError as exc:
+        _fail(str(exc))
+    for name, part in summary.groupby("spec"):
+        console.print(_summary_table(part, f"{name} ({store}); times over feasible trials"))
+
+
+@bench_app.command("export")
+def bench_export(
+    store: Path = typer.Argument(..., help="A store written by `impc bench`."),
+    fmt: str = typer.Option("csv", "--format", help="csv (x0, u0 as JSON) or parquet."),
+    out: Path = typer.Option(None, help="Output file (default STORE.trials.<format>)."),
+) -> None:
+    """Write the trials table of a store to CSV or Parquet."""
+    from impc_framework.bench import export_trials
+
+    try:
+        path = export_trials(store, fmt, out)
+    except SpecError as exc:
+        _fail(str(exc))
+    console.print(f"wrote {path}")
+
+
+@app.command("bench-overhead")
+def bench_overhead(
+    horizons: str = typer.Option("4,8,16,24,48,96", help="Horizons N, comma-separated."),
+    solvers: str = typer.Option(None, help="Plugins, comma-separated (default: all installed)."),
+    spec: str = typer.Option("unicycle", help="Spec file or built-in name."),
+    steps: int = typer.Option(None, help="Closed-loop time steps per run (default: the spec's)."),
+    repeats: int = typer.Option(3, help="Runs per cell; the minimum of each time is kept."),
+    accuracy: str = typer.Option(None, help="Solver accuracy tier (default: the spec's)."),
+    json_path: Path = typer.Option(None, "--json", help="Write the measurements as JSON here."),
+) -> None:
+    """Framework time per iteration vs the solver's own time and the cvxpy path, side by side."""
+    from impc_framework.bench.overhead import measure
+
+    try:
+        values = [int(h) for h in horizons.split(",") if h.strip()]
+    except ValueError:
+        _fail(f"horizons: must be integers separated by commas (got {horizons!r})")
+    try:
+        report = measure(spec, values, solvers.split(",") if solvers else None, steps=steps,
+                         repeats=repeats, accuracy=accuracy)
+    except (SpecError, SolverNotFound) as exc:
+        _fail(str(exc))
+    console.print("\n".join(report.lines()), highlight=False)
+    if json_path is not None:
+        json_path.write_text(json.dumps(report.to_dict(), indent=2))
+        console.print(f"wrote {json_path}")
 
 
 def _expand_multi_value(argv: list[str]) -> list[str]:

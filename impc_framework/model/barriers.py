@@ -53,7 +53,8 @@ class Barrier:
 
     kind = "expression"
 
-    def __init__(self, system: System, h: ca.SX, *, name: str, linearization: str) -> None:
+    def __init__(self, system: System, h: ca.SX, *, name: str, linearization: str,
+                 index: np.ndarray | None = None) -> None:
         if linearization not in LINEARIZATIONS:
             raise SpecError(
                 f"barriers.{name}.linearization",
@@ -72,7 +73,9 @@ class Barrier:
         self.linearization = linearization
         self.h = ca.Function(f"h_{name}", [system.x], [h])
         grad = ca.jacobian(h, system.x)
-        self.index = np.asarray(grad.sparsity().get_triplet()[1], dtype=int)
+        # Shapes pass their position indices, in the order of their center/normal.
+        self.index = (np.asarray(grad.sparsity().get_triplet()[1], dtype=int) if index is None
+                      else np.asarray(index, dtype=int))
         if self.index.size == 0:
             raise SpecError(f"barriers.{name}.h", str(h), "does not depend on any state")
         grad_nz = ca.vertcat(*(grad[0, int(j)] for j in self.index))
@@ -126,7 +129,7 @@ class Circle(Barrier):
         self.position = tuple(position)
         d = system.x[idx.tolist()] - ca.DM(self.center)
         super().__init__(system, ca.dot(d, d) - self.radius**2, name=name,
-                         linearization=linearization)
+                         linearization=linearization, index=idx)
 
     def linearize(self, Xbar: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Eq. (19): ``(p̃ − c)ᵀ(p − c) − r²`` with ``p̃`` the boundary point nearest ``p̄``."""
@@ -176,7 +179,7 @@ class Ellipse(Barrier):
         self._rot = np.array([[c, s], [-s, c]])  # world → ellipse frame
         local = ca.DM(self._rot) @ (system.x[idx.tolist()] - ca.DM(self.center))
         h = (local[0] / self.semi_axes[0]) ** 2 + (local[1] / self.semi_axes[1]) ** 2 - 1
-        super().__init__(system, h, name=name, linearization=linearization)
+        super().__init__(system, h, name=name, linearization=linearization, index=idx)
 
     def nearest_boundary_point(self, P: np.ndarray) -> np.ndarray:
         """Boundary points nearest to positions ``P: (K, 2)``, by a safeguarded Newton solve.
@@ -241,12 +244,10 @@ class Halfspace(Barrier):
         self.offset = float(offset)
         self.position = tuple(position)
         h = ca.dot(ca.DM(self.normal), system.x[idx.tolist()]) - self.offset
-        super().__init__(system, h, name=name, linearization=linearization)
+        super().__init__(system, h, name=name, linearization=linearization, index=idx)
 
     def linearize(self, Xbar: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        K = Xbar.shape[0]
-        G = np.broadcast_to(self.normal[self.index.argsort().argsort()], (K, self.index.size))
-        return np.array(G), np.full(K, -self.offset)
+        return np.tile(self.normal, (Xbar.shape[0], 1)), np.full(Xbar.shape[0], -self.offset)
 
     def describe(self) -> dict[str, object]:
         return {**super().describe(), "normal": self.normal.tolist(), "offset": self.offset,

@@ -7,15 +7,8 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from impc_framework.solvers import (
-    QPData,
-    QPSolution,
-    QPStatus,
-    SolverSettings,
-    nan_solution,
-    status_from_table,
-)
-from impc_solvers._base import PluginBase
+from impc_framework.solvers import QPData, QPSolution, QPStatus, SolverSettings, status_from_table
+from impc_solvers._base import PluginBase, finish
 
 _STATUS = {
     "solved": QPStatus.SOLVED,
@@ -32,8 +25,11 @@ _STATUS = {
 class OSQPPlugin(PluginBase):
     """OSQP ≥ 1.0. Defaults: polishing off, 10 000 iterations, adaptive-ρ every 25 iterations.
 
-    OSQP's own default adapts ρ on a wall-clock schedule, which makes iteration counts depend
-    on the machine's load; a fixed interval keeps runs reproducible.
+    Tiers set ``eps_abs = eps_rel`` to the tier's tolerance. OSQP's own default adapts ρ on a
+    wall-clock schedule, which makes iteration counts depend on the machine's load; a fixed
+    interval keeps runs reproducible. Warm start: primal and dual iterates of the previous
+    solve (``warm_starting``). Reported time: OSQP's ``update_time + solve_time +
+    polish_time`` (the matrix update refactorizes the KKT system, which is solver work).
     """
 
     name = "osqp"
@@ -88,10 +84,8 @@ class _OSQPSolver:
         result = self._solver.solve(raise_error=False)
         wall = time.perf_counter() - start
         info = result.info
-        status = status_from_table(_STATUS, info.status)
-        reported = float(info.solve_time)
-        extra = {"wall_time_s": wall, "setup_time_s": float(info.setup_time)}
-        if status is not QPStatus.SOLVED and status is not QPStatus.SOLVED_INACCURATE:
-            return nan_solution(self.n, self.m, status, info.status, reported, int(info.iter), extra)
-        return QPSolution(np.array(result.x), np.array(result.y), status, float(info.obj_val),
-                          int(info.iter), reported, info.status, extra)
+        reported = float(info.update_time + info.solve_time + info.polish_time)
+        extra = {"wall_time_s": wall, "setup_time_s": float(info.setup_time),
+                 "update_time_s": float(info.update_time)}
+        return finish(self.n, self.m, status_from_table(_STATUS, info.status), info.status,
+                      result.x, result.y, info.obj_val, int(info.iter), reported, extra)

@@ -1,0 +1,29 @@
+"""Benchmarks at paper scale: seeded states, configs × states sweeps, a resumable store.
+
+``run_sweep`` runs one-time-step trials (Tables I and II) on a local process pool or a Dask
+cluster into an SQLite store; ``load_trials`` and ``summarize`` read it back as DataFrames.
+"""
+
+from impc_framework.bench.grid import BenchConfig, Grid, SpecSource
+from impc_framework.bench.sampling import StateSet, sample_states
+from impc_framework.bench.store import (DEFAULT_STORE, TrialStore, export_trials, load_compiles,
+                                        load_runs, load_trials)
+from impc_framework.bench.summary import summarize
+from impc_framework.bench.sweep import SweepResult, run_sweep
+
+__all__ = [
+    "DEFAULT_STORE",
+    "BenchConfig",
+    "Grid",
+    "SpecSource",
+    "StateSet",
+    "SweepResult",
+    "TrialStore",
+    "export_trials",
+    "load_compiles",
+    "load_runs",
+    "load_trials",
+    "run_sweep",
+    "sample_states",
+    "summarize",
+]

@@ -1,0 +1,116 @@
+"""Configurations of a sweep: methods × solvers × horizons × orders × decay rates (Tables I, II)."""
+
+from __future__ import annotations
+
+import hashlib
+import itertools
+import json
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from impc_framework.config import CONVERGENCE_POLICIES
+from impc_framework.errors import SpecError
+from impc_framework.methods import METHODS
+from impc_framework.model.spec import Spec, _read, load_spec
+
+# The NMPC baseline solves its NLP with IPOPT whatever QP solvers are swept.
+NMPC_SOLVER = "ipopt"
+
+PAPER_HORIZONS = (4, 8, 12, 16, 20, 24)
+PAPER_MCBF = (1, 2)
+PAPER_GAMMA = (0.4, 0.6)
+# ``impc bench --quick``: a smoke test of the whole pipeline in seconds.
+QUICK_HORIZONS = (4, 12)
+QUICK_MCBF = (2,)
+QUICK_GAMMA = (0.4,)
+
+
+@dataclass(frozen=True)
+class BenchConfig:
+    """One cell of the sweep; ``gamma`` is used for every order (the paper's γ₁ = γ₂)."""
+
+    method: str
+    solver: str
+    horizon: int
+    mcbf: int
+    gamma: float
+    policy: str
+    accuracy: str
+
+    def overrides(self) -> dict[str, Any]:
+        """Keyword arguments of :func:`load_spec` that make the spec this cell."""
+        return {"horizon": self.horizon, "mcbf": self.mcbf, "gamma": self.gamma,
+                "convergence": {"policy": self.policy}, "accuracy": self.accuracy,
+                **({"solver": self.solver} if self.method == "impc" else {})}
+
+    def config_id(self, spec_hash: str) -> str:
+        """A readable id, unique per spec content: ``impc-osqp/N24/m2/g0.4/paper/low/<hash>``."""
+        return (f"{self.method}-{self.solver}/N{self.horizon}/m{self.mcbf}/g{self.gamma:g}/"
+                f"{self.policy}/{self.accuracy}/{spec_hash}")
+
+
+@dataclass(frozen=True)
+class SpecSource:
+    """A spec as plain data, shipped to workers (local or remote) and hashed into config ids."""
+
+    document: Mapping[str, Any]
+    origin: str
+
+    @classmethod
+    def read(cls, source: str | Mapping[str, Any]) -> SpecSource:
+        """From a .yaml/.toml path, a built-in name or a mapping (as :func:`load_spec`)."""
+        document, origin = _read(source)
+        return cls(document, origin)
+
+    @property
+    def hash(self) -> str:
+        """Short SHA-256 of the canonical JSON of the document (not of its file path)."""
+        text = json.dumps(self.document, sort_keys=True, default=str)
+        return hashlib.sha256(text.encode()).hexdigest()[:10]
+
+    def load(self, config: BenchConfig | None = None) -> Spec:
+        """The spec, made into ``config``'s cell when one is given."""
+        return load_spec(self.document, **(config.overrides() if config else {}))
+
+
+@dataclass(frozen=True)
+class Grid:
+    """The cross product of a sweep; ``solvers`` apply to ``impc`` only (NMPC uses IPOPT).
+
+    ``policy`` and ``accuracy`` default to the spec's (``None``).
+    """
+
+    methods: Sequence[str] = METHODS
+    solvers: Sequence[str] = ("osqp",)
+    horizons: Sequence[int] = PAPER_HORIZONS
+    mcbfs: Sequence[int] = PAPER_MCBF
+    gammas: Sequence[float] = PAPER_GAMMA
+    policy: str | None = None
+    accuracy: str | None = None
+
+    def configs(self, spec: Spec) -> list[BenchConfig]:
+        """Every cell, in a fixed order, with the spec's policy and accuracy filled in.
+
+        Raises :class:`SpecError` for an unknown method or policy and for empty lists; the
+        cells themselves are validated when :func:`load_spec` builds them.
+        """
+        for field, values in (("methods", self.methods), ("solvers", self.solvers),
+                              ("horizons", self.horizons), ("mcbf", self.mcbfs),
+                              ("gamma", self.gammas)):
+            if not values:
+                raise SpecError(field, list(values), "needs at least one value")
+        unknown = sorted(set(self.methods) - set(METHODS))
+        if unknown:
+            raise SpecError("methods", unknown, f"must be among {', '.join(METHODS)}")
+        policy = self.policy or spec.mpc.convergence.policy
+        if policy not in CONVERGENCE_POLICIES:
+            raise SpecError("policy", policy, f"must be one of {', '.join(CONVERGENCE_POLICIES)}")
+        accuracy = self.accuracy or spec.mpc.accuracy
+        cells = []
+        for method in dict.fromkeys(self.methods):
+            solvers = dict.fromkeys(self.solvers) if method == "impc" else (NMPC_SOLVER,)
+            for solver, N, m, g in itertools.product(solvers, self.horizons, self.mcbfs,
+                                                     self.gammas):
+                cells.append(BenchConfig(method, solver, N, m, float(g), policy, accuracy))
+        return list(dict.fromkeys(cells))

@@ -1,0 +1,67 @@
+"""Per-cell statistics of a store, as in Tables I and II of the paper."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import pandas as pd
+
+from impc_framework.bench.store import load_trials
+from impc_framework.bench.worker import ERROR
+
+CELL = ("spec", "method", "solver", "horizon", "mcbf", "gamma", "policy", "accuracy")
+# Statuses whose step yields an input (reaching j_max included, as the paper counted it).
+APPLIED = ("converged", "max_iterations")
+# The solver's claim that the step yields no input; ``error`` trials are counted apart.
+NOT_APPLIED = ("infeasible", "solver_error")
+
+
+def summarize(trials: pd.DataFrame | str | Path, by: Sequence[str] = CELL,
+              config_ids: Sequence[str] | None = None) -> pd.DataFrame:
+    """One row per cell: time statistics over feasible trials and the rates of the rest.
+
+    Parameters
+    ----------
+    trials
+        A store path or a frame from :func:`load_trials`.
+    by
+        The columns that make a cell.
+    config_ids
+        Keep only these configurations (default: all in the store).
+
+    Returns
+    -------
+    DataFrame
+        ``by`` columns, then ``trials``; ``feasible`` (status converged or max_iterations);
+        ``mean_s``, ``std_s`` (ddof 1), ``median_s``, ``p90_s`` of the step's wall time over
+        feasible trials (the paper's mean ± std leaves infeasible ones out);
+        ``infeasible_rate`` (infeasible or solver_error, over all trials, as the paper);
+        ``max_iterations_rate`` (j_max reached, counted feasible); ``errors`` (trials whose
+        controller raised); ``mean_iterations`` over feasible trials; ``mean_solver_s`` the
+        solver's own time summed over a step, over feasible trials.
+    """
+    df = trials if isinstance(trials, pd.DataFrame) else load_trials(trials, decode=False)
+    if config_ids is not None:
+        df = df[df["config_id"].isin(list(config_ids))]
+    by = list(by)
+    status = df["status"]
+    counts = df.assign(
+        feasible=status.isin(APPLIED), infeasible=status.isin(NOT_APPLIED),
+        max_iterations=status.eq("max_iterations"), errors=status.eq(ERROR),
+    ).groupby(by, sort=True).agg(
+        trials=("status", "size"), feasible=("feasible", "sum"),
+        infeasible=("infeasible", "sum"), max_iterations=("max_iterations", "sum"),
+        errors=("errors", "sum"),
+    )
+    feasible = df[status.isin(APPLIED)].groupby(by, sort=True).agg(
+        mean_s=("time_s", "mean"), std_s=("time_s", "std"), median_s=("time_s", "median"),
+        p90_s=("time_s", lambda s: s.quantile(0.9)), mean_iterations=("iterations", "mean"),
+        mean_solver_s=("solver_time_s", "mean"),
+    )
+    out = counts.join(feasible, how="left")
+    out["infeasible_rate"] = out.pop("infeasible") / out["trials"]
+    out["max_iterations_rate"] = out.pop("max_iterations") / out["trials"]
+    columns = ["trials", "feasible", "mean_s", "std_s", "median_s", "p90_s", "infeasible_rate",
+               "max_iterations_rate", "errors", "mean_iterations", "mean_solver_s"]
+    return out[columns].reset_index()

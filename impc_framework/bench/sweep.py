@@ -1,0 +1,226 @@
+"""Sweeps of configurations × states on a local process pool or a Dask cluster.
+
+Tasks are one configuration × a block of states; workers compile a configuration once and
+keep it (:mod:`impc_framework.bench.worker`); finished blocks flow back to this process, the
+only writer of the store (:class:`TrialStore`), which commits each block as it arrives and
+skips, when started again, every pair it already holds.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing
+import os
+import time
+from collections.abc import Iterator, Mapping, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from rich.console import Console
+from rich.progress import (BarColumn, MofNCompleteColumn, Progress, ProgressColumn, TextColumn,
+                           TimeElapsedColumn, TimeRemainingColumn)
+from rich.text import Text
+
+from impc_framework.bench.grid import BenchConfig, Grid, SpecSource
+from impc_framework.bench.sampling import StateSet
+from impc_framework.bench.store import DEFAULT_STORE, TrialStore
+from impc_framework.bench.worker import BlockResult, Task, init_local_worker, run_block
+from impc_framework.errors import SpecError
+from impc_framework.solvers import get_solver
+
+DEFAULT_BLOCK = 50
+DEFAULT_STATES = 1000
+DEFAULT_SEED = 0
+QUICK_STATES = 20
+
+
+@dataclass(frozen=True)
+class SweepResult:
+    """What one start of a sweep did.
+
+    ``planned`` trials in the grid, ``skipped`` already stored before, ``inserted`` new rows,
+    ``wall_time_s`` from the first task sent to the last block stored (workers' start-up
+    included), ``status`` ``completed`` (``interrupted`` or ``failed`` runs raise instead).
+    """
+
+    store: Path
+    run_id: int
+    config_ids: tuple[str, ...]
+    planned: int
+    skipped: int
+    inserted: int
+    wall_time_s: float
+    executor: str
+    status: str = "completed"
+    settings: Mapping[str, Any] = field(default_factory=dict)
+
+    @property
+    def trials_per_s(self) -> float:
+        """Throughput of this start: new trials per second of wall time."""
+        return self.inserted / self.wall_time_s if self.wall_time_s > 0 else float("nan")
+
+
+class _RateColumn(ProgressColumn):
+    def render(self, task: Any) -> Text:
+        speed = task.finished_speed or task.speed
+        return Text("  ?  trials/s" if speed is None else f"{speed:6.1f} trials/s")
+
+
+def _local_pool(tasks: Sequence[Task], workers: int) -> Iterator[BlockResult]:
+    pool = ProcessPoolExecutor(max_workers=workers, initializer=init_local_worker,
+                               initargs=(os.getpid(),),
+                               mp_context=multiprocessing.get_context("spawn"))
+    try:
+        futures = [pool.submit(run_block, task) for task in tasks]
+        for future in as_completed(futures):
+            yield future.result()
+    finally:
+        # Interrupted or failed: drop what has not started, let the running blocks end.
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _dask(tasks: Sequence[Task], scheduler: str) -> Iterator[BlockResult]:
+    from distributed import Client
+    from distributed import as_completed as dask_completed
+
+    try:
+        client = Client(scheduler, timeout="20s")
+    except OSError as exc:
+        raise SpecError("scheduler", scheduler, f"cannot connect to a Dask scheduler ({exc})") \
+            from exc
+    try:
+        futures = client.map(run_block, tasks, pure=False)
+        for future in dask_completed(futures):
+            yield future.result()
+            future.release()
+    finally:
+        client.close()
+
+
+def _config_rows(source: SpecSource, configs: Sequence[BenchConfig]) -> list[dict[str, Any]]:
+    rows = []
+    for config in configs:
+        spec = source.load(config)
+        if config.method == "impc":
+            get_solver(config.solver)
+        rows.append({"config_id": config.config_id(source.hash), "spec": spec.name,
+                     "spec_hash": source.hash, "method": config.method, "solver": config.solver,
+                     "horizon": config.horizon, "mcbf": config.mcbf, "gamma": config.gamma,
+                     "policy": config.policy, "accuracy": config.accuracy,
+                     "resolved": json.dumps(spec.resolved(), sort_keys=True)})
+    return rows
+
+
+def run_sweep(
+    spec: str | Path | Mapping[str, Any],
+    grid: Grid | None = None,
+    states: StateSet | None = None,
+    *,
+    store: str | Path = DEFAULT_STORE,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    block_size: int = DEFAULT_BLOCK,
+    resume: bool = True,
+    progress: bool = True,
+) -> SweepResult:
+    """Run every trial of ``grid`` × ``states`` not yet in ``store``; one trial = one time step.
+
+    Parameters
+    ----------
+    spec
+        A spec file, a built-in name or a mapping; each cell overrides its ``mpc`` section.
+    grid
+        The configurations (default: the paper's Tables I and II, iMPC/OSQP and NMPC).
+    states
+        The initial states (default: 1000 states of the paper's distribution, seed 0).
+    store
+        The SQLite file; created with its folder if absent.
+    workers
+        Processes of the local pool (default: one per core). Not used with ``scheduler``.
+    scheduler
+        Address of a Dask distributed scheduler (``tcp://host:8786``); its workers need
+        ``impc_framework`` and the solver plugins installed.
+    block_size
+        States per task (the compile is amortized over a block; a kill loses at most the
+        blocks in flight).
+    resume
+        Skip pairs the store holds; ``False`` refuses a store that already holds trials.
+    progress
+        Show a progress bar (rate, ETA) on stderr.
+
+    Raises
+    ------
+    SpecError
+        Bad grid, states, store or scheduler; :class:`SolverNotFound` for an unknown solver.
+    KeyboardInterrupt
+        After recording the run as ``interrupted``: every block stored so far stays.
+    """
+    if scheduler is not None and workers is not None:
+        raise SpecError("workers", workers, "sets the local pool; a Dask cluster has its own "
+                                            "workers (drop --workers or --scheduler)")
+    workers = workers or os.cpu_count() or 1
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise SpecError("workers", workers, "must be an integer ≥ 1")
+    if isinstance(block_size, bool) or not isinstance(block_size, int) or block_size < 1:
+        raise SpecError("block", block_size, "must be an integer ≥ 1")
+    source = SpecSource.read(spec)
+    base = source.load()
+    configs = (grid or Grid(solvers=(base.solver,))).configs(base)
+    config_rows = _config_rows(source, configs)
+    if states is None:
+        states = StateSet.sample(base.model, DEFAULT_STATES, DEFAULT_SEED)
+    if states.states.shape[1:] != (base.model.system.n,):
+        raise SpecError("states", states.source, f"must have {base.model.system.n} columns")
+    executor = f"dask {scheduler}" if scheduler else f"local pool, {workers} processes"
+    settings = {"grid": [{k: v for k, v in r.items() if k != "resolved"} for r in config_rows],
+                "states": {"source": states.source, "seed": states.seed,
+                           "count": len(states.states)},
+                "executor": executor, "block_size": block_size, "store": str(store)}
+    with TrialStore(store) as db:
+        if not resume and db.trial_count():
+            raise SpecError("store", str(store), f"already holds {db.trial_count()} trials; "
+                                                 "resume it or pass another --store")
+        x0 = db.add_states(states)
+        db.add_configs(config_rows)
+        done = db.finished()
+        tasks, skipped = [], 0
+        for config, row in zip(configs, config_rows, strict=True):
+            cid = row["config_id"]
+            missing = [i for i in range(len(x0)) if (cid, i) not in done]
+            skipped += len(x0) - len(missing)
+            for start in range(0, len(missing), block_size):
+                block = tuple(missing[start:start + block_size])
+                tasks.append(Task(source, config, cid, block, states.states[list(block)]))
+        planned = len(configs) * len(x0)
+        run_id = db.begin_run(base.name, source.document, settings, planned)
+        by_id = {row["config_id"]: row for row in config_rows}
+        inserted, status, start = 0, "failed", time.perf_counter()
+        bar = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+                       _RateColumn(), TimeElapsedColumn(), TextColumn("ETA"),
+                       TimeRemainingColumn(), console=Console(stderr=True),
+                       disable=not progress)
+        try:
+            with bar:
+                bar_task = bar.add_task(f"{base.name}: {len(configs)} configs", total=planned,
+                                        completed=skipped)
+                if not tasks:
+                    results: Iterator[BlockResult] = iter(())
+                elif scheduler:
+                    results = _dask(tasks, scheduler)
+                else:
+                    results = _local_pool(tasks, min(workers, len(tasks)))
+                for block in results:
+                    inserted += db.add_block(run_id, block, by_id[block.config_id], x0,
+                                             states.seed)
+                    bar.advance(bar_task, len(block.rows))
+            status = "completed"
+        except KeyboardInterrupt:
+            status = "interrupted"
+            raise
+        finally:
+            wall = time.perf_counter() - start
+            db.end_run(run_id, status, inserted, wall)
+    return SweepResult(Path(store), run_id, tuple(by_id), planned, skipped, inserted, wall,
+                       executor, status, settings)

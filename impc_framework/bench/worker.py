@@ -1,0 +1,136 @@
+"""What runs on a worker (a local process or a Dask worker): one block of trials.
+
+A trial is the paper's benchmark unit (Tables I, II): ONE time step from one state, all
+iterations, on a fresh controller state (``reset`` then ``step``). Its time is the step's wall
+time (linearization, parameter updates, solver set-up at the first QP, every solve); building
+the controller (the CFTOC compile) happens once per configuration and process, is timed
+separately and is not part of any trial.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import threading
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from impc_framework.bench.grid import BenchConfig, SpecSource
+from impc_framework.methods import make_controller
+from impc_framework.provenance import now
+from impc_framework.simulate import Controller
+
+# A trial whose controller raised (a bug or an unexpected input), not a solver's claim.
+ERROR = "error"
+
+
+@dataclass(frozen=True)
+class Task:
+    """One configuration × a block of states: the compile is amortized over the block."""
+
+    spec: SpecSource
+    config: BenchConfig
+    config_id: str
+    indices: tuple[int, ...]
+    states: np.ndarray
+
+
+@dataclass(frozen=True)
+class BlockResult:
+    """The trials of one :class:`Task`; ``compile_time_s`` is ``None`` if the process had the
+    controller already."""
+
+    config_id: str
+    rows: tuple[Mapping[str, Any], ...]
+    compile_time_s: float | None
+    worker: str
+
+
+# Controllers are not thread-safe, and a Dask worker may run tasks on several threads.
+_local = threading.local()
+
+
+def _controller(task: Task) -> tuple[Controller, float | None]:
+    if not hasattr(_local, "cache"):
+        _local.cache = {}
+    cache: dict[tuple[str, BenchConfig], Controller] = _local.cache
+    key = (task.spec.hash, task.config)
+    if key in cache:
+        return cache[key], None
+    spec = task.spec.load(task.config)
+    start = time.perf_counter()
+    controller = make_controller(spec, task.config.method,
+                                 task.config.solver if task.config.method == "impc" else None)
+    compile_time = time.perf_counter() - start
+    if controller.solver_name != task.config.solver:
+        raise RuntimeError(f"{task.config_id}: the controller reports solver "
+                           f"{controller.solver_name!r}, the configuration says {task.config.solver!r}")
+    cache[key] = controller
+    return controller, compile_time
+
+
+def _nan_sum(values: np.ndarray) -> float:
+    finite = np.asarray(values, dtype=float)
+    finite = finite[np.isfinite(finite)]
+    return float(finite.sum()) if finite.size else float("nan")
+
+
+def run_trial(controller: Controller, x0: np.ndarray) -> dict[str, Any]:
+    """One time step from ``x0: (n,)`` on a fresh controller state → a row of ``trials``."""
+    controller.reset()
+    try:
+        result = controller.step(x0)
+    except Exception as exc:  # noqa: BLE001 - one bad trial must not end a sweep of thousands
+        return {"status": ERROR, "qp_status": "", "iterations": 0, "qp_iterations": 0,
+                "time_s": float("nan"), "solver_time_s": float("nan"), "u0": None,
+                "h_min": None, "message": f"{type(exc).__name__}: {exc}", "created_at": now()}
+    applied = result.status.applied
+    model = controller.spec.model
+    h_min = None
+    if applied and model.barriers:
+        h_min = float(model.barrier_values(result.X[1])[0].min())
+    return {
+        "status": result.status.value,
+        "qp_status": result.qp_status,
+        "iterations": int(result.iterations),
+        "qp_iterations": int(np.sum(result.qp_iterations)),
+        "time_s": float(result.time_s),
+        "solver_time_s": _nan_sum(result.timings.solver),
+        "u0": json.dumps([float(v) for v in result.u]) if applied else None,
+        "h_min": h_min,
+        "message": result.message,
+        "created_at": now(),
+    }
+
+
+def run_block(task: Task) -> BlockResult:
+    """Run every state of ``task`` on this process's controller for its configuration."""
+    controller, compile_time = _controller(task)
+    rows = []
+    for index, x0 in zip(task.indices, task.states, strict=True):
+        rows.append({"state_index": int(index), **run_trial(controller, x0)})
+    return BlockResult(task.config_id, tuple(rows), compile_time,
+                       f"{socket.gethostname()}:{os.getpid()}")
+
+
+def _exit_with(parent: int) -> None:
+    while os.getppid() == parent:
+        time.sleep(1.0)
+    os._exit(1)
+
+
+def init_local_worker(parent: int) -> None:
+    """Initializer of the local pool's processes.
+
+    Ctrl-C goes to the client alone (it stops the sweep in order), and a worker whose client
+    died — even by SIGKILL, which no clean-up sees — exits instead of waiting forever.
+    """
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    threading.Thread(target=_exit_with, args=(parent,), daemon=True).start()
+

@@ -1,0 +1,86 @@
+"""The ``impc`` command: the paper's run as JSON, and one-line errors with a non-zero exit."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+import yaml
+
+from tests.conftest import SPECS
+
+
+def _impc(*args: str, cwd=None) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "impc_framework", *args], capture_output=True,
+                          text=True, cwd=cwd, timeout=600)
+
+
+@pytest.mark.slow
+def test_simulate_writes_the_documented_json(tmp_path):
+    out, png = tmp_path / "out.json", tmp_path / "out.png"
+    proc = _impc("simulate", "unicycle", "--horizon", "24", "--mcbf", "2", "--gamma", "0.4",
+                 "0.4", "--steps", "45", "--json", str(out), "--plot", str(png))
+    assert proc.returncode == 0, proc.stderr
+    data = json.loads(out.read_text())
+    for key in ("status", "min_h", "infeasible_steps", "final_state", "final_distance", "steps",
+                "config", "versions"):
+        assert key in data
+    assert data["status"] == "completed" and data["min_h"] >= 0 and data["infeasible_steps"] == []
+    assert data["final_distance"] < 0.3
+    assert data["config"]["gamma"] == [0.4, 0.4] and data["config"]["horizon"] == 24
+    assert len(data["steps"]) == 45
+    assert set(data["steps"][0]) >= {"t", "x", "u", "iterations", "status", "time_s"}
+    assert png.stat().st_size > 10_000
+
+
+def _bad_spec(tmp_path, text: str, name="bad.yaml"):
+    path = tmp_path / name
+    path.write_text(text)
+    return str(path)
+
+
+def _unicycle_with(tmp_path, dotted: str, value) -> str:
+    data = yaml.safe_load((SPECS.parent.parent / "impc_framework/specs/unicycle.yaml").read_text())
+    node = data
+    *parents, last = dotted.split(".")
+    for key in parents:
+        node = node[int(key)] if key.isdigit() else node[key]
+    node[last] = value
+    return _bad_spec(tmp_path, yaml.safe_dump(data))
+
+
+@pytest.mark.parametrize(
+    ("case", "needle"),
+    [
+        (("system.dynamics.x", "cos(theta) * speed"), "system.dynamics.x: unknown name 'speed'"),
+        (("system.dynamics.x", "__import__('os')"), "system.dynamics.x"),
+        (("system.dynamics.x", "v.real"), "Attribute"),
+        (("system.state_bounds.lower", [-10, -10]), "system.state_bounds.lower"),
+        (("mpc.gamma", [1.2, 0.4]), "mpc.gamma"),
+        (("mpc.mcbf", 3), "mpc.mcbf"),
+        (("mpc.Q", [1, 2, -3, 1]), "mpc.Q"),
+        (("simulation.initial_state", [0, 0, 0, 0]), "simulation.initial_state"),
+        (("solver", "cplex-nonexistent"), "no plugin named 'cplex-nonexistent'"),
+    ],
+)
+def test_bad_input_is_one_line_and_a_nonzero_exit(tmp_path, case, needle):
+    proc = _impc("simulate", _unicycle_with(tmp_path, *case), "--steps", "1")
+    assert proc.returncode == 2
+    assert "Traceback" not in proc.stderr
+    lines = [line for line in proc.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1, proc.stderr
+    assert needle in lines[0]
+
+
+@pytest.mark.parametrize(("name", "text"), [("bad.yaml", "a: [1,\n"), ("bad.toml", "a = [1,")])
+def test_malformed_files_in_the_cli(tmp_path, name, text):
+    proc = _impc("simulate", _bad_spec(tmp_path, text, name))
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    assert "malformed" in proc.stderr
+
+
+def test_unknown_solver_flag():
+    proc = _impc("simulate", "unicycle", "--solver", "nosuch", "--steps", "1")
+    assert proc.returncode == 2 and "registered:" in proc.stderr and "Traceback" not in proc.stderr
