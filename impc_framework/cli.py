@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import typer
+from rich import box
 from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
@@ -121,11 +122,13 @@ def simulate(
     table.add_row("time per step", f"mean {1e3 * np.mean([r.time_s for r in traj.results]):.2f} ms")
     console.print(table)
     if json_path is not None:
+        json_path.parent.mkdir(parents=True, exist_ok=True)
         json_path.write_text(json.dumps(summary, indent=2))
         console.print(f"wrote {json_path}")
     if plot is not None:
         from impc_framework.plotting import plot_trajectories
 
+        plot.parent.mkdir(parents=True, exist_ok=True)
         plot_trajectories(loaded, [(f"{method} ({traj.solver})", traj)], plot,
                           title=f"{loaded.name}, N = {loaded.mpc.horizon}")
         console.print(f"wrote {plot}")
@@ -183,15 +186,19 @@ def _listed(values: list[str] | None, cast: type, field: str) -> tuple | None:
 
 
 def _summary_table(summary, title: str) -> Table:
-    table = Table(title=title)
-    for col in ("method", "solver", "N", "m_cbf", "γ", "trials", "mean ± std (ms)", "median",
-                "p90", "infeasible", "j_max", "iterations"):
-        table.add_column(col, justify="left" if col in ("method", "solver") else "right")
+    table = Table(title=title, box=box.SIMPLE_HEAD, padding=(0, 1, 0, 0), pad_edge=False,
+                  caption="times in ms over feasible trials; infeasible and j_max in % of trials")
+    for col in ("method", "N", "m", "γ", "n", "mean", "std", "median", "p90", "infeas", "j_max",
+                "iters"):
+        table.add_column(col, justify="left" if col == "method" else "right", no_wrap=True)
+    # Policy and accuracy join the label only where a store mixes them.
+    extra = [c for c in ("policy", "accuracy") if summary[c].nunique() > 1]
     for r in summary.itertuples():
-        table.add_row(r.method, r.solver, str(r.horizon), str(r.mcbf), f"{r.gamma:g}",
-                      str(r.trials), f"{1e3 * r.mean_s:.2f} ± {1e3 * r.std_s:.2f}",
-                      f"{1e3 * r.median_s:.2f}", f"{1e3 * r.p90_s:.2f}",
-                      f"{100 * r.infeasible_rate:.1f} %", f"{100 * r.max_iterations_rate:.1f} %",
+        label = "/".join([r.method, r.solver, *(getattr(r, c) for c in extra)])
+        table.add_row(label, str(r.horizon), str(r.mcbf), f"{r.gamma:g}",
+                      str(r.trials), *(f"{1e3 * v:.2f}" for v in (r.mean_s, r.std_s, r.median_s,
+                                                                   r.p90_s)),
+                      f"{100 * r.infeasible_rate:.1f}", f"{100 * r.max_iterations_rate:.1f}",
                       f"{r.mean_iterations:.1f}")
     return table
 
@@ -255,7 +262,7 @@ def bench_run(
 
     console.print(_summary_table(summarize(result.store, config_ids=result.config_ids),
                                  f"{base.name}: one time step per trial, {len(state_set.states)} "
-                                 f"states ({state_set.source}); times over feasible trials"))
+                                 f"states ({state_set.source})"))
     console.print(f"{result.inserted} new trials, {result.skipped} already stored, in "
                   f"{result.wall_time_s:.1f} s ({result.trials_per_s:.1f} trials/s, "
                   f"{result.executor}); store {result.store} (run {result.run_id})")
@@ -271,7 +278,7 @@ def bench_summary(store: Path = typer.Argument(..., help="A store written by `im
     except SpecError as exc:
         _fail(str(exc))
     for name, part in summary.groupby("spec"):
-        console.print(_summary_table(part, f"{name} ({store}); times over feasible trials"))
+        console.print(_summary_table(part, f"{name} ({store})"))
 
 
 @bench_app.command("export")
@@ -312,8 +319,9 @@ def bench_overhead(
                          repeats=repeats, accuracy=accuracy)
     except (SpecError, SolverNotFound) as exc:
         _fail(str(exc))
-    console.print("\n".join(report.lines()), highlight=False)
+    console.print("\n".join(report.lines()), markup=False, highlight=False, soft_wrap=True)
     if json_path is not None:
+        json_path.parent.mkdir(parents=True, exist_ok=True)
         json_path.write_text(json.dumps(report.to_dict(), indent=2))
         console.print(f"wrote {json_path}")
 
