@@ -53,7 +53,7 @@ def z_coefficients(gamma: tuple[float, ...] | list[float]) -> np.ndarray:
 
 @dataclass(frozen=True)
 class Layout:
-    """Where each block lives in ``z``; ``slack[b][i−1]`` is the slice of ``ω`` of barrier b, order i.
+    """Where each block lives in ``z``; ``slack[b][i−1]``: the ``ω`` of barrier b, order i.
 
     Slack ``ω_{k,i}`` of a barrier exists for ``k = 1..N−i+1``: the steps at which every term
     of the order-i condition lies in the horizon.
@@ -120,9 +120,7 @@ class ParametricQP:
         a_rows = rows[in_A][order]
         self._A_map = tensor_A[a_rows]
         r, c = entry_row[in_A][order], entry_col[in_A][order]
-        self._A_pattern = sp.csc_matrix(
-            (np.ones(r.size), (r, c)), shape=(m, n)
-        )
+        self._A_pattern = sp.csc_matrix((np.ones(r.size), (r, c)), shape=(m, n))
         self._A_pattern.sort_indices()
         # b: every row of the offset column, zero where structurally absent.
         b_rows = n * m + np.arange(m)
@@ -131,8 +129,11 @@ class ParametricQP:
         self._q_map = tensor_q[:n]
         self._d_map = tensor_q[n]
         theta = self.theta_template()
-        P_full = sp.csr_matrix(prog.P @ theta).reshape((n, n), order="F") if prog.P is not None \
+        P_full = (
+            sp.csr_matrix(prog.P @ theta).reshape((n, n), order="F")
+            if prog.P is not None
             else sp.csr_matrix((n, n))
+        )
         P_upper = sp.triu(sp.csc_matrix(P_full), format="csc")
         P_upper.eliminate_zeros()
         self.P = P_upper
@@ -149,8 +150,9 @@ class ParametricQP:
     def data(self, theta: np.ndarray) -> QPData:
         """QP data for parameter vector ``theta``; ``A`` shares one fixed sparsity pattern."""
         q, A_data, l, u = self.vectors(theta)
-        A = sp.csc_matrix((A_data, self._A_pattern.indices, self._A_pattern.indptr),
-                          shape=self._A_pattern.shape)
+        A = sp.csc_matrix(
+            (A_data, self._A_pattern.indices, self._A_pattern.indptr), shape=self._A_pattern.shape
+        )
         return QPData(self.P, q, A, l, u, n_eq=self.n_eq)
 
     def vectors(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -188,11 +190,14 @@ class CFTOC:
         system = model.system
         if config.mcbf > 0 and model.barriers and config.mcbf > model.min_relative_degree:
             raise SpecError(
-                "mpc.mcbf", config.mcbf,
+                "mpc.mcbf",
+                config.mcbf,
                 f"must not exceed the relative degree of every barrier {model.relative_degrees}",
             )
-        for name, ref, size in (("mpc.target", config.target, system.n),
-                                ("mpc.input_ref", config.input_ref, system.q)):
+        for name, ref, size in (
+            ("mpc.target", config.target, system.n),
+            ("mpc.input_ref", config.input_ref, system.q),
+        ):
             if np.shape(ref) != (size,):
                 raise SpecError(name, ref, f"needs {size} entries")
         self.model, self.config = model, config
@@ -240,16 +245,21 @@ class CFTOC:
             h0 = cp.Parameter(name=f"h0_{b}")
             self.params.update({f"G{b}": G, f"e{b}": e, f"h0_{b}": h0})
             gather = xs[:, barrier.index].ravel()
-            psi = _scatter(np.repeat(np.arange(N + 1), L).reshape(N + 1, L), N + 1) @ \
-                cp.multiply(G, z[gather]) + e
+            psi = (
+                _scatter(np.repeat(np.arange(N + 1), L).reshape(N + 1, L), N + 1)
+                @ cp.multiply(G, z[gather])
+                + e
+            )
             for i in range(1, m + 1):
                 T, w_coef = _order_rows(config.gamma, i, N)
                 sl = lay.slack[b][i - 1]
                 w = z[ws + sl.start : ws + sl.stop]
                 cons.append(T @ psi - cp.multiply(h0 * w_coef, w) >= 0)
 
-        for lo, hi, idx in ((system.x_lower, system.x_upper, xs[1:]),
-                            (system.u_lower, system.u_upper, us)):
+        for lo, hi, idx in (
+            (system.x_lower, system.x_upper, xs[1:]),
+            (system.u_lower, system.u_upper, us),
+        ):
             for bound, sign in ((lo, 1.0), (hi, -1.0)):
                 finite = np.isfinite(bound)
                 if finite.any():
@@ -259,8 +269,11 @@ class CFTOC:
 
         weights, reference = self._cost(config, lay)
         self.weights = weights
-        objective = cp.quad_form(z, weights, assume_PSD=True) - 2 * (weights @ reference) @ z \
+        objective = (
+            cp.quad_form(z, weights, assume_PSD=True)
+            - 2 * (weights @ reference) @ z
             + float(reference @ (weights @ reference))
+        )
         self.problem = cp.Problem(cp.Minimize(objective), cons)
         self.qp = ParametricQP(self.problem)
         self.theta = self.qp.theta_template()
@@ -282,15 +295,22 @@ class CFTOC:
         for orders in lay.slack:
             for i, sl in enumerate(orders):
                 slack_weights.append(np.full(sl.stop - sl.start, config.S[i]))
-        blocks = [sp.kron(sp.eye(N), sp.csc_matrix(config.Q)), sp.csc_matrix(config.P),
-                  sp.kron(sp.eye(N), sp.csc_matrix(config.R))]
+        blocks = [
+            sp.kron(sp.eye(N), sp.csc_matrix(config.Q)),
+            sp.csc_matrix(config.P),
+            sp.kron(sp.eye(N), sp.csc_matrix(config.R)),
+        ]
         if slack_weights:
             blocks.append(sp.diags(np.concatenate(slack_weights)))
         W = sp.block_diag(blocks, format="csc")
         W.eliminate_zeros()
-        reference = np.concatenate([np.tile(config.target, N + 1),
-                                    np.tile(config.input_ref, N),
-                                    np.full(lay.n_slack, config.omega_ref)])
+        reference = np.concatenate(
+            [
+                np.tile(config.target, N + 1),
+                np.tile(config.input_ref, N),
+                np.full(lay.n_slack, config.omega_ref),
+            ]
+        )
         return W, reference
 
     # ------------------------------------------------------------------ hot loop
@@ -348,7 +368,8 @@ class CFTOC:
         """``(variables, equality rows, inequality rows)`` counted from the formulation."""
         system, N = self.model.system, self.config.horizon
         finite = (np.isfinite(system.x_lower).sum() + np.isfinite(system.x_upper).sum()) * N + (
-            np.isfinite(system.u_lower).sum() + np.isfinite(system.u_upper).sum()) * N
+            np.isfinite(system.u_lower).sum() + np.isfinite(system.u_upper).sum()
+        ) * N
         n_eq = system.n * (N + 1)
         return self.layout.size, n_eq, int(self.layout.n_slack + finite)
 
@@ -373,7 +394,9 @@ def _order_rows(gamma: tuple[float, ...], i: int, N: int) -> tuple[np.ndarray, n
 def _scatter(rows: np.ndarray, size: int) -> sp.csc_matrix:
     """Sparse ``(size, rows.size)`` summing each entry into its row."""
     rows = np.asarray(rows).ravel()
-    return sp.csc_matrix((np.ones(rows.size), (rows, np.arange(rows.size))), shape=(size, rows.size))
+    return sp.csc_matrix(
+        (np.ones(rows.size), (rows, np.arange(rows.size))), shape=(size, rows.size)
+    )
 
 
 def _one_hot(rows: np.ndarray, size: int) -> np.ndarray:

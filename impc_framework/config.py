@@ -61,7 +61,8 @@ class ConvergenceConfig:
     def __post_init__(self) -> None:
         if self.policy not in CONVERGENCE_POLICIES:
             raise SpecError(
-                "mpc.convergence.policy", self.policy,
+                "mpc.convergence.policy",
+                self.policy,
                 f"must be one of {', '.join(CONVERGENCE_POLICIES)}",
             )
         for name in ("abs", "rel"):
@@ -114,7 +115,9 @@ class MPCConfig:
         if not (isinstance(self.mcbf, int) and self.mcbf >= 0):
             raise SpecError("mpc.mcbf", self.mcbf, "must be an integer ≥ 0")
         if len(self.gamma) != self.mcbf:
-            raise SpecError("mpc.gamma", list(self.gamma), f"needs one value per order ({self.mcbf})")
+            raise SpecError(
+                "mpc.gamma", list(self.gamma), f"needs one value per order ({self.mcbf})"
+            )
         for g in self.gamma:
             if not (0.0 < g <= 1.0):
                 raise SpecError("mpc.gamma", list(self.gamma), "every γ must lie in (0, 1]")
@@ -122,7 +125,8 @@ class MPCConfig:
             raise SpecError("mpc.S", list(self.S), f"needs {self.mcbf} nonnegative weights")
         if self.linearization not in DYNAMICS_LINEARIZATIONS:
             raise SpecError(
-                "mpc.linearization", self.linearization,
+                "mpc.linearization",
+                self.linearization,
                 f"must be one of {', '.join(DYNAMICS_LINEARIZATIONS)}",
             )
         if not (0.0 < self.damping <= 1.0):

@@ -158,15 +158,27 @@ class IterativeMPC:
         t_update = time.perf_counter() - start
         problem = self.cftoc.problem
         try:
-            problem.solve(solver=self.plugin.cvxpy_name, warm_start=True,
-                          **self.plugin.cvxpy_options(self.settings))
+            problem.solve(
+                solver=self.plugin.cvxpy_name,
+                warm_start=True,
+                **self.plugin.cvxpy_options(self.settings),
+            )
         except Exception as exc:  # noqa: BLE001 - CVXPY raises SolverError and others alike
-            return np.full(self.cftoc.z.size, np.nan), QPStatus.SOLVER_ERROR, str(exc), \
-                float("nan"), 0, t_update
+            return (
+                np.full(self.cftoc.z.size, np.nan),
+                QPStatus.SOLVER_ERROR,
+                str(exc),
+                float("nan"),
+                0,
+                t_update,
+            )
         status = _CVXPY_STATUS.get(problem.status, QPStatus.SOLVER_ERROR)
         iters = problem.solver_stats.num_iters or 0
-        z = self.cftoc.z.value if self.cftoc.z.value is not None else \
-            np.full(self.cftoc.z.size, np.nan)
+        z = (
+            self.cftoc.z.value
+            if self.cftoc.z.value is not None
+            else np.full(self.cftoc.z.size, np.nan)
+        )
         return np.asarray(z), status, str(problem.status), float("nan"), int(iters), t_update
 
     def step(self, x: np.ndarray) -> StepResult:
@@ -191,13 +203,22 @@ class IterativeMPC:
                 z, qp_status, raw, solver_time, n_iter, t_update = solve()
             except ValueError as exc:
                 z, qp_status, raw, solver_time, n_iter, t_update = (
-                    None, QPStatus.SOLVER_ERROR, str(exc), float("nan"), 0, 0.0)
+                    None,
+                    QPStatus.SOLVER_ERROR,
+                    str(exc),
+                    float("nan"),
+                    0,
+                    0.0,
+                )
             t2 = time.perf_counter()
             rows.append((t1 - t0, t_update, t2 - t1 - t_update, solver_time, t2 - t0))
             qp_iters.append(n_iter)
             if qp_status is not QPStatus.SOLVED:
-                status = (StepStatus.INFEASIBLE if qp_status is QPStatus.INFEASIBLE
-                          else StepStatus.SOLVER_ERROR)
+                status = (
+                    StepStatus.INFEASIBLE
+                    if qp_status is QPStatus.INFEASIBLE
+                    else StepStatus.SOLVER_ERROR
+                )
                 message = f"{self.plugin.name} reported {qp_status.value} ({raw})"
                 self._solver = None  # a failed solver's warm start is not to be trusted
                 break
@@ -218,9 +239,19 @@ class IterativeMPC:
         self._U_prev = Ubar if applied else None
         timings = Timings(*(np.array(col) for col in zip(*rows, strict=True)))
         return StepResult(
-            u=u, X=Xbar, U=Ubar, omega=omega, iterations=len(rows), status=status,
-            qp_status=raw, solver=self.plugin.name, timings=timings,
-            time_s=time.perf_counter() - t_start, qp_iterations=np.array(qp_iters),
-            errors=np.array(errors), message=message, settings=dict(self.settings.options),
+            u=u,
+            X=Xbar,
+            U=Ubar,
+            omega=omega,
+            iterations=len(rows),
+            status=status,
+            qp_status=raw,
+            solver=self.plugin.name,
+            timings=timings,
+            time_s=time.perf_counter() - t_start,
+            qp_iterations=np.array(qp_iters),
+            errors=np.array(errors),
+            message=message,
+            settings=dict(self.settings.options),
             iterates=tuple(iterates),
         )

@@ -11,8 +11,9 @@ from impc_framework.simulate import Controller
 METHODS = ("impc", "nmpc")
 
 
-def make_controller(spec: Spec, method: str = "impc", solver: str | None = None,
-                    **options: Any) -> Controller:
+def make_controller(
+    spec: Spec, method: str = "impc", solver: str | None = None, **options: Any
+) -> Controller:
     """A controller for ``spec``: ``impc`` uses a QP solver plugin, ``nmpc`` CasADi + IPOPT."""
     if method == "impc":
         from impc_framework.controller import IterativeMPC

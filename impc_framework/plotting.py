@@ -28,18 +28,34 @@ def draw_barrier(ax, barrier: Barrier, plane: tuple[int, int], extent: float) ->
     if isinstance(barrier, Circle) and tuple(barrier.index) == plane:
         ax.add_patch(patches.Circle(barrier.center, barrier.radius, **style))
     elif isinstance(barrier, Ellipse) and tuple(barrier.index) == plane:
-        ax.add_patch(patches.Ellipse(barrier.center, 2 * barrier.semi_axes[0],
-                                     2 * barrier.semi_axes[1],
-                                     angle=np.degrees(barrier.angle), **style))
+        ax.add_patch(
+            patches.Ellipse(
+                barrier.center,
+                2 * barrier.semi_axes[0],
+                2 * barrier.semi_axes[1],
+                angle=np.degrees(barrier.angle),
+                **style,
+            )
+        )
     elif isinstance(barrier, Halfspace) and tuple(barrier.index) == plane:
         nx, ny = barrier.normal
         t = np.linspace(-extent, extent, 2)
         if abs(ny) > abs(nx):
-            ax.fill_between(t, (barrier.offset - nx * t) / ny, -np.sign(ny) * extent * 10,
-                            color="0.85", zorder=0)
+            ax.fill_between(
+                t,
+                (barrier.offset - nx * t) / ny,
+                -np.sign(ny) * extent * 10,
+                color="0.85",
+                zorder=0,
+            )
         else:
-            ax.fill_betweenx(t, (barrier.offset - ny * t) / nx, -np.sign(nx) * extent * 10,
-                             color="0.85", zorder=0)
+            ax.fill_betweenx(
+                t,
+                (barrier.offset - ny * t) / nx,
+                -np.sign(nx) * extent * 10,
+                color="0.85",
+                zorder=0,
+            )
 
 
 def plot_trajectories(
@@ -68,14 +84,29 @@ def plot_trajectories(
     for barrier in spec.model.barriers:
         draw_barrier(ax, barrier, (i, j), extent)
     for label, traj in trajectories:
-        line, = ax.plot(traj.states[:, i], traj.states[:, j], marker=".", ms=3, lw=1.2,
-                        label=label, zorder=3)
+        (line,) = ax.plot(
+            traj.states[:, i], traj.states[:, j], marker=".", ms=3, lw=1.2, label=label, zorder=3
+        )
         if traj.status != "completed":
-            ax.plot(traj.states[-1, i], traj.states[-1, j], "x", color=line.get_color(), ms=9,
-                    mew=2, zorder=4)
+            ax.plot(
+                traj.states[-1, i],
+                traj.states[-1, j],
+                "x",
+                color=line.get_color(),
+                ms=9,
+                mew=2,
+                zorder=4,
+            )
     ax.plot(*trajectories[0][1].states[0, [i, j]], "o", color="k", label="start", zorder=4)
-    ax.plot(spec.mpc.target[i], spec.mpc.target[j], "*", color="tab:red", ms=12,
-            label="target", zorder=4)
+    ax.plot(
+        spec.mpc.target[i],
+        spec.mpc.target[j],
+        "*",
+        color="tab:red",
+        ms=12,
+        label="target",
+        zorder=4,
+    )
     names = spec.model.system.states
     ax.set_xlabel(f"{names[i]}")
     ax.set_ylabel(f"{names[j]}")

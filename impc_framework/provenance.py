@@ -7,8 +7,22 @@ import platform
 from datetime import UTC, datetime
 from importlib.metadata import PackageNotFoundError, version
 
-PACKAGES = ("impc-framework", "impc-solvers", "cvxpy", "osqp", "clarabel", "piqp", "casadi",
-            "numpy", "scipy", "dask", "distributed", "papermill", "pandas", "seaborn")
+PACKAGES = (
+    "impc-framework",
+    "impc-solvers",
+    "cvxpy",
+    "osqp",
+    "clarabel",
+    "piqp",
+    "casadi",
+    "numpy",
+    "scipy",
+    "dask",
+    "distributed",
+    "papermill",
+    "pandas",
+    "seaborn",
+)
 
 
 def versions() -> dict[str, str]:

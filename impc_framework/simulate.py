@@ -58,8 +58,9 @@ class Trajectory:
         return float(np.linalg.norm(self.states[-1, idx] - np.asarray(target)[idx]))
 
 
-def simulate(controller: Controller, x0: np.ndarray | None = None,
-             steps: int | None = None) -> Trajectory:
+def simulate(
+    controller: Controller, x0: np.ndarray | None = None, steps: int | None = None
+) -> Trajectory:
     """Run ``steps`` time steps from ``x0`` (defaults: the spec's), applying ``u_0`` each time.
 
     A step that yields no input (infeasible or failed) ends the run with its status; an input

@@ -70,7 +70,9 @@ def test_circle_tangent_plane_is_eq19_and_conservative(position):
         nominal = np.r_[rng.uniform(-4, 4, 2), rng.normal(size=2)]
         G, e = circle.linearize(nominal[None, :])
         p = nominal[circle.index]
-        tilde = circle.center + circle.radius * (p - circle.center) / np.linalg.norm(p - circle.center)
+        tilde = circle.center + circle.radius * (p - circle.center) / np.linalg.norm(
+            p - circle.center
+        )
         q = rng.normal(size=2)
         paper = (tilde - circle.center) @ (q - circle.center) - circle.radius**2
         assert G[0] @ q + e[0] == pytest.approx(paper)
@@ -110,13 +112,18 @@ def test_halfspace_linearization_is_exact():
 def test_taylor_linearization_matches_finite_differences():
     system = _plane()
     s = system.symbols
-    barrier = Barrier(system, ca.sin(s["px"]) * s["py"] ** 2 + s["vx"] - 1, name="h",
-                      linearization="taylor")
+    barrier = Barrier(
+        system, ca.sin(s["px"]) * s["py"] ** 2 + s["vx"] - 1, name="h", linearization="taylor"
+    )
     x = np.array([0.3, -1.2, 0.5, 0.1])
     G, e = barrier.linearize(x[None, :])
     eps = 1e-6
-    grad = np.array([(barrier.values(x + eps * d)[0] - barrier.values(x - eps * d)[0]) / (2 * eps)
-                     for d in np.eye(4)])
+    grad = np.array(
+        [
+            (barrier.values(x + eps * d)[0] - barrier.values(x - eps * d)[0]) / (2 * eps)
+            for d in np.eye(4)
+        ]
+    )
     np.testing.assert_allclose(G[0], grad[barrier.index], atol=1e-8)
     assert G[0] @ x[barrier.index] + e[0] == pytest.approx(barrier.values(x)[0])
 

@@ -73,8 +73,12 @@ def _cvxpy_sizes(problem: cp.Problem) -> tuple[int, int, int]:
 
 @pytest.mark.parametrize(
     ("spec", "horizon", "mcbf"),
-    [("unicycle", 4, 1), ("unicycle", 24, 2), (SPECS / "double_integrator.yaml", 8, 1),
-     (SPECS / "bicycle.yaml", 6, 2)],
+    [
+        ("unicycle", 4, 1),
+        ("unicycle", 24, 2),
+        (SPECS / "double_integrator.yaml", 8, 1),
+        (SPECS / "bicycle.yaml", 6, 2),
+    ],
 )
 def test_compiled_cftoc_is_dpp_with_the_analytic_size(spec, horizon, mcbf):
     loaded = load_spec(spec, horizon=horizon, mcbf=mcbf)
@@ -83,7 +87,8 @@ def test_compiled_cftoc_is_dpp_with_the_analytic_size(spec, horizon, mcbf):
     n_var, n_eq, n_ineq = cftoc.analytic_size()
     nb, n = len(loaded.model.barriers), loaded.model.system.n
     assert n_var == (horizon + 1) * n + horizon * loaded.model.system.q + nb * sum(
-        horizon - i + 1 for i in range(1, mcbf + 1))
+        horizon - i + 1 for i in range(1, mcbf + 1)
+    )
     assert _cvxpy_sizes(cftoc.problem) == (n_var, n_eq, n_ineq)
 
 
@@ -169,8 +174,11 @@ def test_objective_value_is_the_weighted_tracking_cost(unicycle):
     X, U, omega = cftoc.unpack(cftoc.z.value)
     cfg = spec.mpc
     dx, du = X - cfg.target, U - cfg.input_ref
-    cost = sum(d @ cfg.Q @ d for d in dx[:-1]) + dx[-1] @ cfg.P @ dx[-1] + sum(
-        d @ cfg.R @ d for d in du)
+    cost = (
+        sum(d @ cfg.Q @ d for d in dx[:-1])
+        + dx[-1] @ cfg.P @ dx[-1]
+        + sum(d @ cfg.R @ d for d in du)
+    )
     for i in range(cfg.mcbf):
         w = omega[0, i][~np.isnan(omega[0, i])]
         cost += cfg.S[i] * np.sum((w - cfg.omega_ref) ** 2)

@@ -13,19 +13,47 @@ from tests.conftest import SPECS
 
 
 def _impc(*args: str, cwd=None) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "impc_framework", *args], capture_output=True,
-                          text=True, cwd=cwd, timeout=600)
+    return subprocess.run(
+        [sys.executable, "-m", "impc_framework", *args],
+        capture_output=True,
+        text=True,
+        cwd=cwd,
+        timeout=600,
+    )
 
 
 @pytest.mark.slow
 def test_simulate_writes_the_documented_json(tmp_path):
     out, png = tmp_path / "out.json", tmp_path / "out.png"
-    proc = _impc("simulate", "unicycle", "--horizon", "24", "--mcbf", "2", "--gamma", "0.4",
-                 "0.4", "--steps", "45", "--json", str(out), "--plot", str(png))
+    proc = _impc(
+        "simulate",
+        "unicycle",
+        "--horizon",
+        "24",
+        "--mcbf",
+        "2",
+        "--gamma",
+        "0.4",
+        "0.4",
+        "--steps",
+        "45",
+        "--json",
+        str(out),
+        "--plot",
+        str(png),
+    )
     assert proc.returncode == 0, proc.stderr
     data = json.loads(out.read_text())
-    for key in ("status", "min_h", "infeasible_steps", "final_state", "final_distance", "steps",
-                "config", "versions"):
+    for key in (
+        "status",
+        "min_h",
+        "infeasible_steps",
+        "final_state",
+        "final_distance",
+        "steps",
+        "config",
+        "versions",
+    ):
         assert key in data
     assert data["status"] == "completed" and data["min_h"] >= 0 and data["infeasible_steps"] == []
     assert data["final_distance"] < 0.3

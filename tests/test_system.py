@@ -10,10 +10,18 @@ from impc_framework import SpecError, System
 
 
 def _fd_jacobians(system: System, x: np.ndarray, u: np.ndarray, eps: float = 1e-6):
-    A = np.column_stack([(system.step(x + eps * e, u) - system.step(x - eps * e, u)) / (2 * eps)
-                         for e in np.eye(system.n)])
-    B = np.column_stack([(system.step(x, u + eps * e) - system.step(x, u - eps * e)) / (2 * eps)
-                         for e in np.eye(system.q)])
+    A = np.column_stack(
+        [
+            (system.step(x + eps * e, u) - system.step(x - eps * e, u)) / (2 * eps)
+            for e in np.eye(system.n)
+        ]
+    )
+    B = np.column_stack(
+        [
+            (system.step(x, u + eps * e) - system.step(x, u - eps * e)) / (2 * eps)
+            for e in np.eye(system.q)
+        ]
+    )
     return A, B
 
 

@@ -53,8 +53,15 @@ class Barrier:
 
     kind = "expression"
 
-    def __init__(self, system: System, h: ca.SX, *, name: str, linearization: str,
-                 index: np.ndarray | None = None) -> None:
+    def __init__(
+        self,
+        system: System,
+        h: ca.SX,
+        *,
+        name: str,
+        linearization: str,
+        index: np.ndarray | None = None,
+    ) -> None:
         if linearization not in LINEARIZATIONS:
             raise SpecError(
                 f"barriers.{name}.linearization",
@@ -74,8 +81,11 @@ class Barrier:
         self.h = ca.Function(f"h_{name}", [system.x], [h])
         grad = ca.jacobian(h, system.x)
         # Shapes pass their position indices, in the order of their center/normal.
-        self.index = (np.asarray(grad.sparsity().get_triplet()[1], dtype=int) if index is None
-                      else np.asarray(index, dtype=int))
+        self.index = (
+            np.asarray(grad.sparsity().get_triplet()[1], dtype=int)
+            if index is None
+            else np.asarray(index, dtype=int)
+        )
         if self.index.size == 0:
             raise SpecError(f"barriers.{name}.h", str(h), "does not depend on any state")
         grad_nz = ca.vertcat(*(grad[0, int(j)] for j in self.index))
@@ -102,8 +112,12 @@ class Barrier:
 
     def describe(self) -> dict[str, object]:
         """A JSON-ready description for reports."""
-        return {"type": self.kind, "name": self.name, "h": str(self.expr),
-                "linearization": self.linearization}
+        return {
+            "type": self.kind,
+            "name": self.name,
+            "h": str(self.expr),
+            "linearization": self.linearization,
+        }
 
 
 class Circle(Barrier):
@@ -128,8 +142,9 @@ class Circle(Barrier):
         self.radius = float(radius)
         self.position = tuple(position)
         d = system.x[idx.tolist()] - ca.DM(self.center)
-        super().__init__(system, ca.dot(d, d) - self.radius**2, name=name,
-                         linearization=linearization, index=idx)
+        super().__init__(
+            system, ca.dot(d, d) - self.radius**2, name=name, linearization=linearization, index=idx
+        )
 
     def linearize(self, Xbar: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Eq. (19): ``(p̃ − c)ᵀ(p − c) − r²`` with ``p̃`` the boundary point nearest ``p̄``."""
@@ -144,8 +159,12 @@ class Circle(Barrier):
         return G, -G @ self.center - self.radius**2
 
     def describe(self) -> dict[str, object]:
-        return {**super().describe(), "center": self.center.tolist(), "radius": self.radius,
-                "position": list(self.position)}
+        return {
+            **super().describe(),
+            "center": self.center.tolist(),
+            "radius": self.radius,
+            "position": list(self.position),
+        }
 
 
 class Ellipse(Barrier):
@@ -215,9 +234,13 @@ class Ellipse(Barrier):
         return G, -np.einsum("kl,kl->k", G, tilde)
 
     def describe(self) -> dict[str, object]:
-        return {**super().describe(), "center": self.center.tolist(),
-                "semi_axes": self.semi_axes.tolist(), "angle": self.angle,
-                "position": list(self.position)}
+        return {
+            **super().describe(),
+            "center": self.center.tolist(),
+            "semi_axes": self.semi_axes.tolist(),
+            "angle": self.angle,
+            "position": list(self.position),
+        }
 
 
 class Halfspace(Barrier):
@@ -250,8 +273,12 @@ class Halfspace(Barrier):
         return np.tile(self.normal, (Xbar.shape[0], 1)), np.full(Xbar.shape[0], -self.offset)
 
     def describe(self) -> dict[str, object]:
-        return {**super().describe(), "normal": self.normal.tolist(), "offset": self.offset,
-                "position": list(self.position)}
+        return {
+            **super().describe(),
+            "normal": self.normal.tolist(),
+            "offset": self.offset,
+            "position": list(self.position),
+        }
 
 
 def _identically_zero(expr: ca.SX, args: Sequence[ca.SX], rng: np.random.Generator) -> bool:

@@ -23,11 +23,34 @@ from impc_framework.model.expressions import parse_expression
 from impc_framework.model.system import System
 
 _TOP_KEYS = {"name", "system", "barriers", "mpc", "simulation", "solver"}
-_SYSTEM_KEYS = {"states", "inputs", "constants", "dt", "integrator", "dynamics",
-                "state_bounds", "input_bounds"}
-_MPC_KEYS = {"horizon", "mcbf", "gamma", "Q", "R", "P", "S", "target", "input_ref",
-             "omega_ref", "convergence", "linearization", "damping", "distance_states",
-             "accuracy", "path"}
+_SYSTEM_KEYS = {
+    "states",
+    "inputs",
+    "constants",
+    "dt",
+    "integrator",
+    "dynamics",
+    "state_bounds",
+    "input_bounds",
+}
+_MPC_KEYS = {
+    "horizon",
+    "mcbf",
+    "gamma",
+    "Q",
+    "R",
+    "P",
+    "S",
+    "target",
+    "input_ref",
+    "omega_ref",
+    "convergence",
+    "linearization",
+    "damping",
+    "distance_states",
+    "accuracy",
+    "path",
+}
 _BARRIER_KEYS = {
     "circle": {"center", "radius", "position"},
     "ellipse": {"center", "semi_axes", "angle", "position"},
@@ -54,13 +77,21 @@ class Spec:
 
     def with_mpc(self, **changes: Any) -> Spec:
         """A copy with MPC fields changed (validated again)."""
-        return Spec(self.name, self.model, self.mpc.with_(**changes), self.initial_state,
-                    self.steps, self.solver, self.source)
+        return Spec(
+            self.name,
+            self.model,
+            self.mpc.with_(**changes),
+            self.initial_state,
+            self.steps,
+            self.solver,
+            self.source,
+        )
 
     def with_solver(self, solver: str) -> Spec:
         """A copy that uses another solver plugin."""
-        return Spec(self.name, self.model, self.mpc, self.initial_state, self.steps, solver,
-                    self.source)
+        return Spec(
+            self.name, self.model, self.mpc, self.initial_state, self.steps, solver, self.source
+        )
 
     def resolved(self) -> dict[str, Any]:
         """The resolved configuration as plain JSON-ready data."""
@@ -84,9 +115,12 @@ class Spec:
             "target": cfg.target.tolist(),
             "input_ref": cfg.input_ref.tolist(),
             "omega_ref": cfg.omega_ref,
-            "convergence": {"policy": cfg.convergence.policy, "abs": cfg.convergence.abs,
-                            "rel": cfg.convergence.rel,
-                            "max_iterations": cfg.convergence.max_iterations},
+            "convergence": {
+                "policy": cfg.convergence.policy,
+                "abs": cfg.convergence.abs,
+                "rel": cfg.convergence.rel,
+                "max_iterations": cfg.convergence.max_iterations,
+            },
             "linearization": cfg.linearization,
             "damping": cfg.damping,
             "accuracy": cfg.accuracy,
@@ -113,8 +147,10 @@ def _read(source: str | Path | Mapping[str, Any]) -> tuple[dict[str, Any], str]:
             path = Path(str(resources.files("impc_framework") / "specs" / f"{source}.yaml"))
         else:
             raise SpecError(
-                "spec", str(source),
-                f"is neither a .yaml/.yml/.toml file nor a built-in spec ({', '.join(builtin_specs())})",
+                "spec",
+                str(source),
+                "is neither a .yaml/.yml/.toml file nor a built-in spec "
+                f"({', '.join(builtin_specs())})",
             )
     if not path.is_file():
         raise SpecError("spec", str(source), "no such file")
@@ -123,7 +159,9 @@ def _read(source: str | Path | Mapping[str, Any]) -> tuple[dict[str, Any], str]:
         data = tomllib.loads(text) if path.suffix.lower() == ".toml" else yaml.safe_load(text)
     except (yaml.YAMLError, tomllib.TOMLDecodeError) as exc:
         detail = str(exc).replace("\n", " ")
-        raise SpecError("spec", str(path), f"malformed {path.suffix[1:].upper()}: {detail}") from exc
+        raise SpecError(
+            "spec", str(path), f"malformed {path.suffix[1:].upper()}: {detail}"
+        ) from exc
     if not isinstance(data, dict):
         raise SpecError("spec", str(path), "must be a mapping of keys (name, system, barriers, …)")
     return data, str(path)
@@ -185,16 +223,27 @@ def _system(data: Any) -> tuple[System, dict[str, Any]]:
     dynamics = d["dynamics"]
     if not isinstance(dynamics, Mapping):
         raise SpecError("system.dynamics", dynamics, "must map every state to an expression")
-    exprs = {k: parse_expression(v, names, field=f"system.dynamics.{k}")
-             for k, v in dynamics.items()}
+    exprs = {
+        k: parse_expression(v, names, field=f"system.dynamics.{k}") for k, v in dynamics.items()
+    }
     bounds = []
     for key, size in (("state_bounds", len(states)), ("input_bounds", len(inputs))):
         b = _check_keys(d.get(key) or {}, {"lower", "upper"}, f"system.{key}")
-        bounds.append(tuple(None if b.get(s) is None else
-                            _vector(b[s], size, f"system.{key}.{s}") for s in ("lower", "upper")))
+        bounds.append(
+            tuple(
+                None if b.get(s) is None else _vector(b[s], size, f"system.{key}.{s}")
+                for s in ("lower", "upper")
+            )
+        )
     return System.build(
-        states, inputs, exprs, symbols=symbols, dt=d.get("dt", 0.1),
-        integrator=d.get("integrator", "euler"), state_bounds=bounds[0], input_bounds=bounds[1],
+        states,
+        inputs,
+        exprs,
+        symbols=symbols,
+        dt=d.get("dt", 0.1),
+        integrator=d.get("integrator", "euler"),
+        state_bounds=bounds[0],
+        input_bounds=bounds[1],
     ), names
 
 
@@ -203,22 +252,46 @@ def _barrier(system: System, names: Mapping[str, Any], data: Any, index: int) ->
         raise SpecError(f"barriers[{index}]", data, "must be a mapping with a 'type'")
     kind = data["type"]
     if kind not in _BARRIER_KEYS:
-        raise SpecError(f"barriers[{index}].type", kind, f"must be one of {', '.join(_BARRIER_KEYS)}")
+        raise SpecError(
+            f"barriers[{index}].type", kind, f"must be one of {', '.join(_BARRIER_KEYS)}"
+        )
     name = str(data.get("name", f"{kind}{index}"))
     field = f"barriers[{index}]"
-    d = _check_keys(data, _BARRIER_KEYS[kind] | _COMMON_BARRIER_KEYS, field,
-                    sorted(_BARRIER_KEYS[kind] - {"angle"}))
+    d = _check_keys(
+        data,
+        _BARRIER_KEYS[kind] | _COMMON_BARRIER_KEYS,
+        field,
+        sorted(_BARRIER_KEYS[kind] - {"angle"}),
+    )
     lin = d.get("linearization", "taylor" if kind == "expression" else "tangent")
     if kind == "circle":
-        return Circle(system, d["center"], d["radius"], _names(d["position"], f"{field}.position"),
-                      name=name, linearization=lin)
+        return Circle(
+            system,
+            d["center"],
+            d["radius"],
+            _names(d["position"], f"{field}.position"),
+            name=name,
+            linearization=lin,
+        )
     if kind == "ellipse":
-        return Ellipse(system, d["center"], d["semi_axes"],
-                       _names(d["position"], f"{field}.position"), angle=d.get("angle", 0.0),
-                       name=name, linearization=lin)
+        return Ellipse(
+            system,
+            d["center"],
+            d["semi_axes"],
+            _names(d["position"], f"{field}.position"),
+            angle=d.get("angle", 0.0),
+            name=name,
+            linearization=lin,
+        )
     if kind == "halfspace":
-        return Halfspace(system, d["normal"], _number(d["offset"], f"{field}.offset"),
-                         _names(d["position"], f"{field}.position"), name=name, linearization=lin)
+        return Halfspace(
+            system,
+            d["normal"],
+            _number(d["offset"], f"{field}.offset"),
+            _names(d["position"], f"{field}.position"),
+            name=name,
+            linearization=lin,
+        )
     state_names = {k: v for k, v in names.items() if k not in system.inputs}
     h = parse_expression(d["h"], state_names, field=f"{field}.h")
     return Barrier(system, h, name=name, linearization=lin)
@@ -242,7 +315,8 @@ def _mpc(data: Any, system: System, model: Model, overrides: Mapping[str, Any]) 
             raise SpecError(f"mpc.{key}", value, "must be an integer")
     if model.barriers and mcbf > model.min_relative_degree:
         raise SpecError(
-            "mpc.mcbf", mcbf,
+            "mpc.mcbf",
+            mcbf,
             f"exceeds the relative degree {model.min_relative_degree} of the barriers "
             f"(per barrier: {list(model.relative_degrees)})",
         )
@@ -251,13 +325,16 @@ def _mpc(data: Any, system: System, model: Model, overrides: Mapping[str, Any]) 
     S_orders = gamma_tuple(S, mcbf, "mpc.S") if mcbf else ()
     target = _vector(d.get("target", [0.0] * n), n, "mpc.target")
     input_ref = _vector(d.get("input_ref", [0.0] * q), q, "mpc.input_ref")
-    conv = _check_keys(d.get("convergence") or {}, {"policy", "abs", "rel", "max_iterations"},
-                       "mpc.convergence")
+    conv = _check_keys(
+        d.get("convergence") or {}, {"policy", "abs", "rel", "max_iterations"}, "mpc.convergence"
+    )
     distance = d.get("distance_states", list(system.states))
     distance = _names(distance, "mpc.distance_states")
     unknown = [s for s in distance if s not in system.states]
     if unknown:
-        raise SpecError("mpc.distance_states", unknown, f"must name states of {list(system.states)}")
+        raise SpecError(
+            "mpc.distance_states", unknown, f"must name states of {list(system.states)}"
+        )
     return MPCConfig(
         horizon=horizon,
         mcbf=mcbf,
@@ -313,8 +390,11 @@ def load_spec(
     h0 = model.barrier_values(x0)[0]
     for barrier, value in zip(model.barriers, h0, strict=True):
         if value < 0:
-            raise SpecError("simulation.initial_state", x0.tolist(),
-                            f"lies outside the safe set of barrier {barrier.name!r} (h = {value:.4g})")
+            raise SpecError(
+                "simulation.initial_state",
+                x0.tolist(),
+                f"lies outside the safe set of barrier {barrier.name!r} (h = {value:.4g})",
+            )
     steps = sim.get("steps", 50)
     if isinstance(steps, bool) or not isinstance(steps, int) or steps < 1:
         raise SpecError("simulation.steps", steps, "must be an integer ≥ 1")

@@ -169,7 +169,9 @@ class System:
         return ca.Function("f", [self.x, self.u], [self.update], ["x", "u"], ["x_next"])
 
     @cached_property
-    def jacobian_sparsity(self) -> tuple[tuple[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]:
+    def jacobian_sparsity(
+        self,
+    ) -> tuple[tuple[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]:
         """Structural nonzeros ``((rows_A, cols_A), (rows_B, cols_B))`` of ``∂f/∂x``, ``∂f/∂u``.
 
         The order is the order of :attr:`linearization`'s nonzero outputs.
@@ -228,4 +230,3 @@ class System:
     def in_box(self, x: np.ndarray, tol: float = 1e-9) -> bool:
         """Whether ``x: (n,)`` lies in the state box."""
         return bool(np.all(x >= self.x_lower - tol) and np.all(x <= self.x_upper + tol))
-

@@ -141,8 +141,23 @@ def status_from_table(table: Mapping[Any, QPStatus], code: Any) -> QPStatus:
     return table.get(code, QPStatus.SOLVER_ERROR)
 
 
-def nan_solution(nz: int, m: int, status: QPStatus, raw: str, solve_time_s: float,
-                 iterations: int = 0, info: Mapping[str, Any] | None = None) -> QPSolution:
+def nan_solution(
+    nz: int,
+    m: int,
+    status: QPStatus,
+    raw: str,
+    solve_time_s: float,
+    iterations: int = 0,
+    info: Mapping[str, Any] | None = None,
+) -> QPSolution:
     """A failed solve: NaN iterates so that nothing downstream mistakes them for a solution."""
-    return QPSolution(np.full(nz, np.nan), np.full(m, np.nan), status, float("nan"),
-                      iterations, solve_time_s, raw, dict(info or {}))
+    return QPSolution(
+        np.full(nz, np.nan),
+        np.full(m, np.nan),
+        status,
+        float("nan"),
+        iterations,
+        solve_time_s,
+        raw,
+        dict(info or {}),
+    )
