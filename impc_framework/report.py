@@ -43,19 +43,36 @@ class Study:
 
 
 STUDIES: tuple[Study, ...] = (
-    Study("fig2_trajectories", "Fig. 2 — open-loop and closed-loop trajectories",
-          ("fig2a_open_loop_iterations", "fig2b_impc_mcbf2", "fig2c_nmpc_mcbf2", "fig2d_mcbf1"),
-          ("fig2_closed_loops",)),
-    Study("fig3_convergence", "Fig. 3 — convergence of every state across iterations at t = 6",
-          ("fig3_state_convergence",), ("fig3_iterations_t6",)),
-    Study("fig4_iterations", "Fig. 4 — iterations to converge per time step",
-          ("fig4_iterations_per_step",), ("fig4_iterations",)),
-    Study("tables_benchmark", "Tables I and II — one time step from 1000 random states",
-          ("tables_time_per_step",),
-          ("table1_gamma04", "table2_gamma06", "table_ratio_nmpc_impc", "benchmark_summary")),
-    Study("solver_comparison", "QP solvers compared: OSQP, Clarabel, PIQP (and IPOPT's NMPC)",
-          ("solvers_time_per_step", "solvers_agreement"),
-          ("solvers_summary", "solvers_agreement")),
+    Study(
+        "fig2_trajectories",
+        "Fig. 2 — open-loop and closed-loop trajectories",
+        ("fig2a_open_loop_iterations", "fig2b_impc_mcbf2", "fig2c_nmpc_mcbf2", "fig2d_mcbf1"),
+        ("fig2_closed_loops",),
+    ),
+    Study(
+        "fig3_convergence",
+        "Fig. 3 — convergence of every state across iterations at t = 6",
+        ("fig3_state_convergence",),
+        ("fig3_iterations_t6",),
+    ),
+    Study(
+        "fig4_iterations",
+        "Fig. 4 — iterations to converge per time step",
+        ("fig4_iterations_per_step",),
+        ("fig4_iterations",),
+    ),
+    Study(
+        "tables_benchmark",
+        "Tables I and II — one time step from random states",
+        ("tables_time_per_step",),
+        ("table1_gamma04", "table2_gamma06", "table_ratio_nmpc_impc", "benchmark_summary"),
+    ),
+    Study(
+        "solver_comparison",
+        "QP solvers compared: OSQP, Clarabel, PIQP (and IPOPT's NMPC)",
+        ("solvers_time_per_step", "solvers_agreement"),
+        ("solvers_summary", "solvers_agreement"),
+    ),
 )
 
 # What the reproduction section always says: how the paper's numbers were made (from the
@@ -66,8 +83,9 @@ What differs, and why:
 
 - **Convergence test.** The paper's text stops when `e_abs < ε_abs` *or* `e_rel < ε_rel`; the
   authors' code (which made the figures and tables) requires *both*, with `e_abs` an RMS change.
-  Every figure here and the benchmark use the code's test, `convergence={"policy": "reference"}`.
-  With the text's test the closed loop needs only 1–3 QPs per step.
+  Every figure here uses the code's test, `convergence={"policy": "reference"}`; the policy of
+  the benchmark rows is stated with Tables I and II. With the text's test the closed loop needs
+  far fewer QPs per step (Fig. 4 shows both).
 - **The paper's "iMPC-DHOCBF (m_cbf = 1)" rows** of Tables I and II were produced by its
   m_cbf = 2 code (hence their infeasibility rates identical to the m_cbf = 2 rows). Our m_cbf = 1
   rows are true m_cbf = 1; compare the paper's m_cbf = 1 rows with our m_cbf = 2 rows as well.
@@ -94,6 +112,17 @@ def figure_style() -> None:
     import seaborn as sns
 
     sns.set_theme(style="whitegrid", context="notebook", palette="colorblind")
+
+
+def plain_log_axis(ax, axis: str = "y") -> None:
+    """Log scale labelled with plain numbers at 1, 2, 5 × 10^k (0.02, 0.5, 10, …)."""
+    from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
+
+    getattr(ax, f"set_{axis}scale")("log")
+    target = ax.yaxis if axis == "y" else ax.xaxis
+    target.set_major_locator(LogLocator(base=10, subs=(1.0, 2.0, 5.0)))
+    target.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+    target.set_minor_formatter(NullFormatter())
 
 
 def save_figure(fig, out_dir: str | Path, name: str) -> tuple[Path, Path]:
@@ -124,8 +153,9 @@ def markdown_table(df: pd.DataFrame, *, index: bool = False) -> str:
     return "\n".join(lines) + "\n"
 
 
-def save_table(df: pd.DataFrame, out_dir: str | Path, name: str, *,
-               index: bool = False) -> tuple[Path, Path]:
+def save_table(
+    df: pd.DataFrame, out_dir: str | Path, name: str, *, index: bool = False
+) -> tuple[Path, Path]:
     """Write ``tables/<name>.csv`` and ``tables/<name>.md``; return both paths."""
     folder = Path(out_dir) / TABLES
     folder.mkdir(parents=True, exist_ok=True)
@@ -162,17 +192,32 @@ def plot_closed_loops(ax, spec, runs: Sequence[tuple[str, Any, dict[str, Any]]])
     for barrier in spec.model.barriers:
         draw_barrier(ax, barrier, (i, j), extent)
     for label, traj, style in runs:
-        line, = ax.plot(traj.states[:, i], traj.states[:, j], label=label, zorder=3,
-                        **{"lw": 1.6, **style})
+        (line,) = ax.plot(
+            traj.states[:, i], traj.states[:, j], label=label, zorder=3, **{"lw": 1.6, **style}
+        )
         if traj.status != "completed":
             t_stop = len(traj.results) - 1
-            ax.plot(traj.states[-1, i], traj.states[-1, j], "X", color=line.get_color(), ms=10,
-                    mec="k", zorder=5)
-            ax.annotate(f"t = {t_stop}", traj.states[-1, [i, j]], textcoords="offset points",
-                        xytext=(4, 6), fontsize=8, color=line.get_color())
+            ax.plot(
+                traj.states[-1, i],
+                traj.states[-1, j],
+                "X",
+                color=line.get_color(),
+                ms=10,
+                mec="k",
+                zorder=5,
+            )
+            ax.annotate(
+                f"t = {t_stop}",
+                traj.states[-1, [i, j]],
+                textcoords="offset points",
+                xytext=(4, 6),
+                fontsize=8,
+                color=line.get_color(),
+            )
     ax.plot(*spec.initial_state[[i, j]], "D", color="tab:blue", ms=7, zorder=4, label="start")
-    ax.plot(spec.mpc.target[i], spec.mpc.target[j], "D", color="tab:red", ms=7, zorder=4,
-            label="target")
+    ax.plot(
+        spec.mpc.target[i], spec.mpc.target[j], "D", color="tab:red", ms=7, zorder=4, label="target"
+    )
     names = spec.model.system.states
     ax.set_xlabel(f"{names[i]} (m)")
     ax.set_ylabel(f"{names[j]} (m)")
@@ -208,8 +253,11 @@ def studies_dir() -> Path:
     """``studies/`` of the source tree this package is installed from (editable install)."""
     folder = Path(__file__).resolve().parent.parent / "studies"
     if not folder.is_dir():
-        raise SpecError("studies", str(folder),
-                        "not found: `impc report` runs from a source checkout (pip install -e .)")
+        raise SpecError(
+            "studies",
+            str(folder),
+            "not found: `impc report` runs from a source checkout (pip install -e .)",
+        )
     return folder
 
 
@@ -224,8 +272,14 @@ def expected_files(out_dir: str | Path, studies: Iterable[Study] = STUDIES) -> l
     return files
 
 
-QUICK_GRID = {"methods": ("impc", "nmpc"), "solvers": ("osqp",), "horizons": (8, 24),
-              "mcbfs": (1, 2), "gammas": (0.4, 0.6), "policy": "reference"}
+QUICK_GRID = {
+    "methods": ("impc", "nmpc"),
+    "solvers": ("osqp",),
+    "horizons": (8, 24),
+    "mcbfs": (1, 2),
+    "gammas": (0.4, 0.6),
+    "policy": "reference",
+}
 QUICK_STATES = 12
 
 
@@ -241,8 +295,9 @@ def quick_store(path: str | Path, seed: int = 0, *, progress: bool = False) -> P
 
     model = load_spec("unicycle").model
     paper = StateSet.from_csv(data_path("initial_states_1000.csv"), model)
-    rows = np.sort(np.random.default_rng(seed).choice(len(paper.states), QUICK_STATES,
-                                                      replace=False))
+    rows = np.sort(
+        np.random.default_rng(seed).choice(len(paper.states), QUICK_STATES, replace=False)
+    )
     states = StateSet(paper.states[rows], f"{paper.source} rows {rows.tolist()}", seed)
     run_sweep("unicycle", Grid(**QUICK_GRID), states, store=path, progress=progress)
     return Path(path)
@@ -305,9 +360,12 @@ def run_report(
         log(f"quick benchmark sweep into {store}")
         quick_store(store, seed)
     elif not store.exists():
-        raise SpecError("store", str(store),
-                        "does not exist: run the benchmark sweep first (impc bench unicycle ...), "
-                        "or use --quick")
+        raise SpecError(
+            "store",
+            str(store),
+            "does not exist: run the benchmark sweep first (impc bench unicycle ...), "
+            "or use --quick",
+        )
     runs = []
     for study in studies:
         log(f"running {study.name}")
@@ -315,22 +373,31 @@ def run_report(
         error = ""
         try:
             pm.execute_notebook(
-                source / f"{study.name}.ipynb", out / NOTEBOOKS / f"{study.name}.ipynb",
-                parameters={"out_dir": str(out), "quick": quick, "store": str(store),
-                            "seed": seed},
-                kernel_name=KERNEL, cwd=str(out), progress_bar=False,
+                source / f"{study.name}.ipynb",
+                out / NOTEBOOKS / f"{study.name}.ipynb",
+                parameters={"out_dir": str(out), "quick": quick, "store": str(store), "seed": seed},
+                kernel_name=KERNEL,
+                cwd=str(out),
+                progress_bar=False,
             )
         except Exception as exc:  # noqa: BLE001 - one failed study must not stop the others
             error = f"{type(exc).__name__}: {str(exc).strip().splitlines()[-1] if str(exc) else ''}"
-        missing = tuple(str(p.relative_to(out)) for p in expected_files(out, [study])
-                        if not p.is_file() or p.stat().st_size == 0)
+        missing = tuple(
+            str(p.relative_to(out))
+            for p in expected_files(out, [study])
+            if not p.is_file() or p.stat().st_size == 0
+        )
         status = "ok" if not error and not missing else "failed"
         runs.append(StudyRun(study.name, status, time.perf_counter() - start, error, missing))
-        log(f"  {status} in {runs[-1].seconds:.0f} s" + (f": {error}" if error else "")
-            + (f"; missing {', '.join(missing)}" if missing else ""))
+        log(
+            f"  {status} in {runs[-1].seconds:.0f} s"
+            + (f": {error}" if error else "")
+            + (f"; missing {', '.join(missing)}" if missing else "")
+        )
     command = "impc report" + (" --quick" if quick else "") + f" --out {out_dir}"
-    readme = write_readme(out, runs, studies=studies, quick=quick, seed=seed, store=store,
-                          command=command)
+    readme = write_readme(
+        out, runs, studies=studies, quick=quick, seed=seed, store=store, command=command
+    )
     return ReportResult(out, readme, tuple(runs))
 
 
@@ -345,18 +412,38 @@ def _relative(path: Path, base: Path) -> str:
 
 
 def _paper_paragraphs(text: str) -> list[str]:
-    return [p.strip() for p in text.split("\n\n") if p.strip().startswith("Paper:")]
+    """The paragraphs of a note that compare with the paper, each on one line."""
+    return [
+        " ".join(p.split()).removeprefix("Paper:").strip()
+        for p in text.split("\n\n")
+        if p.strip().startswith("Paper:")
+    ]
 
 
-def write_readme(out_dir: Path, runs: Sequence[StudyRun], *, studies: Sequence[Study],
-                 quick: bool, seed: int, store: Path, command: str) -> Path:
+def write_readme(
+    out_dir: Path,
+    runs: Sequence[StudyRun],
+    *,
+    studies: Sequence[Study],
+    quick: bool,
+    seed: int,
+    store: Path,
+    command: str,
+) -> Path:
     """``README.md`` of the report: provenance, every figure and table, the reproduction notes."""
     from impc_framework.provenance import machine, now, versions
 
     out = Path(out_dir)
-    info = {"command": command, "quick": quick, "seed": seed, "store": _relative(store, out),
-            "created_at": now(), "machine": machine(), "versions": versions(),
-            "studies": [r.__dict__ | {"missing": list(r.missing)} for r in runs]}
+    info = {
+        "command": command,
+        "quick": quick,
+        "seed": seed,
+        "store": _relative(store, out),
+        "created_at": now(),
+        "machine": machine(),
+        "versions": versions(),
+        "studies": [r.__dict__ | {"missing": list(r.missing)} for r in runs],
+    }
     (out / "provenance.json").write_text(json.dumps(info, indent=2), encoding="utf-8")
     by_name = {r.study: r for r in runs}
     mach = info["machine"]
@@ -366,7 +453,8 @@ def write_readme(out_dir: Path, runs: Sequence[StudyRun], *, studies: Sequence[S
         f"Regenerate with `{command}` from the repository root. Every number below comes from "
         "that run of the code.",
         "",
-        "| | |", "| --- | --- |",
+        "| | |",
+        "| --- | --- |",
         f"| created | {info['created_at']} |",
         f"| seed | {seed} |",
         f"| benchmark store | `{info['store']}` |",
@@ -376,39 +464,55 @@ def write_readme(out_dir: Path, runs: Sequence[StudyRun], *, studies: Sequence[S
         "",
     ]
     if quick:
-        lines += ["**Quick run**: small parameter sets (a few states, two horizons), for CI. "
-                  "Its numbers are not the paper's comparison; the full run is `impc report`.", ""]
+        lines += [
+            "**Quick run**: small parameter sets (a few states, two horizons), for CI. "
+            "Its numbers are not the paper's comparison; the full run is `impc report`.",
+            "",
+        ]
     lines += ["| study | status | time (s) |", "| --- | --- | --- |"]
-    lines += [f"| [{r.study}](notebooks/{r.study}.ipynb) | {r.status}"
-              + (f": {r.error}" if r.error else "")
-              + (f" (missing {', '.join(r.missing)})" if r.missing else "")
-              + f" | {r.seconds:.0f} |" for r in runs]
+    lines += [
+        f"| [{r.study}](notebooks/{r.study}.ipynb) | {r.status}"
+        + (f": {r.error}" if r.error else "")
+        + (f" (missing {', '.join(r.missing)})" if r.missing else "")
+        + f" | {r.seconds:.0f} |"
+        for r in runs
+    ]
     lines.append("")
     paper_notes = []
     for study in studies:
         lines += [f"## {study.title}", ""]
         if by_name.get(study.name) and by_name[study.name].status != "ok":
-            lines += [f"> **This study failed**: {by_name[study.name].error or 'missing files'}",
-                      ""]
+            lines += [
+                f"> **This study failed**: {by_name[study.name].error or 'missing files'}",
+                "",
+            ]
         note = out / NOTES / f"{study.name}.md"
         if note.is_file():
             text = note.read_text(encoding="utf-8")
             lines += [text.strip(), ""]
-            paper_notes += _paper_paragraphs(text)
+            short = study.title.split(" — ")[0]
+            paper_notes += [f"*{short}*: {p}" for p in _paper_paragraphs(text)]
         for fig in study.figures:
             if (out / FIGURES / f"{fig}.png").is_file():
-                lines += [f"![{fig}](figures/{fig}.png)", "",
-                          f"[SVG](figures/{fig}.svg)", ""]
+                lines += [f"![{fig}](figures/{fig}.png)", "", f"[SVG](figures/{fig}.svg)", ""]
         for table in study.tables:
             md = out / TABLES / f"{table}.md"
             if md.is_file():
-                lines += [f"**{table}** ([CSV](tables/{table}.csv))", "",
-                          md.read_text(encoding="utf-8").strip(), ""]
-    lines += ["## Reproduction: where our numbers differ from the paper's, and why", "",
-              REPRODUCTION_PREAMBLE.strip(), ""]
+                lines += [
+                    f"**{table}** ([CSV](tables/{table}.csv))",
+                    "",
+                    md.read_text(encoding="utf-8").strip(),
+                    "",
+                ]
+    lines += [
+        "## Reproduction: where our numbers differ from the paper's, and why",
+        "",
+        REPRODUCTION_PREAMBLE.strip(),
+        "",
+    ]
     if paper_notes:
         lines += ["Measured in this run:", ""]
-        lines += [f"- {p.removeprefix('Paper:').strip()}" for p in paper_notes]
+        lines += [f"- {p}" for p in paper_notes]
         lines.append("")
     path = out / "README.md"
     path.write_text("\n".join(lines), encoding="utf-8")

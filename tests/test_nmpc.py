@@ -225,6 +225,10 @@ def test_rollout_guess_shifts_the_previous_solution_and_reset_forgets_it(spec):
     guess = controller.initial_guess(x_next)
     np.testing.assert_allclose(guess[: N * system.n], system.rollout(x_next, U)[1:].ravel())
     np.testing.assert_allclose(guess[N * system.n : N * (system.n + system.q)], U.ravel())
+    slacks = guess[N * (system.n + system.q) :]
+    for i, sl in enumerate(controller.slack[0]):
+        present = result.omega[0, i, : sl.stop - sl.start]
+        np.testing.assert_allclose(slacks[sl], np.append(present[1:], present[-1]))
     controller.reset()
     np.testing.assert_allclose(controller.initial_guess(x), first)
 

@@ -179,7 +179,8 @@ class NMPC:
         W = ca.vertcat(*omegas) if omegas else ca.SX(0, 1)
 
         dynamics = [X[:, k + 1] - system.f(X[:, k], U[:, k]) for k in range(N)]
-        cbf_rows, scale = [], 1.0 / system.dt if self.variant == "paper" else 1.0
+        cbf_rows = []
+        scale = 1.0 / system.dt if self.variant == "paper" else 1.0
         for b, barrier in enumerate(self.barriers):
             psi = [barrier.h(X[:, k]) for k in range(N + 1)]  # ψ_0 = h, Eq. (7)
             for i in range(1, cfg.mcbf + 1):

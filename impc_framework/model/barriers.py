@@ -288,7 +288,8 @@ def _identically_zero(expr: ca.SX, args: Sequence[ca.SX], rng: np.random.Generat
     fn = ca.Function("probe", list(args), [expr])
     for _ in range(8):
         values = [rng.uniform(-2.0, 2.0, a.shape) for a in args]
-        if np.any(np.abs(np.asarray(fn(*values))) > 1e-10):
+        # NaN (log, sqrt off their domain) proves nothing, so it counts as "not zero".
+        if not np.all(np.abs(np.asarray(fn(*values))) <= 1e-10):
             return False
     return True
 

@@ -1,0 +1,150 @@
+"""Reports: the helpers, the README assembly, and ``impc report --quick`` end to end."""
+
+from __future__ import annotations
+
+import json
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+import matplotlib.pyplot as plt
+import nbformat
+import numpy as np
+import pandas as pd
+import pytest
+from typer.testing import CliRunner
+
+from impc_framework.cli import app
+from impc_framework.errors import SpecError
+from impc_framework.report import (
+    STUDIES,
+    StudyRun,
+    expected_files,
+    markdown_table,
+    run_report,
+    save_figure,
+    save_note,
+    save_table,
+    studies_dir,
+    write_readme,
+)
+
+
+def test_save_figure_writes_png_and_svg(tmp_path):
+    fig, ax = plt.subplots()
+    ax.plot([0, 1], [1, 0])
+    png, svg = save_figure(fig, tmp_path, "line")
+    plt.close(fig)
+    assert png.read_bytes().startswith(b"\x89PNG")
+    assert "<svg" in svg.read_text()
+
+
+def test_save_table_round_trips_csv_and_writes_markdown(tmp_path):
+    df = pd.DataFrame({"N": [4, 24], "mean_s": [0.1, np.nan], "label": ["a|b", "c"]})
+    csv, md = save_table(df, tmp_path, "t")
+    pd.testing.assert_frame_equal(pd.read_csv(csv), df)
+    lines = md.read_text().splitlines()
+    assert lines[0] == "| N | mean_s | label |"
+    assert lines[1] == "| --- | --- | --- |"
+    assert lines[2] == "| 4 | 0.1 | a\\|b |"  # a pipe in a cell must not split the column
+    assert lines[3] == "| 24 | – | c |"
+
+
+def test_markdown_table_with_index():
+    df = pd.DataFrame({"x": [1.23456789]}, index=pd.Index(["r"], name="row"))
+    assert markdown_table(df, index=True).splitlines()[2] == "| r | 1.235 |"
+
+
+def test_every_study_has_a_notebook_with_a_parameters_cell_and_no_outputs():
+    folder = studies_dir()
+    assert sorted(p.stem for p in folder.glob("*.ipynb")) == sorted(s.name for s in STUDIES)
+    for study in STUDIES:
+        nb = nbformat.read(folder / f"{study.name}.ipynb", as_version=4)
+        nbformat.validate(nb)
+        tagged = [c for c in nb.cells if "parameters" in c.metadata.get("tags", [])]
+        assert len(tagged) == 1, study.name
+        for name in ("out_dir", "quick", "store", "seed"):
+            assert f"{name} =" in tagged[0].source, (study.name, name)
+        code = [c for c in nb.cells if c.cell_type == "code"]
+        assert all(not c.outputs and c.execution_count is None for c in code), study.name
+        text = "\n".join(c.source for c in code)
+        assert "sys.path" not in text, study.name
+        for name in study.figures:
+            assert f'"{name}"' in text, (study.name, name)
+        for name in study.tables:
+            assert f'"{name}"' in text, (study.name, name)
+
+
+def test_readme_embeds_figures_tables_and_collects_paper_notes(tmp_path):
+    study = STUDIES[2]
+    fig, _ = plt.subplots()
+    for name in study.figures:
+        save_figure(fig, tmp_path, name)
+    plt.close(fig)
+    for name in study.tables:
+        save_table(pd.DataFrame({"a": [1]}), tmp_path, name)
+    save_note(tmp_path, study.name, "Ours: 3 steps.\n\nPaper: reports 52\nat t = 0.")
+    runs = [StudyRun(study.name, "ok", 1.0)]
+    readme = write_readme(
+        tmp_path,
+        runs,
+        studies=[study],
+        quick=True,
+        seed=7,
+        store=tmp_path / "s.sqlite",
+        command="impc report --quick",
+    ).read_text()
+    for name in study.figures:
+        assert f"![{name}](figures/{name}.png)" in readme
+    for name in study.tables:
+        assert f"(tables/{name}.csv)" in readme
+    assert "| seed | 7 |" in readme
+    assert "- *Fig. 4*: reports 52 at t = 0." in readme
+    provenance = json.loads((tmp_path / "provenance.json").read_text())
+    assert provenance["seed"] == 7 and provenance["versions"]["python"]
+
+
+def test_full_report_without_a_store_names_the_field(tmp_path):
+    with pytest.raises(SpecError, match="store"):
+        run_report(tmp_path, quick=False)
+
+
+def test_unknown_study_is_rejected(tmp_path):
+    with pytest.raises(SpecError, match="study"):
+        run_report(tmp_path, quick=True, only=["fig9"])
+
+
+def test_cli_report_without_store_exits_2(tmp_path):
+    result = CliRunner().invoke(app, ["report", "--out", str(tmp_path)])
+    assert result.exit_code == 2
+    assert "store" in result.output
+
+
+@pytest.mark.slow
+def test_quick_report_executes_every_notebook_and_writes_every_file(tmp_path):
+    result = CliRunner().invoke(app, ["report", "--quick", "--out", str(tmp_path)])
+    assert result.exit_code == 0, result.output
+    missing = [str(p) for p in expected_files(tmp_path) if not p.is_file() or p.stat().st_size == 0]
+    assert not missing
+    for study in STUDIES:
+        nb = nbformat.read(tmp_path / "notebooks" / f"{study.name}.ipynb", as_version=4)
+        errors = [
+            o
+            for c in nb.cells
+            if c.cell_type == "code"
+            for o in c.get("outputs", [])
+            if o.get("output_type") == "error"
+        ]
+        assert not errors, study.name
+        assert (tmp_path / "notes" / f"{study.name}.md").stat().st_size > 0
+    readme = (tmp_path / "README.md").read_text()
+    for study in STUDIES:
+        for name in study.figures:
+            assert f"figures/{name}.png" in readme
+        for name in study.tables:
+            assert f"tables/{name}.csv" in readme
+    assert "## Reproduction" in readme and "(published)" in readme
+    provenance = json.loads((tmp_path / "provenance.json").read_text())
+    assert provenance["quick"] is True
+    assert all(s["status"] == "ok" for s in provenance["studies"])
