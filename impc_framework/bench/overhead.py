@@ -70,9 +70,12 @@ class OverheadRow:
         return self.cvxpy_ms / self.framework_ms
 
     def to_dict(self) -> dict[str, Any]:
-        return {**asdict(self), "overhead_ms": self.overhead_ms,
-                "framework_over_solver": self.framework_over_solver,
-                "cvxpy_over_framework": self.cvxpy_over_framework}
+        return {
+            **asdict(self),
+            "overhead_ms": self.overhead_ms,
+            "framework_over_solver": self.framework_over_solver,
+            "cvxpy_over_framework": self.cvxpy_over_framework,
+        }
 
 
 @dataclass(frozen=True)
@@ -91,61 +94,123 @@ class OverheadReport:
         return next((r for r in self.rows if r.horizon == horizon and r.solver == solver), None)
 
     def targets(self) -> list[dict[str, Any]]:
-        """Each target per solver: the measured value, the bound and whether it is met."""
+        """Each target per solver: measured value, bound, whether it is met, and context.
+
+        ``limit`` of a speed-up is what zero framework overhead would give (cvxpy / solver);
+        a growth check also reports the exponents of the solver's time and of the overhead,
+        to tell which of the two grows.
+        """
         checks = []
         for solver in dict.fromkeys(r.solver for r in self.rows):
             row = self.row(TARGET_HORIZON, solver)
             if row is not None:
                 bound = TARGET_FACTOR * row.solver_ms + TARGET_SLACK_MS
-                checks.append({"target": f"framework ≤ {TARGET_FACTOR} × solver + "
-                                         f"{TARGET_SLACK_MS} ms at N = {TARGET_HORIZON}",
-                               "solver": solver, "value_ms": row.framework_ms,
-                               "bound_ms": bound, "met": row.framework_ms <= bound})
+                checks.append(
+                    _check(
+                        f"framework ≤ {TARGET_FACTOR} × solver + {TARGET_SLACK_MS} ms at "
+                        f"N = {TARGET_HORIZON}",
+                        solver,
+                        row.framework_ms,
+                        bound,
+                        row.framework_ms <= bound,
+                        overhead_ms=row.overhead_ms,
+                    )
+                )
             for r in self.rows:
                 if r.solver == solver and r.horizon <= SPEEDUP_MAX_HORIZON:
-                    checks.append({"target": f"cvxpy / fast ≥ {TARGET_SPEEDUP} at N = {r.horizon}",
-                                   "solver": solver, "value": r.cvxpy_over_framework,
-                                   "bound": TARGET_SPEEDUP,
-                                   "met": r.cvxpy_over_framework >= TARGET_SPEEDUP})
+                    checks.append(
+                        _check(
+                            f"cvxpy / fast ≥ {TARGET_SPEEDUP} at N = {r.horizon}",
+                            solver,
+                            r.cvxpy_over_framework,
+                            TARGET_SPEEDUP,
+                            r.cvxpy_over_framework >= TARGET_SPEEDUP,
+                            limit=r.cvxpy_ms / r.solver_ms,
+                        )
+                    )
             lo, hi = self.row(GROWTH_FROM, solver), self.row(GROWTH_TO, solver)
             if lo is not None and hi is not None:
-                exponent = math.log(hi.framework_ms / lo.framework_ms) / math.log(GROWTH_TO /
-                                                                                  GROWTH_FROM)
-                checks.append({"target": f"growth exponent of framework time in N, "
-                                         f"{GROWTH_FROM}→{GROWTH_TO} ≤ 1",
-                               "solver": solver, "value": exponent, "bound": 1.0,
-                               "met": exponent <= 1.0})
+
+                def exponent(a: float, b: float) -> float:
+                    return math.log(b / a) / math.log(GROWTH_TO / GROWTH_FROM)
+
+                value = exponent(lo.framework_ms, hi.framework_ms)
+                checks.append(
+                    _check(
+                        f"growth exponent of framework time in N, {GROWTH_FROM}→{GROWTH_TO} ≤ 1",
+                        solver,
+                        value,
+                        1.0,
+                        value <= 1.0,
+                        solver_exponent=exponent(lo.solver_ms, hi.solver_ms),
+                        overhead_exponent=exponent(lo.overhead_ms, hi.overhead_ms),
+                    )
+                )
         return checks
 
     def to_dict(self) -> dict[str, Any]:
-        return {"spec": self.spec, "accuracy": self.accuracy, "steps": self.steps,
-                "repeats": self.repeats, "rows": [r.to_dict() for r in self.rows],
-                "targets": self.targets(), "settings": self.settings, **self.provenance}
+        return {
+            "spec": self.spec,
+            "accuracy": self.accuracy,
+            "steps": self.steps,
+            "repeats": self.repeats,
+            "rows": [r.to_dict() for r in self.rows],
+            "targets": self.targets(),
+            "settings": self.settings,
+            **self.provenance,
+        }
 
     def lines(self) -> list[str]:
         """A plain-text table of the rows and the targets."""
-        head = (f"{'N':>3} {'solver':<9} {'iters':>5} {'framework':>9} {'step':>7} {'solver':>7} "
-                f"{'cvxpy':>7} {'overhead':>8} {'fw/sol':>6} {'cvx/fw':>6}   "
-                f"{'linearize':>9} {'update':>6} {'solve':>6}")
-        out = [f"{self.spec}, accuracy {self.accuracy}, {self.steps} steps, best of "
-               f"{self.repeats}; ms per QP iteration", head]
+        head = (
+            f"{'N':>3} {'solver':<9} {'iters':>5} {'framework':>9} {'step':>7} {'solver':>7} "
+            f"{'cvxpy':>7} {'overhead':>8} {'fw/sol':>6} {'cvx/fw':>6}   "
+            f"{'linearize':>9} {'update':>6} {'solve':>6}"
+        )
+        out = [
+            f"{self.spec}, accuracy {self.accuracy}, {self.steps} steps, best of "
+            f"{self.repeats}; ms per QP iteration",
+            head,
+        ]
         for r in self.rows:
-            out.append(f"{r.horizon:>3} {r.solver:<9} {r.iterations:>5} {r.framework_ms:>9.3f} "
-                       f"{r.step_ms:>7.3f} {r.solver_ms:>7.3f} {r.cvxpy_ms:>7.3f} "
-                       f"{r.overhead_ms:>8.3f} {r.framework_over_solver:>6.2f} "
-                       f"{r.cvxpy_over_framework:>6.1f}   {r.linearize_ms:>9.3f} "
-                       f"{r.update_ms:>6.3f} {r.solve_ms:>6.3f}")
+            out.append(
+                f"{r.horizon:>3} {r.solver:<9} {r.iterations:>5} {r.framework_ms:>9.3f} "
+                f"{r.step_ms:>7.3f} {r.solver_ms:>7.3f} {r.cvxpy_ms:>7.3f} "
+                f"{r.overhead_ms:>8.3f} {r.framework_over_solver:>6.2f} "
+                f"{r.cvxpy_over_framework:>6.1f}   {r.linearize_ms:>9.3f} "
+                f"{r.update_ms:>6.3f} {r.solve_ms:>6.3f}"
+            )
         out.append("targets:")
         for check in self.targets():
-            value = check.get("value_ms", check.get("value"))
-            bound = check.get("bound_ms", check.get("bound"))
-            out.append(f"  [{'met' if check['met'] else 'NOT MET'}] {check['solver']:<9} "
-                       f"{check['target']}: {value:.3f} vs {bound:.3f}")
+            context = ", ".join(
+                f"{k} {v:.3f}"
+                for k, v in check.items()
+                if k not in ("target", "solver", "value", "bound", "met")
+            )
+            out.append(
+                f"  [{'met' if check['met'] else 'NOT MET'}] {check['solver']:<9} "
+                f"{check['target']}: {check['value']:.3f} vs {check['bound']:.3f}"
+                + (f"  ({context})" if context else "")
+            )
         return out
 
 
-def _lockstep(controllers: Sequence[IterativeMPC], x0: np.ndarray,
-              steps: int) -> list[list[StepResult]]:
+def _check(
+    target: str, solver: str, value: float, bound: float, met: bool, **context: float
+) -> dict[str, Any]:
+    return {
+        "target": target,
+        "solver": solver,
+        "value": value,
+        "bound": bound,
+        "met": met,
+        **context,
+    }
+
+
+def _lockstep(
+    controllers: Sequence[IterativeMPC], x0: np.ndarray, steps: int
+) -> list[list[StepResult]]:
     """Closed loops of several controllers, one time step of each in turn."""
     system = controllers[0].spec.model.system
     states = [x0.copy() for _ in controllers]
@@ -176,15 +241,26 @@ def _per_iteration(results: list[StepResult]) -> dict[str, float]:
     def total(name: str) -> float:
         return 1e3 * float(sum(np.nansum(getattr(r.timings, name)) for r in kept)) / iterations
 
-    return {"iterations": iterations, "framework_ms": total("total"), "solver_ms": total("solver"),
-            "linearize_ms": total("linearize"), "update_ms": total("update"),
-            "solve_ms": total("solve"),
-            "step_ms": 1e3 * sum(r.time_s for r in kept) / iterations}
+    return {
+        "iterations": iterations,
+        "framework_ms": total("total"),
+        "solver_ms": total("solver"),
+        "linearize_ms": total("linearize"),
+        "update_ms": total("update"),
+        "solve_ms": total("solve"),
+        "step_ms": 1e3 * sum(r.time_s for r in kept) / iterations,
+    }
 
 
-def measure(spec: str = "unicycle", horizons: Sequence[int] = HORIZONS,
-            solvers: Sequence[str] | None = None, *, steps: int | None = None,
-            repeats: int = 3, accuracy: str | None = None) -> OverheadReport:
+def measure(
+    spec: str = "unicycle",
+    horizons: Sequence[int] = HORIZONS,
+    solvers: Sequence[str] | None = None,
+    *,
+    steps: int | None = None,
+    repeats: int = 3,
+    accuracy: str | None = None,
+) -> OverheadReport:
     """Run the overhead benchmark (see the module docstring).
 
     Parameters
@@ -214,24 +290,38 @@ def measure(spec: str = "unicycle", horizons: Sequence[int] = HORIZONS,
             fast = IterativeMPC(loaded.with_mpc(path="fast"), name)
             ref = IterativeMPC(loaded.with_mpc(path="cvxpy"), name)
             settings[name] = dict(fast.settings.options)
-            runs = [[_per_iteration(r) for r in _lockstep([fast, ref], x0, steps)]
-                    for _ in range(repeats)]
+            runs = [
+                [_per_iteration(r) for r in _lockstep([fast, ref], x0, steps)]
+                for _ in range(repeats)
+            ]
             fast_runs = [f for f, _ in runs if f["iterations"]]
             ref_runs = [c for _, c in runs if c["iterations"]]
             if not fast_runs or not ref_runs:
                 continue
-            rows.append(OverheadRow(
-                horizon=N, solver=name, iterations=fast_runs[0]["iterations"],
-                cvxpy_iterations=ref_runs[0]["iterations"],
-                framework_ms=_best("framework_ms", fast_runs), step_ms=_best("step_ms", fast_runs),
-                solver_ms=_best("solver_ms", fast_runs), cvxpy_ms=_best("framework_ms", ref_runs),
-                linearize_ms=_best("linearize_ms", fast_runs),
-                update_ms=_best("update_ms", fast_runs), solve_ms=_best("solve_ms", fast_runs),
-            ))
-    return OverheadReport(spec=base.name, accuracy=base.mpc.accuracy, steps=steps,
-                          repeats=repeats, rows=tuple(rows), settings=settings,
-                          provenance={"versions": versions(), "machine": machine(),
-                                      "created_at": now()})
+            rows.append(
+                OverheadRow(
+                    horizon=N,
+                    solver=name,
+                    iterations=fast_runs[0]["iterations"],
+                    cvxpy_iterations=ref_runs[0]["iterations"],
+                    framework_ms=_best("framework_ms", fast_runs),
+                    step_ms=_best("step_ms", fast_runs),
+                    solver_ms=_best("solver_ms", fast_runs),
+                    cvxpy_ms=_best("framework_ms", ref_runs),
+                    linearize_ms=_best("linearize_ms", fast_runs),
+                    update_ms=_best("update_ms", fast_runs),
+                    solve_ms=_best("solve_ms", fast_runs),
+                )
+            )
+    return OverheadReport(
+        spec=base.name,
+        accuracy=base.mpc.accuracy,
+        steps=steps,
+        repeats=repeats,
+        rows=tuple(rows),
+        settings=settings,
+        provenance={"versions": versions(), "machine": machine(), "created_at": now()},
+    )
 
 
 def _best(key: str, runs: list[dict[str, float]]) -> float:

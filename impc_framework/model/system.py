@@ -195,6 +195,21 @@ class System:
         b_nz = ca.vertcat(*jac_u.nonzeros()) if jac_u.nnz() else ca.SX(0, 1)
         return ca.Function("lin", [self.x, self.u], [self.update, a_nz, b_nz])
 
+    def stage_linearization(self, mode: str) -> ca.Function:
+        """``(x̄_k, ū_k, x̄_{k+1}) -> (A_nz, B_nz, r_k)`` for one stage of the linearized dynamics.
+
+        ``x_{k+1} = A_k x_k + B_k u_k + r_k`` with ``r_k = t_k − A_k x̄_k − B_k ū_k``, where
+        ``t_k = x̄_{k+1}`` (``previous-iterate``, Eq. (16b) as printed) or ``f(x̄_k, ū_k)``
+        (``sqp``). One expanded SX function, so a horizon of stages is one mapped call.
+        """
+        jac_x = ca.jacobian(self.update, self.x)
+        jac_u = ca.jacobian(self.update, self.u)
+        x_next = ca.SX.sym("x_next", self.n)
+        target = x_next if mode == "previous-iterate" else self.update
+        residual = target - ca.mtimes(jac_x, self.x) - ca.mtimes(jac_u, self.u)
+        _, a_nz, b_nz = self.linearization(self.x, self.u)
+        return ca.Function("stage", [self.x, self.u, x_next], [a_nz, b_nz, residual])
+
     def linearization_map(self, horizon: int) -> ca.Function:
         """:attr:`linearization` mapped over a horizon: inputs ``(n, N)``, ``(q, N)``."""
         key = ("lin", horizon)

@@ -56,8 +56,11 @@ class PluginBase:
     def settings(self, accuracy: str, overrides: Mapping[str, Any] | None = None) -> SolverSettings:
         if accuracy not in ACCURACY_TIERS:
             raise SpecError("accuracy", accuracy, f"must be one of {list(ACCURACY_TIERS)}")
-        options = {**self.defaults, **self.tier_options(ACCURACY_TIERS[accuracy]),
-                   **dict(overrides or {})}
+        options = {
+            **self.defaults,
+            **self.tier_options(ACCURACY_TIERS[accuracy]),
+            **dict(overrides or {}),
+        }
         return SolverSettings(self.name, accuracy, options)
 
     def cvxpy_options(self, settings: SolverSettings) -> dict[str, Any]:
@@ -93,25 +96,29 @@ class RowPattern:
     """
 
     def __init__(self, l: np.ndarray, u: np.ndarray) -> None:
-        self._kind = self._classify(l, u)
-        eq = self._kind == 1
+        self._is_eq = np.isfinite(l) & (l == u)
+        self._finite_l, self._finite_u = np.isfinite(l), np.isfinite(u)
+        eq = self._is_eq
         self.eq = np.flatnonzero(eq)
-        self.lower = np.flatnonzero(~eq & np.isfinite(l))
-        self.upper = np.flatnonzero(~eq & np.isfinite(u))
-        self.ineq = np.flatnonzero(~eq & (np.isfinite(l) | np.isfinite(u)))
-
-    @staticmethod
-    def _classify(l: np.ndarray, u: np.ndarray) -> np.ndarray:
-        finite_l, finite_u = np.isfinite(l), np.isfinite(u)
-        return np.where(finite_l & (l == u), 1, 2 * finite_l + 4 * finite_u)
+        self.lower = np.flatnonzero(~eq & self._finite_l)
+        self.upper = np.flatnonzero(~eq & self._finite_u)
+        self.ineq = np.flatnonzero(~eq & (self._finite_l | self._finite_u))
 
     def check(self, l: np.ndarray, u: np.ndarray) -> None:
-        """Raise ``ValueError`` when ``l, u`` would move a row to another block."""
-        if np.any(l > u):
+        """Raise ``ValueError`` unless ``l ≤ u`` and every row stays in its block."""
+        if not (l <= u).all():
             raise ValueError("bounds: l ≤ u violated")
-        if not np.array_equal(self._classify(l, u), self._kind):
-            raise ValueError("bounds: a row changed between equality, one- and two-sided; "
-                             "set the solver up again")
+        # Equal elementwise comparisons instead of recomputing a row code: this runs every
+        # iteration (7 µs instead of 14 µs for 435 rows).
+        if not (
+            ((l == u) == self._is_eq).all()
+            and (np.isfinite(l) == self._finite_l).all()
+            and (np.isfinite(u) == self._finite_u).all()
+        ):
+            raise ValueError(
+                "bounds: a row changed between equality, one- and two-sided; "
+                "set the solver up again"
+            )
 
 
 class RowMap:
@@ -131,30 +138,47 @@ class RowMap:
 
     def __init__(self, A: sp.csc_matrix, rows: np.ndarray, signs: np.ndarray) -> None:
         m = A.shape[0]
-        select = sp.csc_matrix((signs.astype(float), (np.arange(rows.size), rows)),
-                               shape=(rows.size, m))
+        select = sp.csc_matrix(
+            (signs.astype(float), (np.arange(rows.size), rows)), shape=(rows.size, m)
+        )
         # Tag every nonzero with its 1-based position, so the product tells where each came from.
-        tagged = sp.csc_matrix((np.arange(1, A.nnz + 1, dtype=float), A.indices, A.indptr),
-                               shape=A.shape)
+        tagged = sp.csc_matrix(
+            (np.arange(1, A.nnz + 1, dtype=float), A.indices, A.indptr), shape=A.shape
+        )
         picked = sp.csc_matrix(select @ tagged)
         picked.sort_indices()
         self.rows, self.signs = rows, signs
         self.index = np.abs(picked.data).astype(np.int64) - 1
         self.sign = np.sign(picked.data)
-        self.matrix = sp.csc_matrix((self.values(A.data), picked.indices, picked.indptr),
-                                    shape=picked.shape)
+        self.matrix = sp.csc_matrix(
+            (self.values(A.data), picked.indices, picked.indptr), shape=picked.shape
+        )
 
     def values(self, Ax: np.ndarray) -> np.ndarray:
         """Nonzeros of the picked matrix for nonzeros ``Ax`` of the original."""
         return self.sign * Ax[self.index]
 
     def scatter_duals(self, z: np.ndarray, m: int) -> np.ndarray:
-        """Multipliers ``z: (r,)`` of the picked rows as OSQP-form ``y: (m,)`` (``Pz + q + Aᵀy = 0``)."""
+        """Multipliers ``z: (r,)`` of the picked rows as OSQP-form ``y: (m,)``.
+
+        OSQP's convention is ``P z + q + Aᵀ y = 0``; Clarabel and PIQP use the same sign for
+        their own rows, so a row picked with sign −1 contributes ``−z``.
+        """
         return np.bincount(self.rows, weights=self.signs * z, minlength=m)
 
 
-def finish(n: int, m: int, status: QPStatus, raw: str, x: Any, y: Any, objective: float,
-           iterations: int, reported_s: float, info: Mapping[str, Any]) -> QPSolution:
+def finish(
+    n: int,
+    m: int,
+    status: QPStatus,
+    raw: str,
+    x: Any,
+    y: Any,
+    objective: float,
+    iterations: int,
+    reported_s: float,
+    info: Mapping[str, Any],
+) -> QPSolution:
     """A :class:`QPSolution`, NaN-filled unless the solver returned a (possibly inaccurate) point.
 
     The iterates are copied: PIQP's ``result.x`` is a view of the solver's memory, which the
@@ -162,5 +186,13 @@ def finish(n: int, m: int, status: QPStatus, raw: str, x: Any, y: Any, objective
     """
     if status is not QPStatus.SOLVED and status is not QPStatus.SOLVED_INACCURATE:
         return nan_solution(n, m, status, raw, reported_s, iterations, info)
-    return QPSolution(np.array(x, dtype=float), np.array(y, dtype=float), status,
-                      float(objective), iterations, reported_s, raw, dict(info))
+    return QPSolution(
+        np.array(x, dtype=float),
+        np.array(y, dtype=float),
+        status,
+        float(objective),
+        iterations,
+        reported_s,
+        raw,
+        dict(info),
+    )

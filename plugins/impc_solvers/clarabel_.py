@@ -29,14 +29,22 @@ _STATUS = {
 
 
 class ClarabelPlugin(PluginBase):
-    """Clarabel ≥ 0.9. Defaults: presolve off, 200 iterations, otherwise Clarabel's own.
+    """Clarabel ≥ 0.9. Defaults: presolve off, explicit zeros kept, 200 iterations, otherwise
+    Clarabel's own.
 
     Tiers set ``tol_gap_abs = tol_gap_rel = tol_feas`` to the tier's tolerance; infeasibility
-    tolerances stay at Clarabel's 1e-8. Presolve is off because Clarabel refuses data updates
-    when it is on (``is_data_update_allowed``); a user who turns it on gets a new solver per
-    iteration, which costs one set-up (equilibration, symbolic factorization) per QP.
+    tolerances stay at Clarabel's 1e-8. Clarabel refuses in-place data updates
+    (``is_data_update_allowed``) once presolve has removed rows or structural zeros were
+    dropped, and the CFTOC's ``A`` holds explicit zeros (entries that other parameter values
+    make nonzero). With either option turned on the plugin builds a new solver for every QP,
+    which costs one set-up per QP (equilibration, symbolic factorization; measured at N = 24:
+    0.90 instead of 0.74 ms for update + solve).
     No warm start: Clarabel's interior point method starts from its own initial point; the
-    persistent solver only saves the set-up. Reported time: Clarabel's ``solve_time``.
+    persistent solver only saves the set-up. Reported time: the wall time of ``solve()``,
+    because Clarabel's ``solve_time`` adds the one-time set-up timer to every solve (at N = 24:
+    reported 0.90 ms for a 0.67 ms call, the 0.22 ms difference being its ``setup`` timer);
+    Clarabel's figure is kept as ``info["clarabel_solve_time_s"]``. Clarabel does not time
+    ``update`` (rescaling the new data), so that work counts as the framework's.
     """
 
     name = "clarabel"
@@ -69,8 +77,10 @@ class _ClarabelSolver:
         rows = np.concatenate([pat.eq, pat.upper, pat.lower])
         signs = np.concatenate([np.ones(pat.eq.size + pat.upper.size), -np.ones(pat.lower.size)])
         self._rows = RowMap(qp.A, rows, signs)
-        self._cones = [clarabel.ZeroConeT(pat.eq.size),
-                       clarabel.NonnegativeConeT(pat.upper.size + pat.lower.size)]
+        self._cones = [
+            clarabel.ZeroConeT(pat.eq.size),
+            clarabel.NonnegativeConeT(pat.upper.size + pat.lower.size),
+        ]
         self._settings = apply_options(clarabel.DefaultSettings(), settings.options, "Clarabel")
         self._P, self._q = qp.P.copy(), qp.q.copy()
         self._l, self._u = qp.l.copy(), qp.u.copy()
@@ -81,8 +91,9 @@ class _ClarabelSolver:
         return np.concatenate([self._l[pat.eq], self._u[pat.upper], -self._l[pat.lower]])
 
     def _build(self) -> None:
-        self._solver = self._clarabel.DefaultSolver(self._P, self._q, self._rows.matrix,
-                                                    self._b(), self._cones, self._settings)
+        self._solver = self._clarabel.DefaultSolver(
+            self._P, self._q, self._rows.matrix, self._b(), self._cones, self._settings
+        )
         self._updatable = self._solver.is_data_update_allowed()
 
     def update(self, *, q=None, l=None, u=None, Px=None, Ax=None) -> None:
@@ -100,15 +111,17 @@ class _ClarabelSolver:
         if not self._updatable:
             self._build()
             return
+        # Clarabel's binding reads Python lists twice as fast as NumPy arrays (N = 24: 36 vs
+        # 71 µs for q, b and A together).
         changes: dict[str, Any] = {}
         if q is not None:
-            changes["q"] = self._q
+            changes["q"] = self._q.tolist()
         if l is not None or u is not None:
-            changes["b"] = self._b()
+            changes["b"] = self._b().tolist()
         if Px is not None:
-            changes["P"] = self._P.data
+            changes["P"] = self._P.data.tolist()
         if Ax is not None:
-            changes["A"] = self._rows.matrix.data
+            changes["A"] = self._rows.matrix.data.tolist()
         if changes:
             self._solver.update(**changes)
 
@@ -119,5 +132,15 @@ class _ClarabelSolver:
         raw = str(sol.status)
         status = status_from_table(_STATUS, raw)
         y = self._rows.scatter_duals(np.asarray(sol.z), self.m)
-        return finish(self.n, self.m, status, raw, sol.x, y, sol.obj_val, int(sol.iterations),
-                      float(sol.solve_time), {"wall_time_s": wall})
+        return finish(
+            self.n,
+            self.m,
+            status,
+            raw,
+            sol.x,
+            y,
+            sol.obj_val,
+            int(sol.iterations),
+            wall,
+            {"wall_time_s": wall, "clarabel_solve_time_s": float(sol.solve_time)},
+        )

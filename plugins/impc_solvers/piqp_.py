@@ -25,13 +25,16 @@ _STATUS = {
 
 
 class PIQPPlugin(PluginBase):
-    """PIQP ≥ 0.6 (sparse backend). Defaults: 250 iterations, timings on, otherwise PIQP's own.
+    """PIQP ≥ 0.6 (sparse backend). Defaults: 250 iterations, timings on, the preconditioner
+    kept across updates, otherwise PIQP's own.
 
     Tiers set ``eps_abs = eps_rel = eps_duality_gap_abs = eps_duality_gap_rel`` to the tier's
     tolerance. ``compute_timings`` is on because without it PIQP reports 0.0 s (which is what
-    CVXPY's ``solver_stats.solve_time`` then shows). No warm start: PIQP's Python API takes
-    no initial iterate; the persistent solver saves the set-up. Reported time: PIQP's
-    ``update_time + solve_time``.
+    CVXPY's ``solver_stats.solve_time`` then shows). ``preconditioner_reuse_on_update`` keeps
+    the Ruiz scaling of the QP the solver was set up with: recomputing it made PIQP's update of
+    ``A``, ``G`` cost 87 µs at N = 24 instead of 26 µs, for the same closed loop at the mid
+    tier. No warm start: PIQP's Python API takes no initial iterate; the persistent solver
+    saves the set-up. Reported time: PIQP's ``update_time + solve_time``.
     """
 
     name = "piqp"
@@ -42,12 +45,17 @@ class PIQPPlugin(PluginBase):
     defaults: ClassVar[dict[str, Any]] = {
         "max_iter": 250,
         "compute_timings": True,
+        "preconditioner_reuse_on_update": True,
         "verbose": False,
     }
 
     def tier_options(self, tolerance: float) -> dict[str, Any]:
-        return {"eps_abs": tolerance, "eps_rel": tolerance,
-                "eps_duality_gap_abs": tolerance, "eps_duality_gap_rel": tolerance}
+        return {
+            "eps_abs": tolerance,
+            "eps_rel": tolerance,
+            "eps_duality_gap_abs": tolerance,
+            "eps_duality_gap_rel": tolerance,
+        }
 
     def setup(self, qp: QPData, settings: SolverSettings) -> _PIQPSolver:
         return _PIQPSolver(qp, settings)
@@ -66,8 +74,15 @@ class _PIQPSolver:
         self._l, self._u = qp.l.copy(), qp.u.copy()
         self._solver = piqp.SparseSolver()
         apply_options(self._solver.settings, settings.options, "PIQP")
-        self._solver.setup(self._P, qp.q, self._eq.matrix, qp.l[pat.eq], self._ineq.matrix,
-                           qp.l[pat.ineq], qp.u[pat.ineq])
+        self._solver.setup(
+            self._P,
+            qp.q,
+            self._eq.matrix,
+            qp.l[pat.eq],
+            self._ineq.matrix,
+            qp.l[pat.ineq],
+            qp.u[pat.ineq],
+        )
 
     def update(self, *, q=None, l=None, u=None, Px=None, Ax=None) -> None:
         changes: dict[str, Any] = {}
@@ -96,9 +111,19 @@ class _PIQPSolver:
         wall = time.perf_counter() - start
         res = self._solver.result
         info = res.info
-        y = self._eq.scatter_duals(res.y, self.m) + \
-            self._ineq.scatter_duals(res.z_u - res.z_l, self.m)
+        y = self._eq.scatter_duals(res.y, self.m) + self._ineq.scatter_duals(
+            res.z_u - res.z_l, self.m
+        )
         reported = float(info.update_time + info.solve_time)
-        return finish(self.n, self.m, status_from_table(_STATUS, raw), raw, res.x, y,
-                      info.primal_obj, int(info.iter), reported,
-                      {"wall_time_s": wall, "update_time_s": float(info.update_time)})
+        return finish(
+            self.n,
+            self.m,
+            status_from_table(_STATUS, raw),
+            raw,
+            res.x,
+            y,
+            info.primal_obj,
+            int(info.iter),
+            reported,
+            {"wall_time_s": wall, "update_time_s": float(info.update_time)},
+        )
