@@ -23,7 +23,10 @@ _STATUS = {
 
 
 class OSQPPlugin(PluginBase):
-    """OSQP ≥ 1.0. Defaults: polishing off, 10 000 iterations, adaptive-ρ every 25 iterations.
+    """OSQP ≥ 1.0. Defaults: polishing off, 50 000 iterations, adaptive-ρ every 25 iterations.
+
+    The slack weight S = 1000 makes these QPs ill-conditioned for ADMM: at the mid tier (1e-6)
+    a step of the paper's closed loop needs 10 425 iterations, so 10 000 ends it inaccurate.
 
     Tiers set ``eps_abs = eps_rel`` to the tier's tolerance. OSQP's own default adapts ρ on a
     wall-clock schedule, which makes iteration counts depend on the machine's load; a fixed
@@ -37,7 +40,7 @@ class OSQPPlugin(PluginBase):
     distribution = "osqp"
     cvxpy_name = "OSQP"
     defaults: ClassVar[dict[str, Any]] = {
-        "max_iter": 10_000,
+        "max_iter": 50_000,
         "polishing": False,
         "adaptive_rho_interval": 25,
         "warm_starting": True,
