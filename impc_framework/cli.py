@@ -81,7 +81,7 @@ def simulate(
     path: str = typer.Option(None, help="fast (persistent solver) or cvxpy (problem.solve)."),
     linearization: str = typer.Option(None, help="previous-iterate (Eq. 16b) or sqp."),
     variant: str = typer.Option(None, help="NMPC formulation: clean or paper (nmpc only)."),
-    initial_guess: str = typer.Option(None, help="NMPC initial guess: rollout or zeros (nmpc only)."),
+    initial_guess: str = typer.Option(None, help="NMPC initial guess: rollout or zeros (nmpc)."),
     json_path: Path = typer.Option(None, "--json", help="Write the run as JSON here."),
     plot: Path = typer.Option(None, help="Write a PNG of the trajectory here."),
 ) -> None:
@@ -188,14 +188,11 @@ def _listed(values: list[str] | None, cast: type, field: str) -> tuple | None:
 def _summary_table(summary, title: str) -> Table:
     table = Table(title=title, box=box.SIMPLE_HEAD, padding=(0, 1, 0, 0), pad_edge=False,
                   caption="times in ms over feasible trials; infeasible and j_max in % of trials")
-    for col in ("method", "N", "m", "γ", "n", "mean", "std", "median", "p90", "infeas", "j_max",
+    for col in ("method", "N", "m", "γ", "n", "mean", "std", "p50", "p90", "infeas", "j_max",
                 "iters"):
         table.add_column(col, justify="left" if col == "method" else "right", no_wrap=True)
-    # Policy and accuracy join the label only where a store mixes them.
-    extra = [c for c in ("policy", "accuracy") if summary[c].nunique() > 1]
     for r in summary.itertuples():
-        label = "/".join([r.method, r.solver, *(getattr(r, c) for c in extra)])
-        table.add_row(label, str(r.horizon), str(r.mcbf), f"{r.gamma:g}",
+        table.add_row(f"{r.method}/{r.solver}", str(r.horizon), str(r.mcbf), f"{r.gamma:g}",
                       str(r.trials), *(f"{1e3 * v:.2f}" for v in (r.mean_s, r.std_s, r.median_s,
                                                                    r.p90_s)),
                       f"{100 * r.infeasible_rate:.1f}", f"{100 * r.max_iterations_rate:.1f}",
@@ -277,8 +274,10 @@ def bench_summary(store: Path = typer.Argument(..., help="A store written by `im
         summary = summarize(store)
     except SpecError as exc:
         _fail(str(exc))
-    for name, part in summary.groupby("spec"):
-        console.print(_summary_table(part, f"{name} ({store})"))
+    # One table per iMPC stopping test and accuracy tier (NMPC cells have neither: "-").
+    for (name, policy, accuracy), part in summary.groupby(["spec", "policy", "accuracy"]):
+        what = "NMPC" if policy == "-" else f"policy {policy}, accuracy {accuracy}"
+        console.print(_summary_table(part, f"{name}: {what} ({store})"))
 
 
 @bench_app.command("export")
@@ -324,6 +323,31 @@ def bench_overhead(
         json_path.parent.mkdir(parents=True, exist_ok=True)
         json_path.write_text(json.dumps(report.to_dict(), indent=2))
         console.print(f"wrote {json_path}")
+
+
+@app.command()
+def report(
+    quick: bool = typer.Option(False, "--quick", help="Small parameter sets (minutes), for CI."),
+    out: Path = typer.Option(Path("reports"), "--out", help="Report folder."),
+    store: Path = typer.Option(None, help="Benchmark store (default: OUT/bench.sqlite; with "
+                                          "--quick OUT/bench-quick.sqlite, swept first)."),
+    seed: int = typer.Option(0, help="Seed of every sampled state set."),
+    study: list[str] = typer.Option(None, help="Run only this study (repeatable)."),
+) -> None:
+    """Run the studies/ notebooks with papermill: figures, tables and README.md into OUT."""
+    from impc_framework.report import run_report
+
+    try:
+        result = run_report(out, quick=quick, store=store, seed=seed, only=study or None,
+                            log=lambda line: console.print(line, highlight=False))
+    except (SpecError, SolverNotFound) as exc:
+        _fail(str(exc))
+    console.print(f"wrote {result.readme}")
+    if not result.ok:
+        failed = ", ".join(r.study for r in result.runs if r.status != "ok")
+        err_console.print(f"[bold red]failed:[/] {failed} (executed notebooks in "
+                          f"{result.out_dir / 'notebooks'})", highlight=False)
+        raise typer.Exit(code=1)
 
 
 def _expand_multi_value(argv: list[str]) -> list[str]:

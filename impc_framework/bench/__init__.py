@@ -6,8 +6,14 @@ cluster into an SQLite store; ``load_trials`` and ``summarize`` read it back as 
 
 from impc_framework.bench.grid import BenchConfig, Grid, SpecSource
 from impc_framework.bench.sampling import StateSet, sample_states
-from impc_framework.bench.store import (DEFAULT_STORE, TrialStore, export_trials, load_compiles,
-                                        load_runs, load_trials)
+from impc_framework.bench.store import (
+    DEFAULT_STORE,
+    TrialStore,
+    export_trials,
+    load_compiles,
+    load_runs,
+    load_trials,
+)
 from impc_framework.bench.summary import summarize
 from impc_framework.bench.sweep import SweepResult, run_sweep
 

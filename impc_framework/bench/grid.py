@@ -14,8 +14,10 @@ from impc_framework.errors import SpecError
 from impc_framework.methods import METHODS
 from impc_framework.model.spec import Spec, _read, load_spec
 
-# The NMPC baseline solves its NLP with IPOPT whatever QP solvers are swept.
+# The NMPC baseline solves its NLP with IPOPT whatever QP solvers are swept, and neither the
+# stopping test of Algorithm 1 nor the QP accuracy tier applies to it: its cells say so.
 NMPC_SOLVER = "ipopt"
+NOT_APPLICABLE = "-"
 
 PAPER_HORIZONS = (4, 8, 12, 16, 20, 24)
 PAPER_MCBF = (1, 2)
@@ -28,7 +30,11 @@ QUICK_GAMMA = (0.4,)
 
 @dataclass(frozen=True)
 class BenchConfig:
-    """One cell of the sweep; ``gamma`` is used for every order (the paper's γ₁ = γ₂)."""
+    """One cell of the sweep; ``gamma`` is used for every order (the paper's γ₁ = γ₂).
+
+    ``solver``, ``policy`` and ``accuracy`` are the iMPC's; an NMPC cell holds ``ipopt``,
+    ``-`` and ``-``.
+    """
 
     method: str
     solver: str
@@ -40,14 +46,21 @@ class BenchConfig:
 
     def overrides(self) -> dict[str, Any]:
         """Keyword arguments of :func:`load_spec` that make the spec this cell."""
-        return {"horizon": self.horizon, "mcbf": self.mcbf, "gamma": self.gamma,
-                "convergence": {"policy": self.policy}, "accuracy": self.accuracy,
-                **({"solver": self.solver} if self.method == "impc" else {})}
+        cell: dict[str, Any] = {"horizon": self.horizon, "mcbf": self.mcbf, "gamma": self.gamma}
+        if self.method == "impc":
+            cell |= {
+                "convergence": {"policy": self.policy},
+                "accuracy": self.accuracy,
+                "solver": self.solver,
+            }
+        return cell
 
     def config_id(self, spec_hash: str) -> str:
         """A readable id, unique per spec content: ``impc-osqp/N24/m2/g0.4/paper/low/<hash>``."""
-        return (f"{self.method}-{self.solver}/N{self.horizon}/m{self.mcbf}/g{self.gamma:g}/"
-                f"{self.policy}/{self.accuracy}/{spec_hash}")
+        return (
+            f"{self.method}-{self.solver}/N{self.horizon}/m{self.mcbf}/g{self.gamma:g}/"
+            f"{self.policy}/{self.accuracy}/{spec_hash}"
+        )
 
 
 @dataclass(frozen=True)
@@ -90,14 +103,18 @@ class Grid:
     accuracy: str | None = None
 
     def configs(self, spec: Spec) -> list[BenchConfig]:
-        """Every cell, in a fixed order, with the spec's policy and accuracy filled in.
+        """Every cell, in a fixed order, with the spec's policy and accuracy filled in (iMPC).
 
         Raises :class:`SpecError` for an unknown method or policy and for empty lists; the
         cells themselves are validated when :func:`load_spec` builds them.
         """
-        for field, values in (("methods", self.methods), ("solvers", self.solvers),
-                              ("horizons", self.horizons), ("mcbf", self.mcbfs),
-                              ("gamma", self.gammas)):
+        for field, values in (
+            ("methods", self.methods),
+            ("solvers", self.solvers),
+            ("horizons", self.horizons),
+            ("mcbf", self.mcbfs),
+            ("gamma", self.gammas),
+        ):
             if not values:
                 raise SpecError(field, list(values), "needs at least one value")
         unknown = sorted(set(self.methods) - set(METHODS))
@@ -109,8 +126,12 @@ class Grid:
         accuracy = self.accuracy or spec.mpc.accuracy
         cells = []
         for method in dict.fromkeys(self.methods):
-            solvers = dict.fromkeys(self.solvers) if method == "impc" else (NMPC_SOLVER,)
-            for solver, N, m, g in itertools.product(solvers, self.horizons, self.mcbfs,
-                                                     self.gammas):
-                cells.append(BenchConfig(method, solver, N, m, float(g), policy, accuracy))
+            if method == "impc":
+                solvers, tags = dict.fromkeys(self.solvers), (policy, accuracy)
+            else:
+                solvers, tags = (NMPC_SOLVER,), (NOT_APPLICABLE, NOT_APPLICABLE)
+            for solver, N, m, g in itertools.product(
+                solvers, self.horizons, self.mcbfs, self.gammas
+            ):
+                cells.append(BenchConfig(method, solver, N, m, float(g), *tags))
         return list(dict.fromkeys(cells))

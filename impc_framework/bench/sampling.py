@@ -52,8 +52,11 @@ def sample_states(model: Model, count: int, seed: int) -> np.ndarray:
         found += int(safe.sum())
         if found >= count:
             return np.concatenate(kept)[:count]
-    raise SpecError("barriers", [b.name for b in model.barriers],
-                    f"only {found} of {_BATCH * _MAX_BATCHES} uniform states lie in the safe set")
+    raise SpecError(
+        "barriers",
+        [b.name for b in model.barriers],
+        f"only {found} of {_BATCH * _MAX_BATCHES} uniform states lie in the safe set",
+    )
 
 
 @dataclass(frozen=True)
@@ -88,21 +91,27 @@ class StateSet:
         with path.open(newline="", encoding="utf-8") as fh:
             rows = list(csv.reader(fh))
         if not rows or [c.strip() for c in rows[0]] != names:
-            raise SpecError("states_file", str(path),
-                            f"the header must name the spec's states in order: {','.join(names)}")
+            raise SpecError(
+                "states_file",
+                str(path),
+                f"the header must name the spec's states in order: {','.join(names)}",
+            )
         try:
             X = np.array([[float(v) for v in row] for row in rows[1:] if row], dtype=float)
         except ValueError as exc:
             raise SpecError("states_file", str(path), f"holds a non-number ({exc})") from exc
         if X.ndim != 2 or X.shape[0] == 0 or X.shape[1] != len(names):
-            raise SpecError("states_file", str(path),
-                            f"needs at least one row of {len(names)} numbers")
+            raise SpecError(
+                "states_file", str(path), f"needs at least one row of {len(names)} numbers"
+            )
         if not np.all(np.isfinite(X)):
             raise SpecError("states_file", str(path), "every state must be finite")
         h = model.barrier_values(X)
         unsafe = np.flatnonzero(np.any(h < 0.0, axis=1))
         if unsafe.size:
-            raise SpecError("states_file", str(path),
-                            f"rows {unsafe[:5].tolist()} (0-based, after the header) lie outside "
-                            "the safe set")
+            raise SpecError(
+                "states_file",
+                str(path),
+                f"rows {unsafe[:5].tolist()} (0-based, after the header) lie outside the safe set",
+            )
         return cls(X, str(path), None)

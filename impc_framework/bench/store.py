@@ -31,8 +31,19 @@ from impc_framework.provenance import machine, now, versions
 DEFAULT_STORE = Path("reports") / "bench.sqlite"
 
 # Columns a block row carries (the worker's), in insertion order after the fixed ones.
-_TRIAL_COLUMNS = ("state_index", "status", "qp_status", "iterations", "qp_iterations", "time_s",
-                  "solver_time_s", "u0", "h_min", "message", "created_at")
+_TRIAL_COLUMNS = (
+    "state_index",
+    "status",
+    "qp_status",
+    "iterations",
+    "qp_iterations",
+    "time_s",
+    "solver_time_s",
+    "u0",
+    "h_min",
+    "message",
+    "created_at",
+)
 # Columns the client adds from the configuration, the state set and the run.
 _CONFIG_COLUMNS = ("spec", "method", "solver", "horizon", "mcbf", "gamma", "policy", "accuracy")
 
@@ -94,9 +105,11 @@ class TrialStore:
             fcntl.flock(self._lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError as exc:
             self._lock.close()
-            raise SpecError("store", str(self.path),
-                            "another sweep is writing to this store; wait for it or pass "
-                            "another --store") from exc
+            raise SpecError(
+                "store",
+                str(self.path),
+                "another sweep is writing to this store; wait for it or pass another --store",
+            ) from exc
         self.conn = _connect(self.path)
         with self.conn:
             self.conn.executescript(_SCHEMA)
@@ -118,16 +131,28 @@ class TrialStore:
         """Rows in ``trials``."""
         return int(self.conn.execute("SELECT COUNT(*) FROM trials").fetchone()[0])
 
-    def begin_run(self, spec_name: str, spec_document: Mapping[str, Any],
-                  settings: Mapping[str, Any], planned: int) -> int:
+    def begin_run(
+        self,
+        spec_name: str,
+        spec_document: Mapping[str, Any],
+        settings: Mapping[str, Any],
+        planned: int,
+    ) -> int:
         """Record a start with its settings, versions and machine; returns the ``run_id``."""
         with self.conn:
             cur = self.conn.execute(
                 "INSERT INTO runs (started_at, status, spec, spec_document, settings, versions, "
                 "machine, planned) VALUES (?, 'running', ?, ?, ?, ?, ?, ?)",
-                (now(), spec_name, json.dumps(spec_document, sort_keys=True, default=str),
-                 json.dumps(settings, sort_keys=True, default=str), json.dumps(versions()),
-                 json.dumps(machine()), planned))
+                (
+                    now(),
+                    spec_name,
+                    json.dumps(spec_document, sort_keys=True, default=str),
+                    json.dumps(settings, sort_keys=True, default=str),
+                    json.dumps(versions()),
+                    json.dumps(machine()),
+                    planned,
+                ),
+            )
         return int(cur.lastrowid)
 
     def end_run(self, run_id: int, status: str, inserted: int, wall_time_s: float) -> None:
@@ -135,7 +160,9 @@ class TrialStore:
         with self.conn:
             self.conn.execute(
                 "UPDATE runs SET finished_at = ?, status = ?, inserted = ?, wall_time_s = ? "
-                "WHERE run_id = ?", (now(), status, inserted, wall_time_s, run_id))
+                "WHERE run_id = ?",
+                (now(), status, inserted, wall_time_s, run_id),
+            )
 
     def add_states(self, state_set: StateSet) -> list[str]:
         """Register the sweep's states and return them as JSON (``x0``), one per index.
@@ -147,13 +174,17 @@ class TrialStore:
         stored = dict(self.conn.execute("SELECT state_index, x0 FROM states"))
         clash = [i for i, x in enumerate(encoded) if i in stored and stored[i] != x]
         if clash:
-            raise SpecError("states", state_set.source,
-                            f"differ from the states this store was run with (index {clash[0]}, "
-                            f"and {len(clash) - 1} more); pass the same states or another --store")
+            raise SpecError(
+                "states",
+                state_set.source,
+                f"differ from the states this store was run with (index {clash[0]}, "
+                f"and {len(clash) - 1} more); pass the same states or another --store",
+            )
         with self.conn:
             self.conn.executemany(
                 "INSERT OR IGNORE INTO states (state_index, x0, source) VALUES (?, ?, ?)",
-                [(i, x, state_set.source) for i, x in enumerate(encoded) if i not in stored])
+                [(i, x, state_set.source) for i, x in enumerate(encoded) if i not in stored],
+            )
         return encoded
 
     def add_configs(self, rows: Iterable[Mapping[str, Any]]) -> None:
@@ -163,33 +194,45 @@ class TrialStore:
             self.conn.executemany(
                 f"INSERT OR IGNORE INTO configs ({', '.join(cols)}) "
                 f"VALUES ({', '.join('?' * len(cols))})",
-                [tuple(row[c] for c in cols) for row in rows])
+                [tuple(row[c] for c in cols) for row in rows],
+            )
 
     def finished(self) -> set[tuple[str, int]]:
         """The ``(config_id, state_index)`` pairs already stored."""
         return set(self.conn.execute("SELECT config_id, state_index FROM trials"))
 
-    def add_block(self, run_id: int, block: BlockResult, config: Mapping[str, Any],
-                  x0: list[str], seed: int | None) -> int:
+    def add_block(
+        self,
+        run_id: int,
+        block: BlockResult,
+        config: Mapping[str, Any],
+        x0: list[str],
+        seed: int | None,
+    ) -> int:
         """Insert a block's trials in one transaction; returns how many rows were new.
 
         ``config`` holds the values of ``spec, method, …, accuracy`` for ``block.config_id``.
         """
         cols = ("config_id", "run_id", *_CONFIG_COLUMNS, "x0", "seed", "worker", *_TRIAL_COLUMNS)
         fixed = (block.config_id, run_id, *(config[c] for c in _CONFIG_COLUMNS))
-        values = [(*fixed, x0[row["state_index"]], seed, block.worker,
-                   *(row[c] for c in _TRIAL_COLUMNS)) for row in block.rows]
+        values = [
+            (*fixed, x0[row["state_index"]], seed, block.worker, *(row[c] for c in _TRIAL_COLUMNS))
+            for row in block.rows
+        ]
         with self.conn:
             before = self.conn.total_changes
             self.conn.executemany(
                 f"INSERT OR IGNORE INTO trials ({', '.join(cols)}) "
-                f"VALUES ({', '.join('?' * len(cols))})", values)
+                f"VALUES ({', '.join('?' * len(cols))})",
+                values,
+            )
             inserted = self.conn.total_changes - before
             if block.compile_time_s is not None:
                 self.conn.execute(
                     "INSERT INTO compiles (run_id, config_id, worker, compile_time_s, created_at)"
                     " VALUES (?, ?, ?, ?, ?)",
-                    (run_id, block.config_id, block.worker, block.compile_time_s, now()))
+                    (run_id, block.config_id, block.worker, block.compile_time_s, now()),
+                )
         return inserted
 
 
@@ -213,7 +256,8 @@ def load_trials(store: str | Path, *, decode: bool = True) -> pd.DataFrame:
     df = _read_table(store, "SELECT * FROM trials ORDER BY config_id, state_index")
     if decode:
         for col in ("x0", "u0"):
-            df[col] = [None if v is None else json.loads(v) for v in df[col]]
+            # pandas reads SQL NULLs as None or NaN depending on the column's other values.
+            df[col] = [json.loads(v) if isinstance(v, str) else None for v in df[col]]
     return df
 
 

@@ -17,8 +17,11 @@ APPLIED = ("converged", "max_iterations")
 NOT_APPLIED = ("infeasible", "solver_error")
 
 
-def summarize(trials: pd.DataFrame | str | Path, by: Sequence[str] = CELL,
-              config_ids: Sequence[str] | None = None) -> pd.DataFrame:
+def summarize(
+    trials: pd.DataFrame | str | Path,
+    by: Sequence[str] = CELL,
+    config_ids: Sequence[str] | None = None,
+) -> pd.DataFrame:
     """One row per cell: time statistics over feasible trials and the rates of the rest.
 
     Parameters
@@ -46,22 +49,48 @@ def summarize(trials: pd.DataFrame | str | Path, by: Sequence[str] = CELL,
         df = df[df["config_id"].isin(list(config_ids))]
     by = list(by)
     status = df["status"]
-    counts = df.assign(
-        feasible=status.isin(APPLIED), infeasible=status.isin(NOT_APPLIED),
-        max_iterations=status.eq("max_iterations"), errors=status.eq(ERROR),
-    ).groupby(by, sort=True).agg(
-        trials=("status", "size"), feasible=("feasible", "sum"),
-        infeasible=("infeasible", "sum"), max_iterations=("max_iterations", "sum"),
-        errors=("errors", "sum"),
+    counts = (
+        df.assign(
+            feasible=status.isin(APPLIED),
+            infeasible=status.isin(NOT_APPLIED),
+            max_iterations=status.eq("max_iterations"),
+            errors=status.eq(ERROR),
+        )
+        .groupby(by, sort=True)
+        .agg(
+            trials=("status", "size"),
+            feasible=("feasible", "sum"),
+            infeasible=("infeasible", "sum"),
+            max_iterations=("max_iterations", "sum"),
+            errors=("errors", "sum"),
+        )
     )
-    feasible = df[status.isin(APPLIED)].groupby(by, sort=True).agg(
-        mean_s=("time_s", "mean"), std_s=("time_s", "std"), median_s=("time_s", "median"),
-        p90_s=("time_s", lambda s: s.quantile(0.9)), mean_iterations=("iterations", "mean"),
-        mean_solver_s=("solver_time_s", "mean"),
+    feasible = (
+        df[status.isin(APPLIED)]
+        .groupby(by, sort=True)
+        .agg(
+            mean_s=("time_s", "mean"),
+            std_s=("time_s", "std"),
+            median_s=("time_s", "median"),
+            p90_s=("time_s", lambda s: s.quantile(0.9)),
+            mean_iterations=("iterations", "mean"),
+            mean_solver_s=("solver_time_s", "mean"),
+        )
     )
     out = counts.join(feasible, how="left")
     out["infeasible_rate"] = out.pop("infeasible") / out["trials"]
     out["max_iterations_rate"] = out.pop("max_iterations") / out["trials"]
-    columns = ["trials", "feasible", "mean_s", "std_s", "median_s", "p90_s", "infeasible_rate",
-               "max_iterations_rate", "errors", "mean_iterations", "mean_solver_s"]
+    columns = [
+        "trials",
+        "feasible",
+        "mean_s",
+        "std_s",
+        "median_s",
+        "p90_s",
+        "infeasible_rate",
+        "max_iterations_rate",
+        "errors",
+        "mean_iterations",
+        "mean_solver_s",
+    ]
     return out[columns].reset_index()

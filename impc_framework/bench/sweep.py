@@ -19,8 +19,15 @@ from pathlib import Path
 from typing import Any
 
 from rich.console import Console
-from rich.progress import (BarColumn, MofNCompleteColumn, Progress, ProgressColumn, TextColumn,
-                           TimeElapsedColumn, TimeRemainingColumn)
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    ProgressColumn,
+    TextColumn,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
+)
 from rich.text import Text
 
 from impc_framework.bench.grid import BenchConfig, Grid, SpecSource
@@ -68,10 +75,64 @@ class _RateColumn(ProgressColumn):
         return Text("  ?  trials/s" if speed is None else f"{speed:6.1f} trials/s")
 
 
+class _Progress:
+    """A rich progress bar (rate, ETA) on a terminal; elsewhere (a ``nohup`` log) a plain line
+    every ``every_s`` seconds, since a bar that only draws on a terminal would say nothing."""
+
+    def __init__(
+        self, description: str, total: int, done: int, enabled: bool, every_s: float = 30.0
+    ) -> None:
+        self.console = Console(stderr=True)
+        self.plain = enabled and not self.console.is_terminal
+        self.total, self.done, self.first, self.every_s = total, done, done, every_s
+        self.bar = Progress(
+            TextColumn("{task.description}"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            _RateColumn(),
+            TimeElapsedColumn(),
+            TextColumn("ETA"),
+            TimeRemainingColumn(),
+            console=self.console,
+            disable=not enabled or self.plain,
+        )
+        self.task = self.bar.add_task(description, total=total, completed=done)
+        self.description = description
+
+    def __enter__(self) -> _Progress:
+        self.bar.start()
+        self.start = self.last = time.perf_counter()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.bar.stop()
+        if self.plain:
+            self._line()
+
+    def advance(self, n: int) -> None:
+        self.bar.advance(self.task, n)
+        self.done += n
+        if self.plain and time.perf_counter() - self.last >= self.every_s:
+            self._line()
+
+    def _line(self) -> None:
+        self.last = time.perf_counter()
+        rate = (self.done - self.first) / max(self.last - self.start, 1e-9)
+        eta = (self.total - self.done) / rate if rate > 0 else float("nan")
+        self.console.print(
+            f"{self.description}: {self.done}/{self.total} trials, "
+            f"{rate:.1f} trials/s, ETA {eta:.0f} s",
+            highlight=False,
+        )
+
+
 def _local_pool(tasks: Sequence[Task], workers: int) -> Iterator[BlockResult]:
-    pool = ProcessPoolExecutor(max_workers=workers, initializer=init_local_worker,
-                               initargs=(os.getpid(),),
-                               mp_context=multiprocessing.get_context("spawn"))
+    pool = ProcessPoolExecutor(
+        max_workers=workers,
+        initializer=init_local_worker,
+        initargs=(os.getpid(),),
+        mp_context=multiprocessing.get_context("spawn"),
+    )
     try:
         futures = [pool.submit(run_block, task) for task in tasks]
         for future in as_completed(futures):
@@ -88,8 +149,9 @@ def _dask(tasks: Sequence[Task], scheduler: str) -> Iterator[BlockResult]:
     try:
         client = Client(scheduler, timeout="20s")
     except OSError as exc:
-        raise SpecError("scheduler", scheduler, f"cannot connect to a Dask scheduler ({exc})") \
-            from exc
+        raise SpecError(
+            "scheduler", scheduler, f"cannot connect to a Dask scheduler ({exc})"
+        ) from exc
     try:
         futures = client.map(run_block, tasks, pure=False)
         for future in dask_completed(futures):
@@ -105,12 +167,42 @@ def _config_rows(source: SpecSource, configs: Sequence[BenchConfig]) -> list[dic
         spec = source.load(config)
         if config.method == "impc":
             get_solver(config.solver)
-        rows.append({"config_id": config.config_id(source.hash), "spec": spec.name,
-                     "spec_hash": source.hash, "method": config.method, "solver": config.solver,
-                     "horizon": config.horizon, "mcbf": config.mcbf, "gamma": config.gamma,
-                     "policy": config.policy, "accuracy": config.accuracy,
-                     "resolved": json.dumps(spec.resolved(), sort_keys=True)})
+        rows.append(
+            {
+                "config_id": config.config_id(source.hash),
+                "spec": spec.name,
+                "spec_hash": source.hash,
+                "method": config.method,
+                "solver": config.solver,
+                "horizon": config.horizon,
+                "mcbf": config.mcbf,
+                "gamma": config.gamma,
+                "policy": config.policy,
+                "accuracy": config.accuracy,
+                "resolved": json.dumps(spec.resolved(), sort_keys=True),
+            }
+        )
     return rows
+
+
+def _tasks(
+    source: SpecSource,
+    configs: Sequence[BenchConfig],
+    config_rows: Sequence[Mapping],
+    states: StateSet,
+    done: set[tuple[str, int]],
+    block_size: int,
+) -> tuple[list[Task], int]:
+    """Blocks of the pairs not yet stored, configuration by configuration; and how many were."""
+    tasks, skipped = [], 0
+    for config, row in zip(configs, config_rows, strict=True):
+        cid = row["config_id"]
+        missing = [i for i in range(len(states.states)) if (cid, i) not in done]
+        skipped += len(states.states) - len(missing)
+        for start in range(0, len(missing), block_size):
+            block = tuple(missing[start : start + block_size])
+            tasks.append(Task(source, config, cid, block, states.states[list(block)]))
+    return tasks, skipped
 
 
 def run_sweep(
@@ -148,7 +240,8 @@ def run_sweep(
     resume
         Skip pairs the store holds; ``False`` refuses a store that already holds trials.
     progress
-        Show a progress bar (rate, ETA) on stderr.
+        Show a progress bar (rate, ETA) on stderr; a plain line every 30 s when stderr is not
+        a terminal.
 
     Raises
     ------
@@ -156,10 +249,19 @@ def run_sweep(
         Bad grid, states, store or scheduler; :class:`SolverNotFound` for an unknown solver.
     KeyboardInterrupt
         After recording the run as ``interrupted``: every block stored so far stays.
+
+    Notes
+    -----
+    The local pool starts its processes with ``spawn`` (forking a process that holds threads
+    is unsafe), so a script that calls this needs the usual ``if __name__ == "__main__":``.
     """
     if scheduler is not None and workers is not None:
-        raise SpecError("workers", workers, "sets the local pool; a Dask cluster has its own "
-                                            "workers (drop --workers or --scheduler)")
+        raise SpecError(
+            "workers",
+            workers,
+            "sets the local pool; a Dask cluster has its own "
+            "workers (drop --workers or --scheduler)",
+        )
     workers = workers or os.cpu_count() or 1
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise SpecError("workers", workers, "must be an integer ≥ 1")
@@ -174,37 +276,31 @@ def run_sweep(
     if states.states.shape[1:] != (base.model.system.n,):
         raise SpecError("states", states.source, f"must have {base.model.system.n} columns")
     executor = f"dask {scheduler}" if scheduler else f"local pool, {workers} processes"
-    settings = {"grid": [{k: v for k, v in r.items() if k != "resolved"} for r in config_rows],
-                "states": {"source": states.source, "seed": states.seed,
-                           "count": len(states.states)},
-                "executor": executor, "block_size": block_size, "store": str(store)}
+    settings = {
+        "grid": [{k: v for k, v in r.items() if k != "resolved"} for r in config_rows],
+        "states": {"source": states.source, "seed": states.seed, "count": len(states.states)},
+        "executor": executor,
+        "block_size": block_size,
+        "store": str(store),
+    }
     with TrialStore(store) as db:
         if not resume and db.trial_count():
-            raise SpecError("store", str(store), f"already holds {db.trial_count()} trials; "
-                                                 "resume it or pass another --store")
+            raise SpecError(
+                "store",
+                str(store),
+                f"already holds {db.trial_count()} trials; resume it or pass another --store",
+            )
         x0 = db.add_states(states)
         db.add_configs(config_rows)
         done = db.finished()
-        tasks, skipped = [], 0
-        for config, row in zip(configs, config_rows, strict=True):
-            cid = row["config_id"]
-            missing = [i for i in range(len(x0)) if (cid, i) not in done]
-            skipped += len(x0) - len(missing)
-            for start in range(0, len(missing), block_size):
-                block = tuple(missing[start:start + block_size])
-                tasks.append(Task(source, config, cid, block, states.states[list(block)]))
+        tasks, skipped = _tasks(source, configs, config_rows, states, done, block_size)
         planned = len(configs) * len(x0)
         run_id = db.begin_run(base.name, source.document, settings, planned)
         by_id = {row["config_id"]: row for row in config_rows}
         inserted, status, start = 0, "failed", time.perf_counter()
-        bar = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
-                       _RateColumn(), TimeElapsedColumn(), TextColumn("ETA"),
-                       TimeRemainingColumn(), console=Console(stderr=True),
-                       disable=not progress)
         try:
-            with bar:
-                bar_task = bar.add_task(f"{base.name}: {len(configs)} configs", total=planned,
-                                        completed=skipped)
+            description = f"{base.name}: {len(configs)} configs"
+            with _Progress(description, planned, skipped, progress) as bar:
                 if not tasks:
                     results: Iterator[BlockResult] = iter(())
                 elif scheduler:
@@ -212,9 +308,8 @@ def run_sweep(
                 else:
                     results = _local_pool(tasks, min(workers, len(tasks)))
                 for block in results:
-                    inserted += db.add_block(run_id, block, by_id[block.config_id], x0,
-                                             states.seed)
-                    bar.advance(bar_task, len(block.rows))
+                    inserted += db.add_block(run_id, block, by_id[block.config_id], x0, states.seed)
+                    bar.advance(len(block.rows))
             status = "completed"
         except KeyboardInterrupt:
             status = "interrupted"
@@ -222,5 +317,15 @@ def run_sweep(
         finally:
             wall = time.perf_counter() - start
             db.end_run(run_id, status, inserted, wall)
-    return SweepResult(Path(store), run_id, tuple(by_id), planned, skipped, inserted, wall,
-                       executor, status, settings)
+    return SweepResult(
+        Path(store),
+        run_id,
+        tuple(by_id),
+        planned,
+        skipped,
+        inserted,
+        wall,
+        executor,
+        status,
+        settings,
+    )

@@ -65,12 +65,15 @@ def _controller(task: Task) -> tuple[Controller, float | None]:
         return cache[key], None
     spec = task.spec.load(task.config)
     start = time.perf_counter()
-    controller = make_controller(spec, task.config.method,
-                                 task.config.solver if task.config.method == "impc" else None)
+    controller = make_controller(
+        spec, task.config.method, task.config.solver if task.config.method == "impc" else None
+    )
     compile_time = time.perf_counter() - start
     if controller.solver_name != task.config.solver:
-        raise RuntimeError(f"{task.config_id}: the controller reports solver "
-                           f"{controller.solver_name!r}, the configuration says {task.config.solver!r}")
+        raise RuntimeError(
+            f"{task.config_id}: the controller reports solver "
+            f"{controller.solver_name!r}, not {task.config.solver!r}"
+        )
     cache[key] = controller
     return controller, compile_time
 
@@ -87,9 +90,18 @@ def run_trial(controller: Controller, x0: np.ndarray) -> dict[str, Any]:
     try:
         result = controller.step(x0)
     except Exception as exc:  # noqa: BLE001 - one bad trial must not end a sweep of thousands
-        return {"status": ERROR, "qp_status": "", "iterations": 0, "qp_iterations": 0,
-                "time_s": float("nan"), "solver_time_s": float("nan"), "u0": None,
-                "h_min": None, "message": f"{type(exc).__name__}: {exc}", "created_at": now()}
+        return {
+            "status": ERROR,
+            "qp_status": "",
+            "iterations": 0,
+            "qp_iterations": 0,
+            "time_s": float("nan"),
+            "solver_time_s": float("nan"),
+            "u0": None,
+            "h_min": None,
+            "message": f"{type(exc).__name__}: {exc}",
+            "created_at": now(),
+        }
     applied = result.status.applied
     model = controller.spec.model
     h_min = None
@@ -115,8 +127,9 @@ def run_block(task: Task) -> BlockResult:
     rows = []
     for index, x0 in zip(task.indices, task.states, strict=True):
         rows.append({"state_index": int(index), **run_trial(controller, x0)})
-    return BlockResult(task.config_id, tuple(rows), compile_time,
-                       f"{socket.gethostname()}:{os.getpid()}")
+    return BlockResult(
+        task.config_id, tuple(rows), compile_time, f"{socket.gethostname()}:{os.getpid()}"
+    )
 
 
 def _exit_with(parent: int) -> None:
@@ -133,4 +146,3 @@ def init_local_worker(parent: int) -> None:
     """
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     threading.Thread(target=_exit_with, args=(parent,), daemon=True).start()
-
