@@ -16,8 +16,11 @@ from typer.core import TyperGroup
 
 from impc_framework.errors import SolverNotFound, SpecError
 
-app = typer.Typer(add_completion=False, no_args_is_help=True,
-                  help="Iterative convex MPC with discrete-time high-order CBFs.")
+app = typer.Typer(
+    add_completion=False,
+    no_args_is_help=True,
+    help="Iterative convex MPC with discrete-time high-order CBFs.",
+)
 console = Console()
 err_console = Console(stderr=True)
 
@@ -37,24 +40,27 @@ def trajectory_summary(spec, traj) -> dict:
     dt = spec.model.system.dt
     steps = []
     for t, result in enumerate(traj.results):
-        steps.append({
-            "t": t,
-            "time": round(t * dt, 10),
-            "x": traj.states[t].tolist(),
-            "u": result.u.tolist() if result.status.applied else None,
-            "iterations": result.iterations,
-            "status": result.status.value,
-            "qp_status": result.qp_status,
-            "time_s": result.time_s,
-            "message": result.message,
-        })
+        steps.append(
+            {
+                "t": t,
+                "time": round(t * dt, 10),
+                "x": traj.states[t].tolist(),
+                "u": result.u.tolist() if result.status.applied else None,
+                "iterations": result.iterations,
+                "status": result.status.value,
+                "qp_status": result.qp_status,
+                "time_s": result.time_s,
+                "message": result.message,
+            }
+        )
     return {
         "status": traj.status,
         "method": traj.method,
         "solver": traj.solver,
         "min_h": traj.min_h,
-        "min_h_per_barrier": {b.name: float(traj.h[:, i].min())
-                              for i, b in enumerate(spec.model.barriers)},
+        "min_h_per_barrier": {
+            b.name: float(traj.h[:, i].min()) for i, b in enumerate(spec.model.barriers)
+        },
         "infeasible_steps": traj.infeasible_steps,
         "final_state": traj.states[-1].tolist(),
         "final_distance": traj.distance(spec.mpc.target, spec.mpc.distance_states),
@@ -90,15 +96,22 @@ def simulate(
     from impc_framework.model.spec import load_spec
     from impc_framework.simulate import simulate as run
 
-    overrides = {k: v for k, v in {"accuracy": accuracy, "path": path,
-                                   "linearization": linearization}.items() if v is not None}
+    overrides = {
+        k: v
+        for k, v in {"accuracy": accuracy, "path": path, "linearization": linearization}.items()
+        if v is not None
+    }
     if policy is not None:
         overrides["convergence"] = {"policy": policy}
     try:
-        loaded = load_spec(spec, horizon=horizon, mcbf=mcbf, gamma=gamma or None,
-                           solver=solver, **overrides)
-        nmpc_options = {k: v for k, v in {"variant": variant,
-                                          "initial_guess": initial_guess}.items() if v is not None}
+        loaded = load_spec(
+            spec, horizon=horizon, mcbf=mcbf, gamma=gamma or None, solver=solver, **overrides
+        )
+        nmpc_options = {
+            k: v
+            for k, v in {"variant": variant, "initial_guess": initial_guess}.items()
+            if v is not None
+        }
         if nmpc_options and method != "nmpc":
             raise SpecError("method", method, "--variant and --initial-guess need --method nmpc")
         controller = make_controller(loaded, method, solver, **nmpc_options)
@@ -106,14 +119,18 @@ def simulate(
     except (SpecError, SolverNotFound) as exc:
         _fail(str(exc))
     summary = trajectory_summary(loaded, traj)
-    table = Table(title=f"{loaded.name}: {method} ({traj.solver}), N = {loaded.mpc.horizon}, "
-                        f"m_cbf = {loaded.mpc.mcbf}, γ = {list(loaded.mpc.gamma)}")
+    table = Table(
+        title=f"{loaded.name}: {method} ({traj.solver}), N = {loaded.mpc.horizon}, "
+        f"m_cbf = {loaded.mpc.mcbf}, γ = {list(loaded.mpc.gamma)}"
+    )
     table.add_column("quantity")
     table.add_column("value", justify="right")
     table.add_row("status", traj.status)
     table.add_row("steps run", str(len(traj.results)))
-    table.add_row("min h on the plant", f"{traj.min_h:.4f}" + ("  (safe)" if traj.min_h >= 0
-                                                               else "  (UNSAFE)"))
+    table.add_row(
+        "min h on the plant",
+        f"{traj.min_h:.4f}" + ("  (safe)" if traj.min_h >= 0 else "  (UNSAFE)"),
+    )
     table.add_row("infeasible steps", str(traj.infeasible_steps or "none"))
     table.add_row("final state", np.array2string(traj.states[-1], precision=3))
     table.add_row("final distance to target", f"{summary['final_distance']:.4f}")
@@ -129,8 +146,12 @@ def simulate(
         from impc_framework.plotting import plot_trajectories
 
         plot.parent.mkdir(parents=True, exist_ok=True)
-        plot_trajectories(loaded, [(f"{method} ({traj.solver})", traj)], plot,
-                          title=f"{loaded.name}, N = {loaded.mpc.horizon}")
+        plot_trajectories(
+            loaded,
+            [(f"{method} ({traj.solver})", traj)],
+            plot,
+            title=f"{loaded.name}, N = {loaded.mpc.horizon}",
+        )
         console.print(f"wrote {plot}")
     if traj.status != "completed":
         raise typer.Exit(code=1)
@@ -141,23 +162,33 @@ def solvers(json_out: bool = typer.Option(False, "--json", help="Print JSON inst
     """List the solver plugins found through the entry-point group impc_framework.solvers."""
     from impc_framework.solvers import registry
 
-    rows = []
-    for name in registry.solver_names():
-        try:
-            rows.append(registry._load(name).describe())
-        except Exception as exc:  # noqa: BLE001 - a broken third-party plugin must not hide others
-            rows.append({"name": name, "available": False, "error": str(exc)})
+    rows = [registry.describe(name) for name in registry.solver_names()]
     if json_out:
         console.print_json(json.dumps(rows))
         return
     table = Table(title=f"solver plugins ({registry.GROUP})")
-    for col in ("name", "version", "available", "warm start", "update", "settings (low / mid / high)"):
-        table.add_column(col)
+    for col in ("name", "version", "available", "warm start", "update", "options", "tiers"):
+        table.add_column(col, overflow="fold")
     for row in rows:
-        settings = row.get("settings", {})
-        table.add_row(row["name"], row.get("version", "?"), str(row.get("available")),
-                      str(row.get("supports_warm_start", "?")), str(row.get("supports_update", "?")),
-                      "\n".join(f"{k}: {v}" for k, v in settings.items()) or row.get("error", ""))
+        tiers = row.get("settings", {})
+        common = {
+            k: v
+            for k, v in tiers.get("low", {}).items()
+            if all(t.get(k) == v for t in tiers.values())
+        }
+        per_tier = "\n".join(
+            f"{tier}: " + ", ".join(f"{k}={v}" for k, v in opts.items() if k not in common)
+            for tier, opts in tiers.items()
+        )
+        table.add_row(
+            row["name"],
+            row.get("version", "?"),
+            "yes" if row.get("available") else f"no: {row.get('error', row.get('install_hint'))}",
+            str(row.get("supports_warm_start", "?")),
+            str(row.get("supports_update", "?")),
+            "\n".join(f"{k}={v}" for k, v in common.items()),
+            per_tier,
+        )
     console.print(table)
 
 
@@ -170,8 +201,11 @@ class _BenchGroup(TyperGroup):
         return super().parse_args(ctx, args)
 
 
-bench_app = typer.Typer(cls=_BenchGroup, no_args_is_help=True,
-                        help="Benchmark sweeps (configs × states) into a resumable SQLite store.")
+bench_app = typer.Typer(
+    cls=_BenchGroup,
+    no_args_is_help=True,
+    help="Benchmark sweeps (configs × states) into a resumable SQLite store.",
+)
 app.add_typer(bench_app, name="bench")
 
 
@@ -186,17 +220,40 @@ def _listed(values: list[str] | None, cast: type, field: str) -> tuple | None:
 
 
 def _summary_table(summary, title: str) -> Table:
-    table = Table(title=title, box=box.SIMPLE_HEAD, padding=(0, 1, 0, 0), pad_edge=False,
-                  caption="times in ms over feasible trials; infeasible and j_max in % of trials")
-    for col in ("method", "N", "m", "γ", "n", "mean", "std", "p50", "p90", "infeas", "j_max",
-                "iters"):
+    table = Table(
+        title=title,
+        box=box.SIMPLE_HEAD,
+        padding=(0, 1, 0, 0),
+        pad_edge=False,
+        caption="times in ms over feasible trials; infeasible and j_max in % of trials",
+    )
+    for col in (
+        "method",
+        "N",
+        "m",
+        "γ",
+        "n",
+        "mean",
+        "std",
+        "p50",
+        "p90",
+        "infeas",
+        "j_max",
+        "iters",
+    ):
         table.add_column(col, justify="left" if col == "method" else "right", no_wrap=True)
     for r in summary.itertuples():
-        table.add_row(f"{r.method}/{r.solver}", str(r.horizon), str(r.mcbf), f"{r.gamma:g}",
-                      str(r.trials), *(f"{1e3 * v:.2f}" for v in (r.mean_s, r.std_s, r.median_s,
-                                                                   r.p90_s)),
-                      f"{100 * r.infeasible_rate:.1f}", f"{100 * r.max_iterations_rate:.1f}",
-                      f"{r.mean_iterations:.1f}")
+        table.add_row(
+            f"{r.method}/{r.solver}",
+            str(r.horizon),
+            str(r.mcbf),
+            f"{r.gamma:g}",
+            str(r.trials),
+            *(f"{1e3 * v:.2f}" for v in (r.mean_s, r.std_s, r.median_s, r.p90_s)),
+            f"{100 * r.infeasible_rate:.1f}",
+            f"{100 * r.max_iterations_rate:.1f}",
+            f"{r.mean_iterations:.1f}",
+        )
     return table
 
 
@@ -204,25 +261,34 @@ def _summary_table(summary, title: str) -> Table:
 def bench_run(
     spec: str = typer.Argument(..., help="A .yaml/.toml spec file or a built-in name (unicycle)."),
     methods: list[str] = typer.Option(None, help="impc,nmpc (default both)."),
-    solvers: list[str] = typer.Option(None, help="QP solvers of impc: osqp,clarabel,piqp "
-                                                  "(default the spec's)."),
+    solvers: list[str] = typer.Option(
+        None, help="QP solvers of impc: osqp,clarabel,piqp (default the spec's)."
+    ),
     horizons: list[str] = typer.Option(None, help="Horizons N (default 4,8,12,16,20,24)."),
     mcbf: list[str] = typer.Option(None, help="DHOCBF orders (default 1,2)."),
-    gamma: list[str] = typer.Option(None, help="Decay rates, each for every order (default "
-                                               "0.4,0.6)."),
-    policy: str = typer.Option(None, help="Convergence policy paper or reference (default the "
-                                          "spec's)."),
+    gamma: list[str] = typer.Option(
+        None, help="Decay rates, each for every order (default 0.4,0.6)."
+    ),
+    policy: str = typer.Option(
+        None, help="Convergence policy paper or reference (default the spec's)."
+    ),
     accuracy: str = typer.Option(None, help="Solver accuracy tier low, mid or high."),
-    states: int = typer.Option(None, help="Sample this many states (uniform in the state box, "
-                                          "outside every barrier; default 1000)."),
+    states: int = typer.Option(
+        None,
+        help="Sample this many states (uniform in the state box, "
+        "outside every barrier; default 1000).",
+    ),
     seed: int = typer.Option(0, help="Seed of the state sampler."),
     states_file: Path = typer.Option(None, help="CSV of states (as initial_states_1000.csv)."),
     workers: int = typer.Option(None, help="Processes of the local pool (default one per core)."),
     scheduler: str = typer.Option(None, help="Dask scheduler address (tcp://host:8786)."),
     store: Path = typer.Option(None, help="SQLite store (default reports/bench.sqlite)."),
     block: int = typer.Option(50, help="States per task (one task compiles once)."),
-    resume: bool = typer.Option(True, "--resume/--no-resume",
-                                help="Skip stored trials; --no-resume refuses a non-empty store."),
+    resume: bool = typer.Option(
+        True,
+        "--resume/--no-resume",
+        help="Skip stored trials; --no-resume refuses a non-empty store.",
+    ),
     quick: bool = typer.Option(False, help="Smoke test: 20 states, N 4,12, m_cbf 2, γ 0.4."),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
 ) -> None:
@@ -242,27 +308,48 @@ def bench_run(
             or (g.QUICK_HORIZONS if quick else g.PAPER_HORIZONS),
             mcbfs=_listed(mcbf, int, "mcbf") or (g.QUICK_MCBF if quick else g.PAPER_MCBF),
             gammas=_listed(gamma, float, "gamma") or (g.QUICK_GAMMA if quick else g.PAPER_GAMMA),
-            policy=policy, accuracy=accuracy)
-        state_set = (StateSet.from_csv(states_file, base.model) if states_file is not None else
-                     StateSet.sample(base.model, states or (QUICK_STATES if quick
-                                                            else DEFAULT_STATES), seed))
-        result = run_sweep(spec, grid, state_set, store=store or DEFAULT_STORE, workers=workers,
-                           scheduler=scheduler, block_size=block, resume=resume,
-                           progress=progress)
+            policy=policy,
+            accuracy=accuracy,
+        )
+        state_set = (
+            StateSet.from_csv(states_file, base.model)
+            if states_file is not None
+            else StateSet.sample(
+                base.model, states or (QUICK_STATES if quick else DEFAULT_STATES), seed
+            )
+        )
+        result = run_sweep(
+            spec,
+            grid,
+            state_set,
+            store=store or DEFAULT_STORE,
+            workers=workers,
+            scheduler=scheduler,
+            block_size=block,
+            resume=resume,
+            progress=progress,
+        )
     except (SpecError, SolverNotFound) as exc:
         _fail(str(exc))
     except KeyboardInterrupt:
-        err_console.print("interrupted: every finished block is stored; run the same command "
-                          "to resume")
+        err_console.print(
+            "interrupted: every finished block is stored; run the same command to resume"
+        )
         raise typer.Exit(code=130) from None
     from impc_framework.bench import summarize
 
-    console.print(_summary_table(summarize(result.store, config_ids=result.config_ids),
-                                 f"{base.name}: one time step per trial, {len(state_set.states)} "
-                                 f"states ({state_set.source})"))
-    console.print(f"{result.inserted} new trials, {result.skipped} already stored, in "
-                  f"{result.wall_time_s:.1f} s ({result.trials_per_s:.1f} trials/s, "
-                  f"{result.executor}); store {result.store} (run {result.run_id})")
+    console.print(
+        _summary_table(
+            summarize(result.store, config_ids=result.config_ids),
+            f"{base.name}: one time step per trial, {len(state_set.states)} "
+            f"states ({state_set.source})",
+        )
+    )
+    console.print(
+        f"{result.inserted} new trials, {result.skipped} already stored, in "
+        f"{result.wall_time_s:.1f} s ({result.trials_per_s:.1f} trials/s, "
+        f"{result.executor}); store {result.store} (run {result.run_id})"
+    )
 
 
 @bench_app.command("summary")
@@ -314,8 +401,14 @@ def bench_overhead(
     except ValueError:
         _fail(f"horizons: must be integers separated by commas (got {horizons!r})")
     try:
-        report = measure(spec, values, solvers.split(",") if solvers else None, steps=steps,
-                         repeats=repeats, accuracy=accuracy)
+        report = measure(
+            spec,
+            values,
+            solvers.split(",") if solvers else None,
+            steps=steps,
+            repeats=repeats,
+            accuracy=accuracy,
+        )
     except (SpecError, SolverNotFound) as exc:
         _fail(str(exc))
     console.print("\n".join(report.lines()), markup=False, highlight=False, soft_wrap=True)
@@ -329,8 +422,11 @@ def bench_overhead(
 def report(
     quick: bool = typer.Option(False, "--quick", help="Small parameter sets (minutes), for CI."),
     out: Path = typer.Option(Path("reports"), "--out", help="Report folder."),
-    store: Path = typer.Option(None, help="Benchmark store (default: OUT/bench.sqlite; with "
-                                          "--quick OUT/bench-quick.sqlite, swept first)."),
+    store: Path = typer.Option(
+        None,
+        help="Benchmark store (default: OUT/bench.sqlite; with "
+        "--quick OUT/bench-quick.sqlite, swept first).",
+    ),
     seed: int = typer.Option(0, help="Seed of every sampled state set."),
     study: list[str] = typer.Option(None, help="Run only this study (repeatable)."),
 ) -> None:
@@ -338,15 +434,23 @@ def report(
     from impc_framework.report import run_report
 
     try:
-        result = run_report(out, quick=quick, store=store, seed=seed, only=study or None,
-                            log=lambda line: console.print(line, highlight=False))
+        result = run_report(
+            out,
+            quick=quick,
+            store=store,
+            seed=seed,
+            only=study or None,
+            log=lambda line: console.print(line, highlight=False),
+        )
     except (SpecError, SolverNotFound) as exc:
         _fail(str(exc))
     console.print(f"wrote {result.readme}")
     if not result.ok:
         failed = ", ".join(r.study for r in result.runs if r.status != "ok")
-        err_console.print(f"[bold red]failed:[/] {failed} (executed notebooks in "
-                          f"{result.out_dir / 'notebooks'})", highlight=False)
+        err_console.print(
+            f"[bold red]failed:[/] {failed} (executed notebooks in {result.out_dir / 'notebooks'})",
+            highlight=False,
+        )
         raise typer.Exit(code=1)
 
 

@@ -22,7 +22,14 @@ from impc_framework.config import ACCURACY_TIERS
 from impc_framework.controller import IterativeMPC, StepStatus
 from impc_framework.errors import SolverNotFound
 from impc_framework.simulate import simulate
-from impc_framework.solvers import QPData, QPStatus, SolverPlugin, get_solver, solver_names
+from impc_framework.solvers import (
+    QPData,
+    QPStatus,
+    SolverPlugin,
+    describe,
+    get_solver,
+    solver_names,
+)
 
 
 def _installed() -> list[str]:
@@ -88,7 +95,7 @@ def test_shipped_plugins_are_registered():
 def test_plugin_implements_protocol_and_records_tiers(name):
     plugin = get_solver(name)
     assert isinstance(plugin, SolverPlugin)
-    described = plugin.describe()
+    described = describe(name)
     assert described["name"] == name and described["available"]
     tiers = [dict(plugin.settings(tier).options) for tier in ACCURACY_TIERS]
     # Each tier sets the solver's own tolerance options to the tier's value.

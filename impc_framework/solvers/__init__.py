@@ -10,7 +10,7 @@ from impc_framework.solvers.protocol import (
     nan_solution,
     status_from_table,
 )
-from impc_framework.solvers.registry import GROUP, get_solver, refresh, solver_names
+from impc_framework.solvers.registry import GROUP, describe, get_solver, refresh, solver_names
 
 __all__ = [
     "GROUP",
@@ -20,6 +20,7 @@ __all__ = [
     "QPStatus",
     "SolverPlugin",
     "SolverSettings",
+    "describe",
     "get_solver",
     "nan_solution",
     "refresh",

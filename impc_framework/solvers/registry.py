@@ -4,7 +4,9 @@ from __future__ import annotations
 
 from functools import cache
 from importlib.metadata import EntryPoint, entry_points
+from typing import Any
 
+from impc_framework.config import ACCURACY_TIERS
 from impc_framework.errors import SolverNotFound
 from impc_framework.solvers.protocol import SolverPlugin
 
@@ -63,3 +65,24 @@ def get_solver(name: str) -> SolverPlugin:
             f"install it with: {plugin.install_hint}"
         )
     return plugin
+
+
+def describe(name: str) -> dict[str, Any]:
+    """Name, version, capabilities and the options of every accuracy tier of a plugin.
+
+    Works for any registered plugin, a broken one included (its error is reported).
+    """
+    try:
+        plugin = _load(name)
+    except Exception as exc:  # noqa: BLE001 - a broken third-party plugin must not hide others
+        return {"name": name, "available": False, "error": f"{type(exc).__name__}: {exc}"}
+    return {
+        "name": plugin.name,
+        "version": plugin.version(),
+        "available": plugin.available(),
+        "cvxpy_name": plugin.cvxpy_name,
+        "supports_warm_start": plugin.supports_warm_start,
+        "supports_update": plugin.supports_update,
+        "install_hint": plugin.install_hint,
+        "settings": {tier: dict(plugin.settings(tier).options) for tier in ACCURACY_TIERS},
+    }

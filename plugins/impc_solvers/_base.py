@@ -66,18 +66,6 @@ class PluginBase:
     def cvxpy_options(self, settings: SolverSettings) -> dict[str, Any]:
         return dict(settings.options)
 
-    def describe(self) -> dict[str, Any]:
-        """Name, version, capabilities and default settings, for ``impc solvers``."""
-        return {
-            "name": self.name,
-            "version": self.version(),
-            "available": self.available(),
-            "cvxpy_name": self.cvxpy_name,
-            "supports_warm_start": self.supports_warm_start,
-            "supports_update": self.supports_update,
-            "settings": {tier: dict(self.settings(tier).options) for tier in ACCURACY_TIERS},
-        }
-
 
 def apply_options(target: Any, options: Mapping[str, Any], solver: str) -> Any:
     """Set each option as an attribute of a solver's settings object, naming unknown ones."""
