@@ -164,7 +164,6 @@ class ParametricQP:
         return self._q_map @ theta, self._A_map @ theta, l, u
 
 
-
 class CFTOC:
     """Eq. (16) for one (model, N, m_cbf, γ), compiled once.
 

@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -58,59 +59,64 @@ def draw_barrier(ax, barrier: Barrier, plane: tuple[int, int], extent: float) ->
             )
 
 
+def draw_closed_loops(
+    ax,
+    spec: Spec,
+    runs: Sequence[tuple[str, Trajectory] | tuple[str, Trajectory, Mapping[str, Any]]],
+    *,
+    unit: str | None = None,
+) -> None:
+    """Closed-loop paths in the position plane on ``ax``: obstacles, start, target, and a cross
+    with its time index where a run stopped on an infeasible or failed step.
+
+    ``runs``: ``(label, Trajectory)`` or ``(label, Trajectory, matplotlib line style)``;
+    ``unit`` labels the axes (``"m"``).
+    """
+    i, j = _plane(spec)
+    states = np.vstack([run[1].states for run in runs] + [spec.initial_state[None, :]])
+    extent = float(np.abs(states[:, [i, j]]).max()) + 1.0
+    for barrier in spec.model.barriers:
+        draw_barrier(ax, barrier, (i, j), extent)
+    for label, traj, *style in runs:
+        line_style = {"lw": 1.6, **(style[0] if style else {})}
+        (line,) = ax.plot(traj.states[:, i], traj.states[:, j], label=label, zorder=3, **line_style)
+        if traj.status != "completed":
+            ax.plot(*traj.states[-1, [i, j]], "X", color=line.get_color(), ms=10, mec="k", zorder=5)
+            ax.annotate(
+                f"t = {len(traj.results) - 1}",
+                traj.states[-1, [i, j]],
+                textcoords="offset points",
+                xytext=(4, 6),
+                fontsize=8,
+                color=line.get_color(),
+            )
+    ax.plot(*spec.initial_state[[i, j]], "D", color="tab:blue", ms=7, zorder=4, label="start")
+    ax.plot(*spec.mpc.target[[i, j]], "D", color="tab:red", ms=7, zorder=4, label="target")
+    names = spec.model.system.states
+    suffix = f" ({unit})" if unit else ""
+    ax.set_xlabel(f"{names[i]}{suffix}")
+    ax.set_ylabel(f"{names[j]}{suffix}")
+    ax.set_aspect("equal", adjustable="datalim")
+
+
 def plot_trajectories(
     spec: Spec,
     trajectories: Sequence[tuple[str, Trajectory]],
     path: str | Path | None = None,
     *,
     title: str | None = None,
-    ax=None,
 ):
-    """Closed-loop paths in the position plane, with obstacles, start and target.
+    """A figure of :func:`draw_closed_loops`; written to ``path`` (PNG, SVG, … by suffix).
 
-    Returns the matplotlib figure; writes it to ``path`` (PNG, SVG, … by suffix) when given.
+    Returns the matplotlib figure.
     """
     import matplotlib
 
-    if ax is None:
-        matplotlib.use("Agg")
+    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    i, j = _plane(spec)
-    fig = ax.figure if ax is not None else plt.figure(figsize=(6.4, 4.2))
-    ax = ax or fig.add_subplot()
-    all_states = np.vstack([t.states for _, t in trajectories])
-    extent = float(np.abs(all_states[:, [i, j]]).max()) + 1.0
-    for barrier in spec.model.barriers:
-        draw_barrier(ax, barrier, (i, j), extent)
-    for label, traj in trajectories:
-        (line,) = ax.plot(
-            traj.states[:, i], traj.states[:, j], marker=".", ms=3, lw=1.2, label=label, zorder=3
-        )
-        if traj.status != "completed":
-            ax.plot(
-                traj.states[-1, i],
-                traj.states[-1, j],
-                "x",
-                color=line.get_color(),
-                ms=9,
-                mew=2,
-                zorder=4,
-            )
-    ax.plot(*trajectories[0][1].states[0, [i, j]], "o", color="k", label="start", zorder=4)
-    ax.plot(
-        spec.mpc.target[i],
-        spec.mpc.target[j],
-        "*",
-        color="tab:red",
-        ms=12,
-        label="target",
-        zorder=4,
-    )
-    names = spec.model.system.states
-    ax.set_xlabel(f"{names[i]}")
-    ax.set_ylabel(f"{names[j]}")
-    ax.set_aspect("equal", adjustable="datalim")
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    draw_closed_loops(ax, spec, trajectories)
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=8, loc="best")
     if title:

@@ -178,52 +178,6 @@ def save_note(out_dir: str | Path, study: str, text: str) -> Path:
     return path
 
 
-def plot_closed_loops(ax, spec, runs: Sequence[tuple[str, Any, dict[str, Any]]]) -> None:
-    """Closed-loop paths in the position plane on ``ax``: obstacles, start, target, and a cross
-    where a run stopped (infeasible step).
-
-    ``runs``: ``(label, Trajectory, matplotlib line style)``.
-    """
-    from impc_framework.plotting import _plane, draw_barrier
-
-    i, j = _plane(spec)
-    states = np.vstack([traj.states for _, traj, _ in runs] + [spec.initial_state[None, :]])
-    extent = float(np.abs(states[:, [i, j]]).max()) + 1.0
-    for barrier in spec.model.barriers:
-        draw_barrier(ax, barrier, (i, j), extent)
-    for label, traj, style in runs:
-        (line,) = ax.plot(
-            traj.states[:, i], traj.states[:, j], label=label, zorder=3, **{"lw": 1.6, **style}
-        )
-        if traj.status != "completed":
-            t_stop = len(traj.results) - 1
-            ax.plot(
-                traj.states[-1, i],
-                traj.states[-1, j],
-                "X",
-                color=line.get_color(),
-                ms=10,
-                mec="k",
-                zorder=5,
-            )
-            ax.annotate(
-                f"t = {t_stop}",
-                traj.states[-1, [i, j]],
-                textcoords="offset points",
-                xytext=(4, 6),
-                fontsize=8,
-                color=line.get_color(),
-            )
-    ax.plot(*spec.initial_state[[i, j]], "D", color="tab:blue", ms=7, zorder=4, label="start")
-    ax.plot(
-        spec.mpc.target[i], spec.mpc.target[j], "D", color="tab:red", ms=7, zorder=4, label="target"
-    )
-    names = spec.model.system.states
-    ax.set_xlabel(f"{names[i]} (m)")
-    ax.set_ylabel(f"{names[j]} (m)")
-    ax.set_aspect("equal", adjustable="datalim")
-
-
 def closed_loop_row(label: str, spec, traj) -> dict[str, Any]:
     """One row of a closed-loop summary table (safety measured on the plant)."""
     iters = [r.iterations for r in traj.results]
