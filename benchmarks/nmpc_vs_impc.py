@@ -34,10 +34,11 @@ import numpy as np
 
 from impc_framework.baselines import NMPC
 from impc_framework.controller import IterativeMPC
+from impc_framework.data import data_path
 from impc_framework.model.spec import load_spec
 from impc_framework.provenance import machine, now, versions
 
-STATES = Path("/work/shared/paper/initial_states_1000.csv")
+STATES = data_path("initial_states_1000.csv")
 REFERENCE = "impc paper-test"
 
 
