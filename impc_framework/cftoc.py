@@ -140,6 +140,8 @@ class ParametricQP:
         self.n_var, self.n_con = n, m
         if prog.P is not None and sp.csr_matrix(prog.P)[:, :-1].nnz:
             raise SpecError("cftoc", "P(theta)", "the quadratic cost must not depend on parameters")
+        # A linear cost with no parameter in it never needs an update.
+        self.q_varies = bool(self._q_map[:, :-1].nnz)
 
     def theta_template(self) -> np.ndarray:
         """A parameter vector of zeros with its trailing constant 1."""
@@ -156,12 +158,24 @@ class ParametricQP:
         return QPData(self.P, q, A, l, u, n_eq=self.n_eq)
 
     def vectors(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """``(q, A.data, l, u)`` for ``theta``: the only work of an iteration's update."""
-        b = self._b_map @ theta
-        l = -b
+        """``(q, A.data, l, u)`` for ``theta``."""
+        l, u = self._bounds(theta)
+        return self._q_map @ theta, self._A_map @ theta, l, u
+
+    def updates(self, theta: np.ndarray) -> dict[str, np.ndarray]:
+        """What changes with ``theta``, as keywords of :meth:`QPSolver.update`: the only work
+        of an iteration's update."""
+        l, u = self._bounds(theta)
+        changes = {"Ax": self._A_map @ theta, "l": l, "u": u}
+        if self.q_varies:
+            changes["q"] = self._q_map @ theta
+        return changes
+
+    def _bounds(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        l = -(self._b_map @ theta)
         u = np.full(self.n_con, np.inf)
         u[: self.n_eq] = l[: self.n_eq]
-        return self._q_map @ theta, self._A_map @ theta, l, u
+        return l, u
 
 
 class CFTOC:
@@ -347,6 +361,11 @@ class CFTOC:
     def qp_vectors(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """``(q, A.data, l, u)`` for the current parameters."""
         return self.qp.vectors(self.theta)
+
+    def qp_updates(self) -> dict[str, np.ndarray]:
+        """The parameter-dependent QP data for the current parameters (see
+        :meth:`ParametricQP.updates`)."""
+        return self.qp.updates(self.theta)
 
     def push_to_cvxpy(self) -> None:
         """Copy ``theta`` into the ``cp.Parameter`` values (only the ``cvxpy`` path needs it)."""

@@ -146,8 +146,7 @@ class IterativeMPC:
         if self._solver is None:
             self._solver = self.plugin.setup(self.cftoc.qp_data(), self.settings)
         else:
-            qv, A_data, l, u = self.cftoc.qp_vectors()
-            self._solver.update(q=qv, l=l, u=u, Ax=A_data)
+            self._solver.update(**self.cftoc.qp_updates())
         t_update = time.perf_counter() - start
         sol = self._solver.solve()
         return sol.x, sol.status, sol.raw_status, sol.solve_time_s, sol.iterations, t_update

@@ -191,3 +191,18 @@ def test_mcbf_above_relative_degree_is_rejected(unicycle):
     with pytest.raises(SpecError) as err:
         CFTOC(unicycle.model, unicycle.mpc.with_(mcbf=3, gamma=(0.4,) * 3, S=(1e3,) * 3))
     assert err.value.field == "mpc.mcbf"
+
+
+def test_updates_carry_only_what_the_parameters_change(unicycle):
+    cftoc = CFTOC(unicycle.model, unicycle.mpc.with_(horizon=6))
+    X_bar, U_bar = _nominal(unicycle.with_mpc(horizon=6), np.random.default_rng(7))
+    cftoc.set_parameters(unicycle.initial_state, X_bar, U_bar)
+    q, Ax, l, u = cftoc.qp_vectors()
+    changes = cftoc.qp_updates()
+    assert set(changes) == {"Ax", "l", "u"}  # the tracking cost has no parameter in it
+    np.testing.assert_array_equal(changes["Ax"], Ax)
+    np.testing.assert_array_equal(changes["l"], l)
+    np.testing.assert_array_equal(changes["u"], u)
+    assert not cftoc.qp.q_varies
+    cftoc.theta[:-1] = np.random.default_rng(8).normal(size=cftoc.theta.size - 1)
+    np.testing.assert_array_equal(cftoc.qp_vectors()[0], q)
