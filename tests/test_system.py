@@ -36,17 +36,20 @@ def test_jacobians_match_finite_differences(unicycle):
         np.testing.assert_allclose(B, B_fd, atol=1e-7)
 
 
-def test_mapped_linearization_matches_pointwise(unicycle):
+@pytest.mark.parametrize("mode", ["previous-iterate", "sqp"])
+def test_mapped_stage_linearization_matches_pointwise(unicycle, mode):
     system = unicycle.model.system
     rng = np.random.default_rng(2)
     X, U = rng.normal(size=(6, system.n)), rng.normal(size=(6, system.q))
-    f, a, b = system.linearization_map(6)(X.T, U.T)
+    X_next = rng.normal(size=(6, system.n))
+    a, b, r = system.stage_linearization(mode).map(6)(X.T, U.T, X_next.T)
     (ra, ca_), (rb, cb) = system.jacobian_sparsity
     for k in range(6):
         A, B = system.jacobians(X[k], U[k])
         np.testing.assert_allclose(np.asarray(a)[:, k], A[ra, ca_])
         np.testing.assert_allclose(np.asarray(b)[:, k], B[rb, cb])
-        np.testing.assert_allclose(np.asarray(f)[:, k], system.step(X[k], U[k]))
+        target = X_next[k] if mode == "previous-iterate" else system.step(X[k], U[k])
+        np.testing.assert_allclose(np.asarray(r)[:, k], target - A @ X[k] - B @ U[k], atol=1e-12)
 
 
 def test_euler_step_is_the_papers_unicycle(unicycle):

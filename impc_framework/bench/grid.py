@@ -12,7 +12,7 @@ from typing import Any
 from impc_framework.config import CONVERGENCE_POLICIES
 from impc_framework.errors import SpecError
 from impc_framework.methods import METHODS
-from impc_framework.model.spec import Spec, _read, load_spec
+from impc_framework.model.spec import Spec, load_spec, read_spec
 
 # The NMPC baseline solves its NLP with IPOPT whatever QP solvers are swept, and neither the
 # stopping test of Algorithm 1 nor the QP accuracy tier applies to it: its cells say so.
@@ -73,7 +73,7 @@ class SpecSource:
     @classmethod
     def read(cls, source: str | Mapping[str, Any]) -> SpecSource:
         """From a .yaml/.toml path, a built-in name or a mapping (as :func:`load_spec`)."""
-        document, origin = _read(source)
+        document, origin = read_spec(source)
         return cls(document, origin)
 
     @property

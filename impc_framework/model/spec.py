@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import tomllib
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -77,21 +77,11 @@ class Spec:
 
     def with_mpc(self, **changes: Any) -> Spec:
         """A copy with MPC fields changed (validated again)."""
-        return Spec(
-            self.name,
-            self.model,
-            self.mpc.with_(**changes),
-            self.initial_state,
-            self.steps,
-            self.solver,
-            self.source,
-        )
+        return replace(self, mpc=self.mpc.with_(**changes))
 
     def with_solver(self, solver: str) -> Spec:
         """A copy that uses another solver plugin."""
-        return Spec(
-            self.name, self.model, self.mpc, self.initial_state, self.steps, solver, self.source
-        )
+        return replace(self, solver=solver)
 
     def resolved(self) -> dict[str, Any]:
         """The resolved configuration as plain JSON-ready data."""
@@ -138,7 +128,12 @@ def builtin_specs() -> list[str]:
     return sorted(p.name.rsplit(".", 1)[0] for p in folder.iterdir() if p.name.endswith(".yaml"))
 
 
-def _read(source: str | Path | Mapping[str, Any]) -> tuple[dict[str, Any], str]:
+def read_spec(source: str | Path | Mapping[str, Any]) -> tuple[dict[str, Any], str]:
+    """The raw document of a spec (a path, a built-in name or a mapping) and where it came from.
+
+    Raises :class:`SpecError` for a missing file or malformed YAML/TOML; nothing is validated
+    beyond that (see :func:`load_spec`).
+    """
     if isinstance(source, Mapping):
         return dict(source), "<mapping>"
     path = Path(source)
@@ -374,7 +369,7 @@ def load_spec(
     SpecError
         Naming the field and the value, for anything malformed or inconsistent.
     """
-    data, origin = _read(source)
+    data, origin = read_spec(source)
     d = _check_keys(data, _TOP_KEYS, "spec", ["system"])
     system, names = _system(d["system"])
     raw_barriers = d.get("barriers") or []

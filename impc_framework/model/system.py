@@ -210,13 +210,6 @@ class System:
         _, a_nz, b_nz = self.linearization(self.x, self.u)
         return ca.Function("stage", [self.x, self.u, x_next], [a_nz, b_nz, residual])
 
-    def linearization_map(self, horizon: int) -> ca.Function:
-        """:attr:`linearization` mapped over a horizon: inputs ``(n, N)``, ``(q, N)``."""
-        key = ("lin", horizon)
-        if key not in self._mapped:
-            self._mapped[key] = self.linearization.map(horizon)
-        return self._mapped[key]
-
     def jacobians(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Dense ``A = ∂f/∂x`` ``(n, n)`` and ``B = ∂f/∂u`` ``(n, q)`` at one point (Eq. (10))."""
         _, a_nz, b_nz = self.linearization(x, u)
