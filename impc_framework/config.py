@@ -8,6 +8,7 @@ from typing import Any
 
 import numpy as np
 
+from impc_framework import limits, validate
 from impc_framework.errors import SpecError
 
 CONVERGENCE_POLICIES = ("paper", "reference")
@@ -22,6 +23,7 @@ def weight_matrix(value: Any, size: int, field_name: str) -> np.ndarray:
     Raises :class:`SpecError` unless the result is a symmetric positive semidefinite
     ``(size, size)`` matrix.
     """
+    validate.numeric_leaves(value, field_name)
     try:
         array = np.asarray(value, dtype=float)
     except (TypeError, ValueError) as exc:
@@ -66,13 +68,8 @@ class ConvergenceConfig:
                 f"must be one of {', '.join(CONVERGENCE_POLICIES)}",
             )
         for name in ("abs", "rel"):
-            value = getattr(self, name)
-            if not (isinstance(value, int | float) and value > 0):
-                raise SpecError(f"mpc.convergence.{name}", value, "must be a positive number")
-        if not (isinstance(self.max_iterations, int) and self.max_iterations >= 1):
-            raise SpecError(
-                "mpc.convergence.max_iterations", self.max_iterations, "must be an integer ≥ 1"
-            )
+            validate.number(getattr(self, name), f"mpc.convergence.{name}", positive=True)
+        validate.integer(self.max_iterations, "mpc.convergence.max_iterations", minimum=1)
 
     def converged(self, delta: float, nominal: float, size: int) -> bool:
         """Apply the policy to ``‖X* − X̄‖`` (``delta``), ``‖X̄‖`` and the entry count."""
@@ -110,10 +107,9 @@ class MPCConfig:
     path: str = "fast"
 
     def __post_init__(self) -> None:
-        if not (isinstance(self.horizon, int) and self.horizon >= 1):
-            raise SpecError("mpc.horizon", self.horizon, "must be an integer ≥ 1")
-        if not (isinstance(self.mcbf, int) and self.mcbf >= 0):
-            raise SpecError("mpc.mcbf", self.mcbf, "must be an integer ≥ 0")
+        validate.integer(self.horizon, "mpc.horizon", minimum=1)
+        limits.HORIZON.check(self.horizon, "mpc.horizon")
+        validate.integer(self.mcbf, "mpc.mcbf", minimum=0)
         if len(self.gamma) != self.mcbf:
             raise SpecError(
                 "mpc.gamma", list(self.gamma), f"needs one value per order ({self.mcbf})"
@@ -129,12 +125,13 @@ class MPCConfig:
                 self.linearization,
                 f"must be one of {', '.join(DYNAMICS_LINEARIZATIONS)}",
             )
-        if not (0.0 < self.damping <= 1.0):
+        if not (0.0 < validate.number(self.damping, "mpc.damping") <= 1.0):
             raise SpecError("mpc.damping", self.damping, "must lie in (0, 1]; 1 means no damping")
-        if self.accuracy not in ACCURACY_TIERS:
-            raise SpecError("mpc.accuracy", self.accuracy, f"must be one of {list(ACCURACY_TIERS)}")
-        if self.path not in SOLVE_PATHS:
-            raise SpecError("mpc.path", self.path, f"must be one of {', '.join(SOLVE_PATHS)}")
+        validate.choice(self.accuracy, ACCURACY_TIERS, "mpc.accuracy")
+        validate.choice(self.path, SOLVE_PATHS, "mpc.path")
+        validate.number(self.omega_ref, "mpc.omega_ref")
+        for name, size in (("target", self.Q.shape[0]), ("input_ref", self.R.shape[0])):
+            validate.vector(list(getattr(self, name)), size, f"mpc.{name}")
 
     @classmethod
     def default(cls, name: str) -> Any:
@@ -147,15 +144,5 @@ class MPCConfig:
 
 
 def gamma_tuple(value: float | Sequence[float], mcbf: int, field_name: str = "mpc.gamma") -> tuple:
-    """One γ per order from a scalar (all orders) or a list."""
-    if isinstance(value, int | float):
-        return (float(value),) * mcbf
-    try:
-        values = tuple(float(v) for v in value)
-    except (TypeError, ValueError) as exc:
-        raise SpecError(field_name, value, "must be a number or a list of numbers") from exc
-    if len(values) == 1:
-        return values * mcbf
-    if len(values) < mcbf:
-        raise SpecError(field_name, list(values), f"needs one value per order ({mcbf})")
-    return values[:mcbf]
+    """One γ per order from a scalar (all orders) or a list of exactly ``mcbf`` numbers."""
+    return validate.per_order(value, mcbf, field_name)

@@ -10,8 +10,8 @@ from typing import Any
 
 import numpy as np
 
+from impc_framework import validate
 from impc_framework.cftoc import CFTOC
-from impc_framework.errors import SpecError
 from impc_framework.model.spec import Spec
 from impc_framework.solvers import QPSolver, QPStatus, SolverPlugin, get_solver
 
@@ -182,9 +182,7 @@ class IterativeMPC:
 
     def step(self, x: np.ndarray) -> StepResult:
         """Run Algorithm 1 from state ``x: (n,)`` and return the input to apply."""
-        x = np.asarray(x, dtype=float).ravel()
-        if x.shape != (self.model.system.n,) or not np.all(np.isfinite(x)):
-            raise SpecError("state", x.tolist(), f"must be {self.model.system.n} finite numbers")
+        x = validate.state(x, self.model.system.n)
         t_start = time.perf_counter()
         conv = self.config.convergence
         damping = self.config.damping

@@ -7,6 +7,7 @@ from typing import Protocol
 
 import numpy as np
 
+from impc_framework import validate
 from impc_framework.controller import StepResult
 from impc_framework.model.spec import Spec
 
@@ -68,8 +69,8 @@ def simulate(
     """
     spec = controller.spec
     system = spec.model.system
-    x = np.asarray(spec.initial_state if x0 is None else x0, dtype=float).ravel()
-    steps = spec.steps if steps is None else steps
+    x = validate.state(spec.initial_state if x0 is None else x0, system.n, "x0")
+    steps = spec.steps if steps is None else validate.integer(steps, "steps", minimum=1)
     controller.reset()
     states, inputs, results = [x], [], []
     status = "completed"

@@ -54,6 +54,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from impc_framework import validate
 from impc_framework.controller import StepResult, StepStatus, Timings, shift_guess
 from impc_framework.errors import SpecError
 from impc_framework.model.spec import Spec
@@ -270,10 +271,8 @@ class NMPC:
 
     def step(self, x: np.ndarray) -> StepResult:
         """Solve Eq. (8) from state ``x: (n,)`` and return the input to apply."""
-        x = np.asarray(x, dtype=float).ravel()
         system = self.model.system
-        if x.shape != (system.n,) or not np.all(np.isfinite(x)):
-            raise SpecError("state", x.tolist(), f"must be {system.n} finite numbers")
+        x = validate.state(x, system.n)
         t0 = time.perf_counter()
         args = {
             "x0": self.initial_guess(x),

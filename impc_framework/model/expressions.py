@@ -19,6 +19,7 @@ from types import MappingProxyType
 
 import casadi as ca
 
+from impc_framework import limits, validate
 from impc_framework.errors import SpecError
 
 __all__ = ["FUNCTIONS", "parse_expression"]
@@ -38,7 +39,6 @@ FUNCTIONS: Mapping[str, Callable] = MappingProxyType(
 )
 _ARITY: Mapping[str, int] = MappingProxyType({"atan2": 2})  # every other function takes 1
 
-_MAX_LENGTH = 10_000
 # Bounds the recursive walk well below Python's recursion limit, so hostile nesting ends in a
 # SpecError instead of a RecursionError; no hand-written model needs anywhere near this much.
 _MAX_DEPTH = 200
@@ -115,8 +115,8 @@ def parse_expression(
         return ca.SX(float(text))
     if not isinstance(text, str):
         raise fail(f"expected an expression string or a number, not {type(text).__name__}")
-    if len(text) > _MAX_LENGTH:
-        raise fail(f"expression too long ({len(text)} characters; limit {_MAX_LENGTH})")
+    limits.EXPRESSION_CHARS.check(len(text), field, text)
+    validate.nfkc_normal(text, field)
     source = text.strip()  # ast.parse rejects leading whitespace as an indent
     if not source:
         raise fail("expression is empty")

@@ -5,7 +5,6 @@ Spec files are data: every expression goes through :func:`parse_expression`'s wh
 
 from __future__ import annotations
 
-import tomllib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
 from importlib import resources
@@ -14,11 +13,12 @@ from typing import Any
 
 import casadi as ca
 import numpy as np
-import yaml
 
+from impc_framework import limits, validate
 from impc_framework.config import ConvergenceConfig, MPCConfig, gamma_tuple, weight_matrix
 from impc_framework.errors import SpecError
 from impc_framework.model.barriers import Barrier, Circle, Ellipse, Halfspace, Model
+from impc_framework.model.documents import load_document
 from impc_framework.model.expressions import parse_expression
 from impc_framework.model.system import System
 
@@ -148,15 +148,8 @@ def read_spec(source: str | Path | Mapping[str, Any]) -> tuple[dict[str, Any], s
                 f"({', '.join(builtin_specs())})",
             )
     if not path.is_file():
-        raise SpecError("spec", str(source), "no such file")
-    text = path.read_text(encoding="utf-8")
-    try:
-        data = tomllib.loads(text) if path.suffix.lower() == ".toml" else yaml.safe_load(text)
-    except (yaml.YAMLError, tomllib.TOMLDecodeError) as exc:
-        detail = str(exc).replace("\n", " ")
-        raise SpecError(
-            "spec", str(path), f"malformed {path.suffix[1:].upper()}: {detail}"
-        ) from exc
+        raise SpecError("spec", str(source), "is a directory" if path.is_dir() else "no such file")
+    data = load_document(path)
     if not isinstance(data, dict):
         raise SpecError("spec", str(path), "must be a mapping of keys (name, system, barriers, …)")
     return data, str(path)
@@ -165,7 +158,7 @@ def read_spec(source: str | Path | Mapping[str, Any]) -> tuple[dict[str, Any], s
 def _check_keys(data: Any, allowed: set[str], field: str, required: Sequence[str] = ()) -> dict:
     if not isinstance(data, Mapping):
         raise SpecError(field, data, "must be a mapping")
-    unknown = sorted(set(data) - allowed)
+    unknown = sorted(set(data) - allowed, key=repr)
     if unknown:
         raise SpecError(field, unknown, f"unknown keys; allowed: {', '.join(sorted(allowed))}")
     missing = [k for k in required if k not in data]
@@ -177,26 +170,15 @@ def _check_keys(data: Any, allowed: set[str], field: str, required: Sequence[str
 def _names(values: Any, field: str) -> list[str]:
     if not isinstance(values, list) or not values or not all(isinstance(v, str) for v in values):
         raise SpecError(field, values, "must be a non-empty list of names")
-    for v in values:
-        if not v.isidentifier():
-            raise SpecError(field, v, "names must be identifiers")
-    if len(set(values)) != len(values):
-        raise SpecError(field, values, "names must be unique")
-    return values
+    return validate.names(values, field)
 
 
 def _number(value: Any, field: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise SpecError(field, value, "must be a number")
-    return float(value)
+    return validate.number(value, field)
 
 
-def _vector(value: Any, size: int, field: str) -> np.ndarray:
-    if isinstance(value, int | float) and not isinstance(value, bool):
-        return np.full(size, float(value))
-    if not isinstance(value, list) or len(value) != size:
-        raise SpecError(field, value, f"must be a list of {size} numbers")
-    return np.array([_number(v, f"{field}[{i}]") for i, v in enumerate(value)])
+def _vector(value: Any, size: int, field: str, *, finite: bool = True) -> np.ndarray:
+    return validate.vector(value, size, field, finite=finite)
 
 
 def _system(data: Any) -> tuple[System, dict[str, Any]]:
@@ -206,6 +188,7 @@ def _system(data: Any) -> tuple[System, dict[str, Any]]:
     constants = d.get("constants") or {}
     if not isinstance(constants, Mapping):
         raise SpecError("system.constants", constants, "must be a mapping of name: number")
+    validate.names(constants, "system.constants")
     clash = sorted(set(states) & set(inputs) | (set(constants) & (set(states) | set(inputs))))
     if clash:
         raise SpecError("system", clash, "state, input and constant names must be distinct")
@@ -225,9 +208,14 @@ def _system(data: Any) -> tuple[System, dict[str, Any]]:
     for key, size in (("state_bounds", len(states)), ("input_bounds", len(inputs))):
         b = _check_keys(d.get(key) or {}, {"lower", "upper"}, f"system.{key}")
         bounds.append(
-            tuple(
-                None if b.get(s) is None else _vector(b[s], size, f"system.{key}.{s}")
-                for s in ("lower", "upper")
+            validate.bounds(
+                *(
+                    None
+                    if b.get(s) is None
+                    else _vector(b[s], size, f"system.{key}.{s}", finite=False)
+                    for s in ("lower", "upper")
+                ),
+                f"system.{key}",
             )
         )
     return System.build(
@@ -235,7 +223,7 @@ def _system(data: Any) -> tuple[System, dict[str, Any]]:
         inputs,
         exprs,
         symbols=symbols,
-        dt=d.get("dt", 0.1),
+        dt=validate.number(d.get("dt", 0.1), "system.dt", positive=True),
         integrator=d.get("integrator", "euler"),
         state_bounds=bounds[0],
         input_bounds=bounds[1],
@@ -250,8 +238,9 @@ def _barrier(system: System, names: Mapping[str, Any], data: Any, index: int) ->
         raise SpecError(
             f"barriers[{index}].type", kind, f"must be one of {', '.join(_BARRIER_KEYS)}"
         )
-    name = str(data.get("name", f"{kind}{index}"))
+    name = data.get("name", f"{kind}{index}")
     field = f"barriers[{index}]"
+    validate.names([name], f"{field}.name", ascii_only=True)
     d = _check_keys(
         data,
         _BARRIER_KEYS[kind] | _COMMON_BARRIER_KEYS,
@@ -259,6 +248,8 @@ def _barrier(system: System, names: Mapping[str, Any], data: Any, index: int) ->
         sorted(_BARRIER_KEYS[kind] - {"angle"}),
     )
     lin = d.get("linearization", "taylor" if kind == "expression" else "tangent")
+    for key in _BARRIER_KEYS[kind] - {"position", "h"}:
+        validate.no_booleans(d.get(key), f"{field}.{key}")
     if kind == "circle":
         return Circle(
             system,
@@ -308,6 +299,7 @@ def _mpc(data: Any, system: System, model: Model, overrides: Mapping[str, Any]) 
     for key, value in (("horizon", horizon), ("mcbf", mcbf)):
         if isinstance(value, bool) or not isinstance(value, int):
             raise SpecError(f"mpc.{key}", value, "must be an integer")
+    limits.HORIZON.check(horizon, "mpc.horizon")
     if model.barriers and mcbf > model.min_relative_degree:
         raise SpecError(
             "mpc.mcbf",
@@ -369,6 +361,13 @@ def load_spec(
     SpecError
         Naming the field and the value, for anything malformed or inconsistent.
     """
+    unknown = sorted(set(mpc_overrides) - _MPC_KEYS)
+    if unknown:
+        raise SpecError(
+            "load_spec",
+            unknown,
+            f"unknown keyword overrides; allowed: {', '.join(sorted(_MPC_KEYS))}",
+        )
     data, origin = read_spec(source)
     d = _check_keys(data, _TOP_KEYS, "spec", ["system"])
     system, names = _system(d["system"])
@@ -383,6 +382,10 @@ def load_spec(
     sim = _check_keys(d.get("simulation") or {}, {"initial_state", "steps"}, "simulation")
     x0 = _vector(sim.get("initial_state", [0.0] * system.n), system.n, "simulation.initial_state")
     h0 = model.barrier_values(x0)[0]
+    labels = [b.name for b in model.barriers]
+    duplicate = next((n for i, n in enumerate(labels) if n in labels[:i]), None)
+    if duplicate is not None:
+        raise SpecError("barriers", duplicate, "barrier names must be unique")
     for barrier, value in zip(model.barriers, h0, strict=True):
         if value < 0:
             raise SpecError(

@@ -1,0 +1,177 @@
+"""Validators shared by the spec loader, the configs and the controllers' ``step(x)``.
+
+Each either returns the value in its one accepted form or raises a one-line
+:class:`SpecError` naming the field and the value. None of them coerces: ``true`` is not 1,
+``"1"`` is not 1.0, a list of three values for two orders is not truncated, and a state
+``(1, n)`` or complex is not flattened or cast — each of those silently changed the model.
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+import re
+import unicodedata
+from collections.abc import Iterable, Sequence
+from typing import Any
+
+import numpy as np
+
+from impc_framework.errors import SpecError
+
+# CasADi accepts only ASCII identifiers as function names, and barrier names become part of them.
+_ASCII_IDENTIFIER = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
+
+
+def number(
+    value: Any,
+    field: str,
+    *,
+    finite: bool = True,
+    positive: bool = False,
+    integer: bool = False,
+) -> float:
+    """A real number; never a bool, a numeric string or (by default) NaN/±inf.
+
+    ``positive`` asks for ``> 0``; ``integer`` for a Python/NumPy integer (returned as float).
+    """
+    kind = "an integer" if integer else "a number"
+    if isinstance(value, bool | np.bool_) or not isinstance(
+        value, numbers.Integral if integer else numbers.Real
+    ):
+        raise SpecError(field, value, f"must be {kind}, not {type(value).__name__}")
+    result = float(value)
+    if finite and not math.isfinite(result):
+        raise SpecError(field, value, "must be finite")
+    if positive and not result > 0:
+        raise SpecError(field, value, f"must be {kind} > 0")
+    return result
+
+
+def integer(value: Any, field: str, *, minimum: int) -> int:
+    """A Python/NumPy integer ``≥ minimum`` (not a bool, not ``24.0``)."""
+    number(value, field, integer=True)
+    if value < minimum:
+        raise SpecError(field, value, f"must be an integer ≥ {minimum}")
+    return int(value)
+
+
+def vector(value: Any, size: int, field: str, *, finite: bool = True) -> np.ndarray:
+    """``(size,)`` floats from a scalar (every entry) or a list of exactly ``size`` numbers."""
+    if isinstance(value, numbers.Real) and not isinstance(value, bool | np.bool_):
+        return np.full(size, number(value, field, finite=finite))
+    if isinstance(value, str | bytes) or not isinstance(value, Sequence | np.ndarray):
+        raise SpecError(field, value, f"must be a number or a list of {size} numbers")
+    if len(value) != size:
+        raise SpecError(
+            field, value, f"must be a number or a list of exactly {size} numbers, not {len(value)}"
+        )
+    return np.array([number(v, f"{field}[{i}]", finite=finite) for i, v in enumerate(value)])
+
+
+def per_order(value: Any, orders: int, field: str) -> tuple[float, ...]:
+    """One value per DHOCBF order from a scalar (every order) or a list of exactly ``orders``."""
+    return tuple(float(v) for v in vector(value, orders, field))
+
+
+def numeric_leaves(value: Any, field: str) -> None:
+    """Reject booleans and strings anywhere in a (nested) list of numbers, e.g. a weight matrix."""
+    if isinstance(value, list | tuple):
+        for i, item in enumerate(value):
+            numeric_leaves(item, f"{field}[{i}]")
+    elif not isinstance(value, np.ndarray):
+        number(value, field, finite=False)
+
+
+def no_booleans(value: Any, field: str) -> None:
+    """Reject YAML/TOML booleans anywhere in a value (fields that also take expression strings)."""
+    if isinstance(value, bool | np.bool_):
+        raise SpecError(field, value, "must be a number, not a boolean")
+    if isinstance(value, list | tuple):
+        for i, item in enumerate(value):
+            no_booleans(item, f"{field}[{i}]")
+
+
+def bounds(
+    lower: np.ndarray | None, upper: np.ndarray | None, field: str
+) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """A box ``lower ≤ upper``: ``−inf``/``+inf`` mean "none", so ``lower = +inf`` or
+    ``upper = −inf`` would be an empty box (every point infeasible), and NaN is no bound at all.
+    """
+    for side, values, empty in (("lower", lower, np.inf), ("upper", upper, -np.inf)):
+        if values is None:
+            continue
+        if np.isnan(values).any():
+            raise SpecError(f"{field}.{side}", values.tolist(), "must not contain NaN")
+        if (values == empty).any():
+            raise SpecError(
+                f"{field}.{side}", values.tolist(), f"{empty} makes the box empty; omit the bound"
+            )
+    if lower is not None and upper is not None and (lower > upper).any():
+        i = int(np.flatnonzero(lower > upper)[0])
+        raise SpecError(
+            field,
+            {"lower": lower.tolist(), "upper": upper.tolist()},
+            f"lower exceeds upper at index {i}",
+        )
+    return lower, upper
+
+
+def nfkc_normal(text: str, field: str) -> str:
+    """Text that Unicode NFKC leaves unchanged.
+
+    Python's parser (and with it every expression) folds identifiers by NFKC, so ``𝐱`` and
+    ``x`` are one name there while distinct as written: ``x^2 + 𝐱^2`` became ``2*x^2``.
+    """
+    folded = unicodedata.normalize("NFKC", text)
+    if folded != text:
+        changed = next(
+            (a for a, b in zip(text, folded, strict=False) if a != b), text[len(folded) :]
+        )
+        raise SpecError(
+            field,
+            text,
+            f"contains {changed!r} (U+{ord(changed[0]):04X}), which Unicode NFKC folds "
+            f"to another character; write the plain form",
+        )
+    return text
+
+
+def names(values: Iterable[str], field: str, *, ascii_only: bool = False) -> list[str]:
+    """Distinct identifiers in NFKC form (ASCII when they become CasADi function names)."""
+    values = list(values)
+    for v in values:
+        if not isinstance(v, str):
+            raise SpecError(field, v, "names must be strings")
+        nfkc_normal(v, field)
+        if not (_ASCII_IDENTIFIER.match(v) if ascii_only else v.isidentifier()):
+            what = "ASCII identifiers (letters, digits, _)" if ascii_only else "identifiers"
+            raise SpecError(field, v, f"names must be {what}")
+    seen: set[str] = set()
+    for v in values:
+        if v in seen:
+            raise SpecError(field, v, "names must be unique")
+        seen.add(v)
+    return values
+
+
+def state(x: Any, n: int, field: str = "state") -> np.ndarray:
+    """The state passed to ``step(x)``: ``(n,)`` finite reals; a 2-D, complex or string array
+    or a wrong length is an error, never flattened or cast."""
+    array = np.asarray(x)
+    if array.dtype.kind not in "iuf":
+        raise SpecError(field, x, f"must be {n} real numbers, not dtype {array.dtype}")
+    if array.shape != (n,):
+        raise SpecError(field, x, f"must have shape ({n},), not {array.shape}")
+    array = array.astype(float)
+    if not np.all(np.isfinite(array)):
+        raise SpecError(field, array.tolist(), f"must be {n} finite numbers")
+    return array
+
+
+def choice(value: Any, options: Iterable[str], field: str) -> str:
+    """One of ``options`` (a list or a mapping as a value is an error, not a ``TypeError``)."""
+    options = tuple(options)
+    if not isinstance(value, str) or value not in options:
+        raise SpecError(field, value, f"must be one of {', '.join(options)}")
+    return value
