@@ -14,7 +14,9 @@ from rich.markup import escape
 from rich.table import Table
 from typer.core import TyperGroup
 
+from impc_framework.boundary import BAD_INPUT, error_line
 from impc_framework.errors import SolverNotFound, SpecError
+from impc_framework.fileio import atomic_path, atomic_write, guard_output
 
 app = typer.Typer(
     add_completion=False,
@@ -30,7 +32,21 @@ _MULTI_VALUE = ("--gamma",)
 
 def _fail(message: str) -> None:
     err_console.print(f"[bold red]error:[/] {escape(message)}", highlight=False, soft_wrap=True)
-    raise typer.Exit(code=2)
+    raise typer.Exit(code=BAD_INPUT)
+
+
+def _outputs(spec: str, **paths: Path | None) -> None:
+    """Refuse, before any work, an output that is the spec itself, a store or a folder."""
+    for field, path in paths.items():
+        if path is not None:
+            guard_output(path, field, inputs=[spec] if Path(spec).is_file() else [])
+    plot = paths.get("plot")
+    if plot is not None:
+        from matplotlib.backend_bases import FigureCanvasBase
+
+        formats = FigureCanvasBase.get_supported_filetypes()
+        if plot.suffix.lstrip(".").lower() not in formats:
+            raise SpecError("plot", str(plot), f"needs a suffix among {', '.join(formats)}")
 
 
 def trajectory_summary(spec, traj) -> dict:
@@ -104,8 +120,11 @@ def simulate(
     if policy is not None:
         overrides["convergence"] = {"policy": policy}
     try:
+        _outputs(spec, json=json_path, plot=plot)
+        # One --gamma value stands for every order, as a scalar in the spec does.
+        gammas = (gamma[0] if len(gamma) == 1 else gamma) if gamma else None
         loaded = load_spec(
-            spec, horizon=horizon, mcbf=mcbf, gamma=gamma or None, solver=solver, **overrides
+            spec, horizon=horizon, mcbf=mcbf, gamma=gammas, solver=solver, **overrides
         )
         nmpc_options = {
             k: v
@@ -139,19 +158,18 @@ def simulate(
     table.add_row("time per step", f"mean {1e3 * np.mean([r.time_s for r in traj.results]):.2f} ms")
     console.print(table)
     if json_path is not None:
-        json_path.parent.mkdir(parents=True, exist_ok=True)
-        json_path.write_text(json.dumps(summary, indent=2))
+        atomic_write(json_path, json.dumps(summary, indent=2))
         console.print(f"wrote {json_path}")
     if plot is not None:
         from impc_framework.plotting import plot_trajectories
 
-        plot.parent.mkdir(parents=True, exist_ok=True)
-        plot_trajectories(
-            loaded,
-            [(f"{method} ({traj.solver})", traj)],
-            plot,
-            title=f"{loaded.name}, N = {loaded.mpc.horizon}",
-        )
+        with atomic_path(plot) as tmp:
+            plot_trajectories(
+                loaded,
+                [(f"{method} ({traj.solver})", traj)],
+                tmp,
+                title=f"{loaded.name}, N = {loaded.mpc.horizon}",
+            )
         console.print(f"wrote {plot}")
     if traj.status != "completed":
         raise typer.Exit(code=1)
@@ -225,7 +243,8 @@ def _summary_table(summary, title: str) -> Table:
         box=box.SIMPLE_HEAD,
         padding=(0, 1, 0, 0),
         pad_edge=False,
-        caption="times in ms over feasible trials; infeasible and j_max in % of trials",
+        caption="times in ms over feasible trials; infeasible, error (the controller raised) "
+        "and j_max in % of trials",
     )
     for col in (
         "method",
@@ -238,6 +257,7 @@ def _summary_table(summary, title: str) -> Table:
         "p50",
         "p90",
         "infeas",
+        "error",
         "j_max",
         "iters",
     ):
@@ -251,6 +271,7 @@ def _summary_table(summary, title: str) -> Table:
             str(r.trials),
             *(f"{1e3 * v:.2f}" for v in (r.mean_s, r.std_s, r.median_s, r.p90_s)),
             f"{100 * r.infeasible_rate:.1f}",
+            f"{100 * r.errors / r.trials:.1f}",
             f"{100 * r.max_iterations_rate:.1f}",
             f"{r.mean_iterations:.1f}",
         )
@@ -315,7 +336,9 @@ def bench_run(
             StateSet.from_csv(states_file, base.model)
             if states_file is not None
             else StateSet.sample(
-                base.model, states or (QUICK_STATES if quick else DEFAULT_STATES), seed
+                base.model,
+                states if states is not None else (QUICK_STATES if quick else DEFAULT_STATES),
+                seed,
             )
         )
         result = run_sweep(
@@ -372,12 +395,15 @@ def bench_export(
     store: Path = typer.Argument(..., help="A store written by `impc bench`."),
     fmt: str = typer.Option("csv", "--format", help="csv (x0, u0 as JSON) or parquet."),
     out: Path = typer.Option(None, help="Output file (default STORE.trials.<format>)."),
+    force: bool = typer.Option(
+        False, "--force", help="Overwrite OUT even when it is an existing SQLite file."
+    ),
 ) -> None:
-    """Write the trials table of a store to CSV or Parquet."""
+    """Write the trials table of a store to CSV or Parquet (never over the store itself)."""
     from impc_framework.bench import export_trials
 
     try:
-        path = export_trials(store, fmt, out)
+        path = export_trials(store, fmt, out, force=force)
     except SpecError as exc:
         _fail(str(exc))
     console.print(f"wrote {path}")
@@ -401,6 +427,7 @@ def bench_overhead(
     except ValueError:
         _fail(f"horizons: must be integers separated by commas (got {horizons!r})")
     try:
+        _outputs(spec, json=json_path)
         report = measure(
             spec,
             values,
@@ -413,8 +440,7 @@ def bench_overhead(
         _fail(str(exc))
     console.print("\n".join(report.lines()), markup=False, highlight=False, soft_wrap=True)
     if json_path is not None:
-        json_path.parent.mkdir(parents=True, exist_ok=True)
-        json_path.write_text(json.dumps(report.to_dict(), indent=2))
+        atomic_write(json_path, json.dumps(report.to_dict(), indent=2))
         console.print(f"wrote {json_path}")
 
 
@@ -471,6 +497,27 @@ def _expand_multi_value(argv: list[str]) -> list[str]:
     return out
 
 
-def main() -> None:
-    """Entry point of the ``impc`` script."""
-    app(args=_expand_multi_value(sys.argv[1:]), prog_name="impc")
+def main(argv: list[str] | None = None) -> None:
+    """Entry point of the ``impc`` script: the one error boundary of the command line.
+
+    Bad input or environment (see :func:`impc_framework.boundary.error_line`) and usage
+    errors end in one line on stderr and exit code 2; a run that did not complete exits 1.
+    """
+    args = _expand_multi_value(sys.argv[1:] if argv is None else list(argv))
+    try:
+        code = app(args=args, prog_name="impc", standalone_mode=False)
+    except typer.Abort:
+        err_console.print("aborted", highlight=False)
+        code = 1
+    except Exception as exc:
+        # Usage errors are click's (vendored by recent typer): matched by what they offer.
+        usage = callable(getattr(exc, "format_message", None)) and hasattr(exc, "exit_code")
+        if usage and type(exc).__name__ == "NoArgsIsHelpError":
+            console.print(exc.format_message(), markup=False, highlight=False)
+            sys.exit(exc.exit_code)
+        message = " ".join(exc.format_message().split()) if usage else error_line(exc)
+        if message is None:
+            raise
+        err_console.print(f"[bold red]error:[/] {escape(message)}", highlight=False, soft_wrap=True)
+        code = exc.exit_code if usage else BAD_INPUT
+    sys.exit(code if isinstance(code, int) else 0)

@@ -16,6 +16,7 @@ from __future__ import annotations
 import fcntl
 import json
 import sqlite3
+import urllib.parse
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
@@ -26,6 +27,7 @@ import pandas as pd
 from impc_framework.bench.sampling import StateSet
 from impc_framework.bench.worker import BlockResult
 from impc_framework.errors import SpecError
+from impc_framework.fileio import SQLITE_MAGIC, atomic_path, guard_output
 from impc_framework.provenance import machine, now, versions
 
 DEFAULT_STORE = Path("reports") / "bench.sqlite"
@@ -84,10 +86,62 @@ def state_json(x: np.ndarray) -> str:
     return json.dumps([float(v) for v in np.asarray(x, dtype=float).ravel()])
 
 
+# The tables a store must hold; any other SQLite file is someone else's data.
+_STORE_TABLES = {"runs", "configs", "states", "compiles", "trials"}
+
+
 def _connect(path: Path) -> sqlite3.Connection:
     conn = sqlite3.connect(path, timeout=60.0)
     conn.execute("PRAGMA journal_mode=WAL")
     conn.execute("PRAGMA synchronous=FULL")
+    return conn
+
+
+def _check_store(conn: sqlite3.Connection, path: Path, *, empty_ok: bool) -> None:
+    """Refuse a corrupt file or one of another schema before reading or writing a row.
+
+    ``quick_check`` reads every page (it skips only the index/table cross-checks), so a
+    truncated or overwritten store is found here, not halfway through a sweep.
+    """
+    try:
+        problems = [row[0] for row in conn.execute("PRAGMA quick_check(5)")]
+        tables = {row[0] for row in conn.execute("SELECT name FROM sqlite_master")}
+    except sqlite3.DatabaseError as exc:
+        raise SpecError("store", str(path), f"is not a readable SQLite store ({exc})") from None
+    if problems != ["ok"]:
+        raise SpecError("store", str(path), f"is corrupt (quick_check: {'; '.join(problems)})")
+    tables = {t for t in tables if not t.startswith("sqlite_")}
+    if empty_ok and not tables:
+        return
+    missing = sorted(_STORE_TABLES - tables)
+    if missing:
+        raise SpecError(
+            "store",
+            str(path),
+            f"is a SQLite file of another schema (no table {', '.join(missing)}); "
+            "pass a store written by `impc bench`",
+        )
+
+
+def open_readonly(path: str | Path) -> sqlite3.Connection:
+    """A read-only connection to an existing, intact store (schema and ``quick_check`` tested).
+
+    Raises :class:`SpecError` (field ``store``) for a missing path, a directory, a file that
+    is not SQLite, a corrupt file or a foreign schema; nothing is ever written to the file.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise SpecError("store", str(path), "is a directory" if path.is_dir() else "no such file")
+    with path.open("rb") as fh:
+        if fh.read(len(SQLITE_MAGIC)) != SQLITE_MAGIC:
+            raise SpecError("store", str(path), "is not a SQLite file")
+    uri = f"file:{urllib.parse.quote(str(path.resolve()))}?mode=ro"
+    conn = sqlite3.connect(uri, uri=True, timeout=60.0)
+    try:
+        _check_store(conn, path, empty_ok=False)
+    except BaseException:
+        conn.close()
+        raise
     return conn
 
 
@@ -99,8 +153,12 @@ class TrialStore:
 
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
+        if self.path.is_dir():
+            raise SpecError("store", str(self.path), "is a directory; give a file path")
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._lock = open(self.path.with_name(self.path.name + ".lock"), "w")
+        # Keyed on the resolved file: through a symlink the same store takes the same lock.
+        real = self.path.resolve()
+        self._lock = open(real.with_name(real.name + ".lock"), "w")
         try:
             fcntl.flock(self._lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError as exc:
@@ -110,7 +168,18 @@ class TrialStore:
                 str(self.path),
                 "another sweep is writing to this store; wait for it or pass another --store",
             ) from exc
-        self.conn = _connect(self.path)
+        try:
+            if self.path.exists() and self.path.stat().st_size:
+                with self.path.open("rb") as fh:
+                    if fh.read(len(SQLITE_MAGIC)) != SQLITE_MAGIC:
+                        raise SpecError("store", str(self.path), "exists and is not a SQLite file")
+            self.conn = _connect(self.path)
+            _check_store(self.conn, self.path, empty_ok=True)
+        except BaseException:
+            if hasattr(self, "conn"):
+                self.conn.close()
+            self._lock.close()
+            raise
         with self.conn:
             self.conn.executescript(_SCHEMA)
             # The lock is ours, so a run still marked running died without saying so.
@@ -237,10 +306,7 @@ class TrialStore:
 
 
 def _read_table(store: str | Path, query: str) -> pd.DataFrame:
-    path = Path(store)
-    if not path.is_file():
-        raise SpecError("store", str(path), "no such file")
-    conn = sqlite3.connect(path, timeout=60.0)
+    conn = open_readonly(store)
     try:
         return pd.read_sql_query(query, conn)
     finally:
@@ -274,17 +340,24 @@ def load_compiles(store: str | Path) -> pd.DataFrame:
 EXPORT_FORMATS = ("csv", "parquet")
 
 
-def export_trials(store: str | Path, fmt: str = "csv", out: str | Path | None = None) -> Path:
+def export_trials(
+    store: str | Path, fmt: str = "csv", out: str | Path | None = None, *, force: bool = False
+) -> Path:
     """Write the ``trials`` table to CSV (``x0``/``u0`` as JSON text) or Parquet (lists).
 
-    ``out`` defaults to the store's path with the suffix ``.trials.<fmt>``.
+    ``out`` defaults to the store's path with the suffix ``.trials.<fmt>``. It is written
+    atomically, and refused when it resolves to the store (or its ``-wal``/``-shm``/lock
+    files) and, unless ``force``, when it is any other existing SQLite file.
     """
     if fmt not in EXPORT_FORMATS:
         raise SpecError("format", fmt, f"must be one of {', '.join(EXPORT_FORMATS)}")
     store = Path(store)
     out = Path(out) if out is not None else store.with_suffix(f".trials.{fmt}")
-    if fmt == "csv":
-        load_trials(store, decode=False).to_csv(out, index=False)
-    else:
-        load_trials(store, decode=True).to_parquet(out, index=False)
+    guard_output(out, "out", inputs=[store], force=force)
+    trials = load_trials(store, decode=fmt != "csv")
+    with atomic_path(out) as tmp:
+        if fmt == "csv":
+            trials.to_csv(tmp, index=False)
+        else:
+            trials.to_parquet(tmp, index=False)
     return out

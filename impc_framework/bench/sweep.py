@@ -262,7 +262,8 @@ def run_sweep(
             "sets the local pool; a Dask cluster has its own "
             "workers (drop --workers or --scheduler)",
         )
-    workers = workers or os.cpu_count() or 1
+    # ``workers or cpu_count`` made 0 mean "every core": 0 is an error, None the default.
+    workers = (os.cpu_count() or 1) if workers is None else workers
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise SpecError("workers", workers, "must be an integer ≥ 1")
     if isinstance(block_size, bool) or not isinstance(block_size, int) or block_size < 1:
@@ -275,11 +276,9 @@ def run_sweep(
         states = StateSet.sample(base.model, DEFAULT_STATES, DEFAULT_SEED)
     if states.states.shape[1:] != (base.model.system.n,):
         raise SpecError("states", states.source, f"must have {base.model.system.n} columns")
-    executor = f"dask {scheduler}" if scheduler else f"local pool, {workers} processes"
-    settings = {
+    settings: dict[str, Any] = {
         "grid": [{k: v for k, v in r.items() if k != "resolved"} for r in config_rows],
         "states": {"source": states.source, "seed": states.seed, "count": len(states.states)},
-        "executor": executor,
         "block_size": block_size,
         "store": str(store),
     }
@@ -295,6 +294,10 @@ def run_sweep(
         done = db.finished()
         tasks, skipped = _tasks(source, configs, config_rows, states, done, block_size)
         planned = len(configs) * len(x0)
+        # The pool never starts more processes than there are tasks: record what runs.
+        processes = min(workers, len(tasks))
+        executor = f"dask {scheduler}" if scheduler else f"local pool, {processes} processes"
+        settings |= {"executor": executor, "workers": None if scheduler else processes}
         run_id = db.begin_run(base.name, source.document, settings, planned)
         by_id = {row["config_id"]: row for row in config_rows}
         inserted, status, start = 0, "failed", time.perf_counter()
@@ -306,7 +309,7 @@ def run_sweep(
                 elif scheduler:
                     results = _dask(tasks, scheduler)
                 else:
-                    results = _local_pool(tasks, min(workers, len(tasks)))
+                    results = _local_pool(tasks, processes)
                 for block in results:
                     inserted += db.add_block(run_id, block, by_id[block.config_id], x0, states.seed)
                     bar.advance(len(block.rows))
