@@ -114,8 +114,8 @@ class MPCConfig:
             raise SpecError(
                 "mpc.gamma", list(self.gamma), f"needs one value per order ({self.mcbf})"
             )
-        for g in self.gamma:
-            if not (0.0 < g <= 1.0):
+        for i, g in enumerate(self.gamma):
+            if not (0.0 < validate.number(g, f"mpc.gamma[{i}]") <= 1.0):
                 raise SpecError("mpc.gamma", list(self.gamma), "every γ must lie in (0, 1]")
         if len(self.S) != self.mcbf or any(not np.isfinite(s) or s < 0 for s in self.S):
             raise SpecError("mpc.S", list(self.S), f"needs {self.mcbf} nonnegative weights")

@@ -10,7 +10,7 @@ class SpecError(ValueError):
 
     def __init__(self, field: str, value: object, message: str) -> None:
         self.field, self.value = field, value
-        shown = repr(value)
+        shown = " ".join(repr(value).split())  # NumPy's repr of a matrix spans lines
         # A hostile value (a 1 MB expression) must not turn the one-line message into a page.
         if len(shown) > _MAX_SHOWN:
             shown = shown[: _MAX_SHOWN - 1] + "…"

@@ -88,8 +88,11 @@ class StateSet:
         names = list(model.system.states)
         if not path.is_file():
             raise SpecError("states_file", str(path), "no such file")
-        with path.open(newline="", encoding="utf-8") as fh:
-            rows = list(csv.reader(fh))
+        try:
+            with path.open(newline="", encoding="utf-8") as fh:
+                rows = list(csv.reader(fh))
+        except (UnicodeDecodeError, csv.Error) as exc:
+            raise SpecError("states_file", str(path), f"is not a UTF-8 CSV file ({exc})") from None
         if not rows or [c.strip() for c in rows[0]] != names:
             raise SpecError(
                 "states_file",

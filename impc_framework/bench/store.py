@@ -123,22 +123,23 @@ def _check_store(conn: sqlite3.Connection, path: Path, *, empty_ok: bool) -> Non
         )
 
 
-def open_readonly(path: str | Path) -> sqlite3.Connection:
+def open_readonly(path: str | Path, *, empty_ok: bool = False) -> sqlite3.Connection:
     """A read-only connection to an existing, intact store (schema and ``quick_check`` tested).
 
     Raises :class:`SpecError` (field ``store``) for a missing path, a directory, a file that
-    is not SQLite, a corrupt file or a foreign schema; nothing is ever written to the file.
+    is not SQLite, a corrupt file or a foreign schema (``empty_ok``: a database without
+    tables passes); nothing is ever written to the file.
     """
     path = Path(path)
     if not path.is_file():
         raise SpecError("store", str(path), "is a directory" if path.is_dir() else "no such file")
     with path.open("rb") as fh:
         if fh.read(len(SQLITE_MAGIC)) != SQLITE_MAGIC:
-            raise SpecError("store", str(path), "is not a SQLite file")
+            raise SpecError("store", str(path), "is not a SQLite file (refusing to touch it)")
     uri = f"file:{urllib.parse.quote(str(path.resolve()))}?mode=ro"
     conn = sqlite3.connect(uri, uri=True, timeout=60.0)
     try:
-        _check_store(conn, path, empty_ok=False)
+        _check_store(conn, path, empty_ok=empty_ok)
     except BaseException:
         conn.close()
         raise
@@ -155,6 +156,9 @@ class TrialStore:
         self.path = Path(path)
         if self.path.is_dir():
             raise SpecError("store", str(self.path), "is a directory; give a file path")
+        # An existing file is checked before anything (a lock file included) is written.
+        if self.path.exists() and self.path.stat().st_size:
+            open_readonly(self.path, empty_ok=True).close()
         self.path.parent.mkdir(parents=True, exist_ok=True)
         # Keyed on the resolved file: through a symlink the same store takes the same lock.
         real = self.path.resolve()
@@ -168,18 +172,7 @@ class TrialStore:
                 str(self.path),
                 "another sweep is writing to this store; wait for it or pass another --store",
             ) from exc
-        try:
-            if self.path.exists() and self.path.stat().st_size:
-                with self.path.open("rb") as fh:
-                    if fh.read(len(SQLITE_MAGIC)) != SQLITE_MAGIC:
-                        raise SpecError("store", str(self.path), "exists and is not a SQLite file")
-            self.conn = _connect(self.path)
-            _check_store(self.conn, self.path, empty_ok=True)
-        except BaseException:
-            if hasattr(self, "conn"):
-                self.conn.close()
-            self._lock.close()
-            raise
+        self.conn = _connect(self.path)
         with self.conn:
             self.conn.executescript(_SCHEMA)
             # The lock is ours, so a run still marked running died without saying so.
