@@ -144,5 +144,9 @@ class MPCConfig:
 
 
 def gamma_tuple(value: float | Sequence[float], mcbf: int, field_name: str = "mpc.gamma") -> tuple:
-    """One γ per order from a scalar (all orders) or a list of exactly ``mcbf`` numbers."""
+    """One γ per order from a scalar (all orders) or a list of exactly ``mcbf`` numbers.
+
+    A list of another length is an error, never truncated or repeated: with ``mcbf``
+    overridden, pass the decay rates for the new order too (a scalar serves every order).
+    """
     return validate.per_order(value, mcbf, field_name)

@@ -71,6 +71,14 @@ def vector(value: Any, size: int, field: str, *, finite: bool = True) -> np.ndar
 
 def per_order(value: Any, orders: int, field: str) -> tuple[float, ...]:
     """One value per DHOCBF order from a scalar (every order) or a list of exactly ``orders``."""
+    if isinstance(value, Sequence | np.ndarray) and not isinstance(value, str | bytes):
+        if len(value) != orders:
+            raise SpecError(
+                field,
+                value,
+                f"needs one value per DHOCBF order (m_cbf = {orders}), or one number for "
+                f"every order; got {len(value)}",
+            )
     return tuple(float(v) for v in vector(value, orders, field))
 
 
