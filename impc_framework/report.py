@@ -27,6 +27,7 @@ import numpy as np
 import pandas as pd
 
 from impc_framework.errors import SpecError
+from impc_framework.fileio import atomic_write
 
 FIGURES, TABLES, NOTES, NOTEBOOKS = "figures", "tables", "notes", "notebooks"
 KERNEL = "python3"
@@ -161,7 +162,7 @@ def save_table(
     folder.mkdir(parents=True, exist_ok=True)
     paths = (folder / f"{name}.csv", folder / f"{name}.md")
     df.to_csv(paths[0], index=index)
-    paths[1].write_text(markdown_table(df, index=index), encoding="utf-8")
+    atomic_write(paths[1], markdown_table(df, index=index))
     return paths
 
 
@@ -174,7 +175,7 @@ def save_note(out_dir: str | Path, study: str, text: str) -> Path:
     folder = Path(out_dir) / NOTES
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / f"{study}.md"
-    path.write_text(text.strip() + "\n", encoding="utf-8")
+    atomic_write(path, text.strip() + "\n")
     return path
 
 
@@ -398,7 +399,7 @@ def write_readme(
         "versions": versions(),
         "studies": [r.__dict__ | {"missing": list(r.missing)} for r in runs],
     }
-    (out / "provenance.json").write_text(json.dumps(info, indent=2), encoding="utf-8")
+    atomic_write(out / "provenance.json", json.dumps(info, indent=2))
     by_name = {r.study: r for r in runs}
     mach = info["machine"]
     lines = [
@@ -469,5 +470,5 @@ def write_readme(
         lines += [f"- {p}" for p in paper_notes]
         lines.append("")
     path = out / "README.md"
-    path.write_text("\n".join(lines), encoding="utf-8")
+    atomic_write(path, "\n".join(lines))
     return path

@@ -25,6 +25,7 @@ import yaml
 from impc_framework.bench import StateSet, TrialStore, run_sweep, summarize
 from impc_framework.bench.grid import Grid, SpecSource
 from impc_framework.bench.worker import BlockResult
+from impc_framework.boundary import error_line
 from impc_framework.cli import main
 from impc_framework.errors import SpecError
 from impc_framework.fileio import atomic_path, atomic_write
@@ -441,6 +442,12 @@ CLI_ROWS = [
     ),
     ("bench-method", ["bench", "unicycle", "--methods", "magic"], "methods", "magic"),
     (
+        "bench-store-is-spec",
+        ["bench", "spec.yaml", "--quick", "--store", "spec.yaml"],
+        "store",
+        "spec.yaml",
+    ),
+    (
         "export-onto-store",
         ["bench", "export", "store.sqlite", "--out", "store.sqlite"],
         "out",
@@ -577,6 +584,33 @@ def test_api_rows(controllers, scratch, row, call, field, value):
     assert "\n" not in message
     assert field in info.value.field and value in message, message
     assert list(scratch.iterdir()) == []
+
+
+@pytest.mark.parametrize(
+    ("exc", "needle"),
+    [
+        (FileNotFoundError(2, "No such file or directory", "/nowhere/x.csv"), "/nowhere/x.csv"),
+        (sqlite3.DatabaseError("file is not a database"), "store"),
+        (UnicodeDecodeError("utf-8", b"\xff", 0, 1, "invalid start byte"), "UTF-8"),
+        (RecursionError("maximum recursion depth exceeded"), "nested too deeply"),
+        (MemoryError(), "IMPC_MAX_HORIZON"),
+        (SpecError("mpc.gamma", True, "must be a number"), "mpc.gamma"),
+    ],
+)
+def test_the_boundary_turns_environment_errors_into_one_line(exc, needle):
+    line = error_line(exc)
+    assert needle in line and "\n" not in line
+
+
+def test_the_boundary_keeps_the_traceback_of_a_bug(monkeypatch):
+    import impc_framework.cli as cli
+
+    def broken(**_: object) -> None:
+        raise ZeroDivisionError("a bug, not bad input")
+
+    monkeypatch.setattr(cli, "app", broken)
+    with pytest.raises(ZeroDivisionError):
+        main(["solvers"])
 
 
 def test_the_table_has_at_least_60_rows():
