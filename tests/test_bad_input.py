@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import copy
 import hashlib
+import json
 import os
 import sqlite3
 import subprocess
@@ -751,3 +752,16 @@ def test_a_real_subprocess_reports_bad_input_in_one_line(tmp_path):
     )
     assert proc.returncode == 2
     _assert_one_line_error(proc.stderr, "mpc.gamma", "True")
+
+
+@pytest.mark.slow
+def test_a_sweep_records_the_processes_it_started_not_the_ones_asked_for(tmp_path):
+    from impc_framework.bench import load_runs
+
+    grid = Grid(methods=("impc",), horizons=(4,), mcbfs=(2,), gammas=(0.4,))
+    states = StateSet(np.array([[-3.0, 0, 0, 0], [-2.0, 1, 0, 0]]), "test")
+    store = tmp_path / "store.sqlite"
+    result = run_sweep("unicycle", grid, states, store=store, workers=4, progress=False)
+    assert result.inserted == 2 and result.executor == "local pool, 1 processes"
+    settings = json.loads(load_runs(store)["settings"].iloc[-1])
+    assert settings["workers"] == 1 and settings["executor"] == result.executor
