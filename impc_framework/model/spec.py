@@ -14,7 +14,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from impc_framework import limits, validate
+from impc_framework import validate
 from impc_framework.config import ConvergenceConfig, MPCConfig, gamma_tuple, weight_matrix
 from impc_framework.errors import SpecError
 from impc_framework.model.barriers import Barrier, Circle, Ellipse, Halfspace, Model
@@ -299,7 +299,6 @@ def _mpc(data: Any, system: System, model: Model, overrides: Mapping[str, Any]) 
     for key, value in (("horizon", horizon), ("mcbf", mcbf)):
         if isinstance(value, bool) or not isinstance(value, int):
             raise SpecError(f"mpc.{key}", value, "must be an integer")
-    limits.HORIZON.check(horizon, "mpc.horizon")
     if model.barriers and mcbf > model.min_relative_degree:
         raise SpecError(
             "mpc.mcbf",
