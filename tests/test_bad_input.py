@@ -442,6 +442,15 @@ CLI_ROWS = [
         "store.sqlite",
     ),
     ("bench-method", ["bench", "unicycle", "--methods", "magic"], "methods", "magic"),
+    ("bench-seed-negative", ["bench", "unicycle", "--quick", "--seed", "-1"], "seed", "-1"),
+    (
+        "bench-scheduler-malformed",
+        ["bench", "unicycle", "--quick", "--scheduler", "notanaddress"],
+        "scheduler",
+        "notanaddress",
+    ),
+    ("overhead-repeats-0", ["bench-overhead", "--repeats", "0"], "repeats", "0"),
+    ("overhead-steps-0", ["bench-overhead", "--steps", "0"], "steps", "0"),
     (
         "bench-store-is-spec",
         ["bench", "spec.yaml", "--quick", "--store", "spec.yaml"],

@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from impc_framework import validate
 from impc_framework.controller import IterativeMPC, StepResult
 from impc_framework.errors import SolverNotFound
 from impc_framework.model.spec import load_spec
@@ -278,6 +279,9 @@ def measure(
     accuracy
         Solver accuracy tier (the spec's by default).
     """
+    validate.integer(repeats, "repeats", minimum=1)
+    if steps is not None:
+        validate.integer(steps, "steps", minimum=1)
     if solvers is None:
         solvers = [n for n in solver_names() if _installed(n)]
     rows, settings = [], {}

@@ -34,6 +34,8 @@ def sample_states(model: Model, count: int, seed: int) -> np.ndarray:
     system = model.system
     if isinstance(count, bool) or not isinstance(count, int) or count < 1:
         raise SpecError("states", count, "the number of states must be an integer ≥ 1")
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise SpecError("seed", seed, "must be an integer ≥ 0")
     lower, upper = system.x_lower, system.x_upper
     if not (np.all(np.isfinite(lower)) and np.all(np.isfinite(upper))):
         raise SpecError(

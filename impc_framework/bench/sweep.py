@@ -148,7 +148,7 @@ def _dask(tasks: Sequence[Task], scheduler: str) -> Iterator[BlockResult]:
 
     try:
         client = Client(scheduler, timeout="20s")
-    except OSError as exc:
+    except (OSError, ValueError, TypeError) as exc:
         raise SpecError(
             "scheduler", scheduler, f"cannot connect to a Dask scheduler ({exc})"
         ) from exc
@@ -159,6 +159,18 @@ def _dask(tasks: Sequence[Task], scheduler: str) -> Iterator[BlockResult]:
             future.release()
     finally:
         client.close()
+
+
+def _check_scheduler(scheduler: str) -> None:
+    """Refuse a malformed address before the store is opened (connecting comes later)."""
+    from distributed.comm.addressing import parse_address, parse_host_port
+
+    try:
+        scheme, location = parse_address(scheduler)
+        if scheme in ("tcp", "tls"):
+            parse_host_port(location)
+    except (ValueError, TypeError) as exc:
+        raise SpecError("scheduler", scheduler, f"is not a Dask address ({exc})") from None
 
 
 def _config_rows(source: SpecSource, configs: Sequence[BenchConfig]) -> list[dict[str, Any]]:
@@ -263,6 +275,8 @@ def run_sweep(
             "workers (drop --workers or --scheduler)",
         )
     # ``workers or cpu_count`` made 0 mean "every core": 0 is an error, None the default.
+    if scheduler is not None:
+        _check_scheduler(scheduler)
     workers = (os.cpu_count() or 1) if workers is None else workers
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise SpecError("workers", workers, "must be an integer ≥ 1")
