@@ -21,6 +21,7 @@ import scipy.sparse as sp
 from impc_framework.config import MPCConfig
 from impc_framework.errors import SpecError
 from impc_framework.model.barriers import Model
+from impc_framework.model.world import Reference
 from impc_framework.solvers.protocol import QPData
 
 
@@ -187,16 +188,25 @@ class CFTOC:
         System and barriers.
     config
         Horizon, DHOCBF order and rates, weights, references.
+    reference
+        Target and input reference as functions of time and the run-time parameters; when
+        they vary, the references of every step become the parameter ``zr`` (only the linear
+        cost term changes, so the problem stays DPP). ``None``: ``config``'s constants.
 
     Notes
     -----
     Parameters (all vectors, so that each maps to a contiguous block of ``theta``):
     ``x0 (n,)``; ``a (N·L_A,)`` and ``b (N·L_B,)`` the structural nonzeros of ``A_k``, ``B_k``;
     ``r (N·n,)`` the affine residual of the dynamics; per barrier ``G (N+1)·L_h``, ``e (N+1,)``
-    of ``ψ̃_0(x_k) = G_k · x_k[idx] + e_k`` and ``h0`` = ``ψ̃_0(x_0)``.
+    of ``ψ̃_0(x_k) = G_k · x_k[idx] + e_k`` and ``h0`` = ``ψ̃_0(x_0)``; with a varying
+    reference ``zr ((N+1)·n + N·q,)``, the targets of ``x_0..x_N`` then the input references
+    of ``u_0..u_{N−1}``. Time and the run-time parameters (:meth:`set_time`) enter only
+    through these values, so nothing is compiled again when they change.
     """
 
-    def __init__(self, model: Model, config: MPCConfig) -> None:
+    def __init__(
+        self, model: Model, config: MPCConfig, reference: Reference | None = None
+    ) -> None:
         system = model.system
         if config.mcbf > 0 and model.barriers and config.mcbf > model.min_relative_degree:
             raise SpecError(
@@ -277,13 +287,24 @@ class CFTOC:
                     rhs = np.tile(bound[finite], idx.shape[0])
                     cons.append(sign * (z[sel] - rhs) >= 0)
 
-        weights, reference = self._cost(config, lay)
+        weights, z_ref = self._cost(config, lay)
         self.weights = weights
-        objective = (
-            cp.quad_form(z, weights, assume_PSD=True)
-            - 2 * (weights @ reference) @ z
-            + float(reference @ (weights @ reference))
-        )
+        self.reference = reference if reference is not None and reference.varies else None
+        if self.reference is None:
+            objective = (
+                cp.quad_form(z, weights, assume_PSD=True)
+                - 2 * (weights @ z_ref) @ z
+                + float(z_ref @ (weights @ z_ref))
+            )
+        else:
+            # ‖z − z_r‖²_W without the constant z_rᵀ W z_r, which is quadratic in the
+            # parameter (not DPP) and does not move the minimizer.
+            n_xu = lay.n_state_vars + lay.n_input_vars
+            zr = cp.Parameter(n_xu, name="zr")
+            self.params["zr"] = zr
+            slack_ref = np.concatenate([np.zeros(n_xu), z_ref[n_xu:]])
+            linear = weights[:, :n_xu] @ zr + weights @ slack_ref
+            objective = cp.quad_form(z, weights, assume_PSD=True) - 2 * linear @ z
         self.problem = cp.Problem(cp.Minimize(objective), cons)
         self.qp = ParametricQP(self.problem)
         self.theta = self.qp.theta_template()
@@ -292,6 +313,9 @@ class CFTOC:
             col = self.qp.param_cols[param.id]
             self._views[name] = self.theta[col : col + param.size]
         self._z_col = self.qp.var_cols[z.id]
+        self._times = system.dt * np.arange(N + 1)
+        self._world_params = model.world.defaults.copy()
+        self.set_time(0.0)
 
         # The whole horizon's Jacobians and residuals in one CasADi call that reads the nominal
         # trajectory from, and writes into theta through, fixed buffers: no per-call
@@ -332,13 +356,31 @@ class CFTOC:
         )
         return W, reference
 
+    def set_time(self, t: float, params: np.ndarray | None = None) -> None:
+        """The world of the step taken at time ``t`` (s) with run-time parameters ``params``
+        ``(n_p,)`` (default: the model's defaults): prediction step ``k`` sees ``t + k·Δt``.
+
+        Writes the references of every step when they vary; the barriers read the times at
+        every :meth:`set_parameters`.
+        """
+        world = self.model.world
+        self._times = float(t) + self.model.system.dt * np.arange(self.config.horizon + 1)
+        self._world_params = world.defaults.copy() if params is None else world.resolve(params)
+        if self.reference is not None:
+            targets, input_refs = self.reference.evaluate(self._times, self._world_params)
+            view = self._views["zr"]
+            split = self.layout.n_state_vars
+            view[:split] = targets.ravel()
+            view[split:] = input_refs[:-1].ravel()
+
     # ------------------------------------------------------------------ hot loop
     def set_parameters(self, x0: np.ndarray, Xbar: np.ndarray, Ubar: np.ndarray) -> None:
         """Linearize at the nominal ``Xbar: (N+1, n)``, ``Ubar: (N, q)`` and write ``theta``.
 
         ``previous-iterate``: ``x_{k+1} − x̄_{k+1} = A_k (x_k − x̄_k) + B_k (u_k − ū_k)``, Eq. (16b)
         as printed. ``sqp``: ``x_{k+1} = f(x̄_k, ū_k) + A_k δx_k + B_k δu_k`` (dynamically
-        consistent; a deviation from the paper). Barriers: Eq. (19) or their Taylor expansion.
+        consistent; a deviation from the paper). Barriers: Eq. (19) or their Taylor expansion,
+        each step's with the world at its time (:meth:`set_time`).
         """
         N = self.config.horizon
         X_in, U_in, X_next = self._stage_in
@@ -349,7 +391,7 @@ class CFTOC:
         views = self._views
         views["x0"][:] = x0
         for b, barrier in enumerate(self.barriers):
-            G, e = barrier.linearize(Xbar)
+            G, e = barrier.linearize(Xbar, self._times, self._world_params)
             views[f"G{b}"][:] = G.ravel()
             views[f"e{b}"][:] = e
             views[f"h0_{b}"][:] = G[0] @ x0[barrier.index] + e[0]

@@ -121,7 +121,7 @@ class IterativeMPC:
         self.settings = self.plugin.settings(self.config.accuracy, solver_options)
         self.record_iterates = record_iterates
         start = time.perf_counter()
-        self.cftoc = CFTOC(self.model, self.config)
+        self.cftoc = CFTOC(self.model, self.config, spec.reference)
         self.compile_time_s = time.perf_counter() - start
         self._solver: QPSolver | None = None
         self._U_prev: np.ndarray | None = None
@@ -180,11 +180,21 @@ class IterativeMPC:
         )
         return np.asarray(z), status, str(problem.status), float("nan"), int(iters), t_update
 
-    def step(self, x: np.ndarray) -> StepResult:
-        """Run Algorithm 1 from state ``x: (n,)`` and return the input to apply."""
+    def step(
+        self,
+        x: np.ndarray,
+        t: float = 0.0,
+        parameters: Mapping[str, float] | None = None,
+    ) -> StepResult:
+        """Run Algorithm 1 from state ``x: (n,)`` at time ``t`` (s) and return the input to
+        apply. ``parameters`` sets run-time parameters of the spec (the rest keep their
+        defaults); time and parameters only change values of the compiled CFTOC."""
         x = np.asarray(x, dtype=float).ravel()
         if x.shape != (self.model.system.n,) or not np.all(np.isfinite(x)):
             raise SpecError("state", x.tolist(), f"must be {self.model.system.n} finite numbers")
+        if isinstance(t, bool) or not isinstance(t, int | float) or not np.isfinite(t):
+            raise SpecError("t", t, "must be a finite number of seconds")
+        self.cftoc.set_time(t, self.model.world.resolve(parameters))
         t_start = time.perf_counter()
         conv = self.config.convergence
         damping = self.config.damping

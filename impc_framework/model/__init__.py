@@ -6,11 +6,13 @@ from impc_framework.model.barriers import (
     Ellipse,
     Halfspace,
     Model,
+    Polygon,
     relative_degree,
 )
 from impc_framework.model.expressions import FUNCTIONS, parse_expression
 from impc_framework.model.spec import Spec, builtin_specs, load_spec
 from impc_framework.model.system import System
+from impc_framework.model.world import Reference, World
 
 __all__ = [
     "FUNCTIONS",
@@ -19,8 +21,11 @@ __all__ = [
     "Ellipse",
     "Halfspace",
     "Model",
+    "Polygon",
+    "Reference",
     "Spec",
     "System",
+    "World",
     "builtin_specs",
     "load_spec",
     "parse_expression",

@@ -1,12 +1,15 @@
-"""Barrier functions ``h(x) ≥ 0``, their relative degree (Def. 1) and their linearizations.
+"""Barrier functions ``h(x, t) ≥ 0``, their relative degree (Def. 1) and their linearizations.
 
 Every barrier linearizes to an affine ``ψ̃_0(x) = G · x[idx] + e`` at each nominal state
-(Eq. (19) for the circle's tangent half-plane), vectorized over the whole horizon.
+(Eq. (19) for the circle's tangent half-plane), vectorized over the whole horizon. A barrier
+may depend on time ``t`` and on run-time parameters ``p`` (:class:`World`): prediction step
+``k`` of the step taken at time ``t`` is linearized with the geometry at ``t + k·Δt``.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import numbers
+from collections.abc import Mapping, Sequence
 from functools import cached_property
 
 import casadi as ca
@@ -14,8 +17,13 @@ import numpy as np
 
 from impc_framework.errors import SpecError
 from impc_framework.model.system import System
+from impc_framework.model.world import World, evaluate_over_time
 
 LINEARIZATIONS = ("tangent", "taylor")
+
+# The NMPC's smooth polygon barrier gives up at most this fraction of the polygon's size
+# (circumradius about the centroid) of clearance; see :attr:`Polygon.nlp_expr`.
+POLYGON_SMOOTHING_MARGIN = 0.02
 
 
 def _position_indices(system: System, position: Sequence[str], field: str) -> np.ndarray:
@@ -25,30 +33,54 @@ def _position_indices(system: System, position: Sequence[str], field: str) -> np
     return np.array([system.states.index(p) for p in position], dtype=int)
 
 
-def _vector(values: Sequence[float], size: int, field: str) -> np.ndarray:
-    try:
-        array = np.asarray(values, dtype=float).ravel()
-    except (TypeError, ValueError) as exc:
-        raise SpecError(field, values, "must be a list of numbers") from exc
-    if array.shape != (size,) or not np.all(np.isfinite(array)):
-        raise SpecError(field, values, f"must be {size} finite numbers")
-    return array
+def _entry(value: object, field: str, message: str) -> ca.SX:
+    """One geometry number: a finite real or a CasADi expression of ``t`` and the parameters."""
+    if isinstance(value, ca.SX):
+        if value.numel() != 1:
+            raise SpecError(field, str(value), message)
+        return value
+    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not np.isfinite(value):
+        raise SpecError(field, value, message)
+    return ca.SX(float(value))
+
+
+def _entries(values: object, size: int, field: str) -> ca.SX:
+    """A geometry vector of ``size`` entries (see :func:`_entry`) as a CasADi column."""
+    message = f"must be {size} finite numbers (or expressions of t and the parameters)"
+    if isinstance(values, np.ndarray):
+        values = values.tolist()
+    if not isinstance(values, Sequence) or isinstance(values, str) or len(values) != size:
+        raise SpecError(field, values, message)
+    return ca.vertcat(*(_entry(v, field, message) for v in values))
+
+
+def _shown(value: object) -> object:
+    """A JSON-ready form of a geometry entry: the number, or the expression's text."""
+    if isinstance(value, ca.SX):
+        return float(value) if value.is_constant() else str(value)
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, Sequence) and not isinstance(value, str):
+        return [_shown(v) for v in value]
+    return value
 
 
 class Barrier:
-    """A safe set ``C = {x : h(x) ≥ 0}`` with its linearization.
+    """A safe set ``C(t) = {x : h(x, t, p) ≥ 0}`` with its linearization.
 
     Parameters
     ----------
     system
         The system whose state symbols ``h`` is written in.
     h
-        CasADi expression of the state symbols.
+        CasADi expression of the state symbols (and of ``world.t`` and ``world.p``).
     name
         Label used in reports.
     linearization
         ``tangent`` (supporting half-plane at the nearest boundary point; shapes only) or
         ``taylor`` (first-order expansion at the nominal state, for any ``h``).
+    world
+        The time and parameter symbols ``h`` may use; a world without parameters by default.
     """
 
     kind = "expression"
@@ -61,6 +93,7 @@ class Barrier:
         name: str,
         linearization: str,
         index: np.ndarray | None = None,
+        world: World | None = None,
     ) -> None:
         if linearization not in LINEARIZATIONS:
             raise SpecError(
@@ -72,13 +105,16 @@ class Barrier:
             raise SpecError(
                 f"barriers.{name}.linearization",
                 linearization,
-                "a tangent half-plane needs a shape (circle, ellipse, halfspace); use taylor",
+                "a tangent half-plane needs a shape (circle, ellipse, halfspace, polygon); "
+                "use taylor",
             )
         self.system = system
+        self.world = world if world is not None else World()
         self.expr = h
         self.name = name
         self.linearization = linearization
-        self.h = ca.Function(f"h_{name}", [system.x], [h])
+        w = self.world
+        self.h = ca.Function(f"h_{name}", [system.x, w.t, w.p], [h])
         grad = ca.jacobian(h, system.x)
         # Shapes pass their position indices, in the order of their center/normal.
         self.index = (
@@ -89,23 +125,62 @@ class Barrier:
         if self.index.size == 0:
             raise SpecError(f"barriers.{name}.h", str(h), "does not depend on any state")
         grad_nz = ca.vertcat(*(grad[0, int(j)] for j in self.index))
-        self._taylor = ca.Function(f"taylor_{name}", [system.x], [h, grad_nz])
+        self._taylor = ca.Function(f"taylor_{name}", [system.x, w.t, w.p], [h, grad_nz])
         self._taylor_maps: dict[int, ca.Function] = {}
+        self._value_maps: dict[int, ca.Function] = {}
 
-    def values(self, X: np.ndarray) -> np.ndarray:
-        """True ``h`` at states ``X: (K, n)`` → ``(K,)``."""
+    @cached_property
+    def time_varying(self) -> bool:
+        """Whether ``h`` depends on time or on a run-time parameter."""
+        return self.world.depends(self.expr)
+
+    @property
+    def nlp_expr(self) -> ca.SX:
+        """The ``h`` the NMPC baseline uses: ``h`` itself unless a shape needs a smooth one."""
+        return self.expr
+
+    def _world_args(
+        self, K: int, times: np.ndarray | float | None, params: np.ndarray | None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Times ``(1, K)`` and parameters ``(n_p, K)`` for a mapped CasADi call."""
+        t = np.zeros(K) if times is None else np.broadcast_to(np.asarray(times, float), (K,))
+        p = self.world.defaults if params is None else np.asarray(params, dtype=float)
+        P = np.tile(p.reshape(-1, 1), (1, K)) if p.ndim == 1 else p.T
+        return t[None, :], P
+
+    def values(
+        self,
+        X: np.ndarray,
+        times: np.ndarray | float | None = None,
+        params: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """True ``h(x_k, t_k, p)`` at states ``X: (K, n)`` → ``(K,)``.
+
+        ``times`` is one time or one per state (default 0), ``params`` one vector ``(n_p,)``
+        or one row per state ``(K, n_p)`` (default: the world's defaults).
+        """
         X = np.atleast_2d(X)
-        return np.asarray(self.h.map(X.shape[0])(X.T)).ravel()
+        K = X.shape[0]
+        if K not in self._value_maps:
+            self._value_maps[K] = self.h.map(K)
+        return np.asarray(self._value_maps[K](X.T, *self._world_args(K, times, params))).ravel()
 
-    def linearize(self, Xbar: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Affine ``ψ̃_0(x) = G[k] · x[index] + e[k]`` at each nominal state ``Xbar: (K, n)``.
+    def linearize(
+        self,
+        Xbar: np.ndarray,
+        times: np.ndarray | None = None,
+        params: np.ndarray | None = None,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Affine ``ψ̃_0(x) = G[k] · x[index] + e[k]`` at each nominal state ``Xbar: (K, n)``,
+        with the world at ``times[k]`` (default 0) and parameters ``params`` (default the
+        world's defaults).
 
         Returns ``G: (K, len(index))`` and ``e: (K,)``.
         """
         K = Xbar.shape[0]
         if K not in self._taylor_maps:
             self._taylor_maps[K] = self._taylor.map(K)
-        hval, grad = self._taylor_maps[K](Xbar.T)
+        hval, grad = self._taylor_maps[K](Xbar.T, *self._world_args(K, times, params))
         G = np.asarray(grad).T
         e = np.asarray(hval).ravel() - np.einsum("kl,kl->k", G, Xbar[:, self.index])
         return G, e
@@ -117,102 +192,269 @@ class Barrier:
             "name": self.name,
             "h": str(self.expr),
             "linearization": self.linearization,
+            "time_varying": self.time_varying,
         }
 
 
-class Circle(Barrier):
-    """``h = ‖p − c‖² − r²``: outside a disc (or ball) of radius ``r`` around ``c``."""
+class Shape(Barrier):
+    """A barrier given by geometry numbers that may be expressions of ``t`` and parameters.
 
-    kind = "circle"
+    Subclasses pass their geometry as CasADi columns (``fields``) and implement
+    :meth:`_expression` (the symbolic ``h``), :meth:`_check` (validity of evaluated geometry)
+    and :meth:`_supporting` (the half-planes at nominal positions).
+    """
 
     def __init__(
         self,
         system: System,
-        center: Sequence[float],
-        radius: float,
+        position: Sequence[str],
+        fields: Mapping[str, ca.SX],
+        raw: Mapping[str, object],
+        *,
+        name: str,
+        linearization: str,
+        world: World | None,
+    ) -> None:
+        world = world if world is not None else World()
+        idx = _position_indices(system, position, f"barriers.{name}.position")
+        self.position = tuple(position)
+        self._raw = dict(raw)
+        self._fields = {key: (value.numel(), value) for key, value in fields.items()}
+        flat = ca.vertcat(*fields.values())
+        self._geometry_fn = world.function(f"geometry_{name}", [flat])
+        self.geometry_varies = world.depends(flat)
+        self._geometry_maps: dict[int, ca.Function] = {}
+        self.name = name
+        first = self.geometry(np.zeros(1), world.defaults, _check=False)
+        self._check({k: v[0] for k, v in first.items()}, "")
+        # Evaluated again: the check may have fixed the orientation (polygons).
+        static = self.geometry(np.zeros(1), world.defaults, _check=False)
+        self._static = {k: v[0] for k, v in static.items()}
+        h = self._expression(fields, system.x[idx.tolist()])
+        super().__init__(
+            system, h, name=name, linearization=linearization, index=idx, world=world
+        )
+
+    def geometry(
+        self, times: np.ndarray, params: np.ndarray | None = None, *, _check: bool = True
+    ) -> dict[str, np.ndarray]:
+        """The geometry at ``times: (K,)``: each field as an array ``(K, *field shape)``."""
+        times = np.atleast_1d(np.asarray(times, dtype=float))
+        K = times.size
+        if not self.geometry_varies and hasattr(self, "_static"):
+            return {k: np.broadcast_to(v, (K, *np.shape(v))) for k, v in self._static.items()}
+        params = self.world.defaults if params is None else params
+        (flat,) = evaluate_over_time(self._geometry_fn, times, params, self._geometry_maps)
+        out, start = {}, 0
+        for key, (size, _) in self._fields.items():
+            out[key] = self._shape_field(key, flat[:, start : start + size])
+            start += size
+        if _check:
+            bad = [k for k in range(K) if not self._valid({f: v[k] for f, v in out.items()})]
+            if bad:
+                self._check({f: v[bad[0]] for f, v in out.items()}, f" at t = {times[bad[0]]:g}")
+        return out
+
+    def _shape_field(self, key: str, column: np.ndarray) -> np.ndarray:
+        """A field's ``(K, size)`` block in its own shape; scalars become ``(K,)``."""
+        return column[:, 0] if column.shape[1] == 1 and key in self._scalars else column
+
+    _scalars: tuple[str, ...] = ()
+
+    def _valid(self, geometry: Mapping[str, np.ndarray]) -> bool:
+        try:
+            self._check(geometry, "")
+        except SpecError:
+            return False
+        return True
+
+    def _check(self, geometry: Mapping[str, np.ndarray], when: str) -> None:
+        """Raise :class:`SpecError` naming the field if evaluated geometry is invalid."""
+
+    def _expression(self, fields: Mapping[str, ca.SX], p: ca.SX) -> ca.SX:
+        raise NotImplementedError
+
+    def _supporting(
+        self, P: np.ndarray, geometry: Mapping[str, np.ndarray]
+    ) -> tuple[np.ndarray, np.ndarray]:
+        raise NotImplementedError
+
+    def _fail(self, key: str, value: object, message: str) -> SpecError:
+        return SpecError(f"barriers.{self.name}.{key}", _shown(value), message)
+
+    def linearize(
+        self,
+        Xbar: np.ndarray,
+        times: np.ndarray | None = None,
+        params: np.ndarray | None = None,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Supporting half-planes at the nominal positions, with each row's geometry at its
+        time; ``taylor`` expands ``h`` instead."""
+        if self.linearization == "taylor":
+            return super().linearize(Xbar, times, params)
+        K = Xbar.shape[0]
+        times = np.zeros(K) if times is None else times
+        return self._supporting(Xbar[:, self.index], self.geometry(times, params))
+
+    def describe(self) -> dict[str, object]:
+        geometry = {
+            key: (np.asarray(value).tolist() if not self.geometry_varies else _shown(raw))
+            for (key, value), raw in zip(
+                self._static.items(), (self._raw[k] for k in self._static), strict=True
+            )
+        }
+        return {**super().describe(), **geometry, "position": list(self.position)}
+
+
+class Circle(Shape):
+    """``h = ‖p − c‖² − r²``: outside a disc (or ball) of radius ``r`` around ``c``."""
+
+    kind = "circle"
+    _scalars = ("radius",)
+
+    def __init__(
+        self,
+        system: System,
+        center: Sequence[float | ca.SX],
+        radius: float | ca.SX,
         position: Sequence[str],
         *,
         name: str,
         linearization: str = "tangent",
+        world: World | None = None,
     ) -> None:
-        idx = _position_indices(system, position, f"barriers.{name}.position")
-        self.center = _vector(center, idx.size, f"barriers.{name}.center")
-        if not (isinstance(radius, int | float) and np.isfinite(radius) and radius > 0):
-            raise SpecError(f"barriers.{name}.radius", radius, "must be a positive number")
-        self.radius = float(radius)
-        self.position = tuple(position)
-        d = system.x[idx.tolist()] - ca.DM(self.center)
+        fields = {
+            "center": _entries(center, len(position), f"barriers.{name}.center"),
+            "radius": _entry(radius, f"barriers.{name}.radius", "must be a positive number"),
+        }
         super().__init__(
-            system, ca.dot(d, d) - self.radius**2, name=name, linearization=linearization, index=idx
+            system,
+            position,
+            fields,
+            {"center": center, "radius": radius},
+            name=name,
+            linearization=linearization,
+            world=world,
         )
 
-    def linearize(self, Xbar: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    @property
+    def center(self) -> np.ndarray:
+        """The centre at ``t = 0`` with the default parameters."""
+        return np.asarray(self._static["center"])
+
+    @property
+    def radius(self) -> float:
+        """The radius at ``t = 0`` with the default parameters."""
+        return float(self._static["radius"])
+
+    def _check(self, geometry: Mapping[str, np.ndarray], when: str) -> None:
+        if not geometry["radius"] > 0:
+            raise self._fail("radius", self._raw["radius"], f"must be a positive number{when}")
+
+    def _expression(self, fields: Mapping[str, ca.SX], p: ca.SX) -> ca.SX:
+        d = p - fields["center"]
+        return ca.dot(d, d) - fields["radius"] ** 2
+
+    def _supporting(
+        self, P: np.ndarray, geometry: Mapping[str, np.ndarray]
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Eq. (19): ``(p̃ − c)ᵀ(p − c) − r²`` with ``p̃`` the boundary point nearest ``p̄``."""
-        if self.linearization == "taylor":
-            return super().linearize(Xbar)
-        d = Xbar[:, self.index] - self.center
+        C, r = geometry["center"], geometry["radius"]
+        d = P - C
         norm = np.linalg.norm(d, axis=1, keepdims=True)
         # At the centre every direction is nearest; any fixed one gives a valid half-plane.
         d = np.where(norm > 1e-12, d, np.eye(1, d.shape[1]))
         norm = np.where(norm > 1e-12, norm, 1.0)
-        G = self.radius * d / norm
-        return G, -G @ self.center - self.radius**2
-
-    def describe(self) -> dict[str, object]:
-        return {
-            **super().describe(),
-            "center": self.center.tolist(),
-            "radius": self.radius,
-            "position": list(self.position),
-        }
+        G = r[:, None] * d / norm
+        return G, -np.einsum("kl,kl->k", G, C) - r**2
 
 
-class Ellipse(Barrier):
+def _rotations(angle: np.ndarray) -> np.ndarray:
+    """World → body rotations ``(K, 2, 2)`` for angles ``(K,)`` (rad)."""
+    c, s = np.cos(angle), np.sin(angle)
+    return np.stack([np.stack([c, s], -1), np.stack([-s, c], -1)], -2)
+
+
+class Ellipse(Shape):
     """``h = (d₁/a)² + (d₂/b)² − 1`` with ``d = R(−angle)(p − c)``: outside an ellipse."""
 
     kind = "ellipse"
+    _scalars = ("angle",)
 
     def __init__(
         self,
         system: System,
-        center: Sequence[float],
-        semi_axes: Sequence[float],
+        center: Sequence[float | ca.SX],
+        semi_axes: Sequence[float | ca.SX],
         position: Sequence[str],
         *,
-        angle: float = 0.0,
+        angle: float | ca.SX = 0.0,
         name: str,
         linearization: str = "tangent",
+        world: World | None = None,
     ) -> None:
-        idx = _position_indices(system, position, f"barriers.{name}.position")
-        if idx.size != 2:
+        if len(position) != 2:
             raise SpecError(f"barriers.{name}.position", list(position), "an ellipse needs 2")
-        self.center = _vector(center, 2, f"barriers.{name}.center")
-        self.semi_axes = _vector(semi_axes, 2, f"barriers.{name}.semi_axes")
-        if np.any(self.semi_axes <= 0):
-            raise SpecError(f"barriers.{name}.semi_axes", semi_axes, "must be positive")
-        if not (isinstance(angle, int | float) and np.isfinite(angle)):
-            raise SpecError(f"barriers.{name}.angle", angle, "must be a number (rad)")
-        self.angle = float(angle)
-        self.position = tuple(position)
-        c, s = np.cos(self.angle), np.sin(self.angle)
-        self._rot = np.array([[c, s], [-s, c]])  # world → ellipse frame
-        local = ca.DM(self._rot) @ (system.x[idx.tolist()] - ca.DM(self.center))
-        h = (local[0] / self.semi_axes[0]) ** 2 + (local[1] / self.semi_axes[1]) ** 2 - 1
-        super().__init__(system, h, name=name, linearization=linearization, index=idx)
+        fields = {
+            "center": _entries(center, 2, f"barriers.{name}.center"),
+            "semi_axes": _entries(semi_axes, 2, f"barriers.{name}.semi_axes"),
+            "angle": _entry(angle, f"barriers.{name}.angle", "must be a number (rad)"),
+        }
+        super().__init__(
+            system,
+            position,
+            fields,
+            {"center": center, "semi_axes": semi_axes, "angle": angle},
+            name=name,
+            linearization=linearization,
+            world=world,
+        )
 
-    def nearest_boundary_point(self, P: np.ndarray) -> np.ndarray:
+    @property
+    def center(self) -> np.ndarray:
+        """The centre at ``t = 0`` with the default parameters."""
+        return np.asarray(self._static["center"])
+
+    @property
+    def semi_axes(self) -> np.ndarray:
+        """The semi-axes at ``t = 0`` with the default parameters."""
+        return np.asarray(self._static["semi_axes"])
+
+    @property
+    def angle(self) -> float:
+        """The angle (rad) at ``t = 0`` with the default parameters."""
+        return float(self._static["angle"])
+
+    def _check(self, geometry: Mapping[str, np.ndarray], when: str) -> None:
+        if np.any(geometry["semi_axes"] <= 0):
+            raise self._fail("semi_axes", self._raw["semi_axes"], f"must be positive{when}")
+
+    def _expression(self, fields: Mapping[str, ca.SX], p: ca.SX) -> ca.SX:
+        c, s = ca.cos(fields["angle"]), ca.sin(fields["angle"])
+        d = p - fields["center"]
+        local = ca.vertcat(c * d[0] + s * d[1], -s * d[0] + c * d[1])
+        a = fields["semi_axes"]
+        return (local[0] / a[0]) ** 2 + (local[1] / a[1]) ** 2 - 1
+
+    def nearest_boundary_point(
+        self, P: np.ndarray, geometry: Mapping[str, np.ndarray] | None = None
+    ) -> np.ndarray:
         """Boundary points nearest to positions ``P: (K, 2)``, by a safeguarded Newton solve.
 
         In the ellipse frame the nearest point is ``a_i² y_i / (t + a_i²)`` where ``t`` solves
         ``Σ (a_i y_i / (t + a_i²))² = 1``, a convex decreasing function of ``t > −min a_i²``.
+        ``geometry`` gives each row's ellipse (default: the one at ``t = 0``).
         """
-        Y = (P - self.center) @ self._rot.T
-        a2 = self.semi_axes**2
+        geometry = geometry or self.geometry(np.zeros(P.shape[0]))
+        C, axes = geometry["center"], geometry["semi_axes"]
+        rot = _rotations(geometry["angle"])
+        Y = np.einsum("kij,kj->ki", rot, P - C)
+        a2 = axes**2
         Y = np.where(np.linalg.norm(Y, axis=1, keepdims=True) > 1e-12, Y, [1e-12, 0.0])
-        lower = -a2.min()
+        lower = -a2.min(axis=1)
         t = np.zeros(Y.shape[0])
         for _ in range(60):
-            r = self.semi_axes * Y / (t[:, None] + a2)
+            r = axes * Y / (t[:, None] + a2)
             F = np.sum(r**2, axis=1) - 1.0
             dF = -2.0 * np.sum(r**2 / (t[:, None] + a2), axis=1)
             step = F / dF
@@ -222,63 +464,245 @@ class Ellipse(Barrier):
             if np.all(np.abs(step) < 1e-13 * (1.0 + np.abs(t))):
                 break
         local = a2 * Y / (t[:, None] + a2)
-        return local @ self._rot + self.center
+        return np.einsum("ki,kij->kj", local, rot) + C
 
-    def linearize(self, Xbar: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _supporting(
+        self, P: np.ndarray, geometry: Mapping[str, np.ndarray]
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Supporting half-plane ``∇h(p̃)ᵀ(p − p̃) / 2`` at the nearest boundary point ``p̃``."""
-        if self.linearization == "taylor":
-            return super().linearize(Xbar)
-        tilde = self.nearest_boundary_point(Xbar[:, self.index])
-        local = (tilde - self.center) @ self._rot.T
-        G = (local / self.semi_axes**2) @ self._rot
+        tilde = self.nearest_boundary_point(P, geometry)
+        rot = _rotations(geometry["angle"])
+        local = np.einsum("kij,kj->ki", rot, tilde - geometry["center"])
+        G = np.einsum("ki,kij->kj", local / geometry["semi_axes"] ** 2, rot)
         return G, -np.einsum("kl,kl->k", G, tilde)
 
-    def describe(self) -> dict[str, object]:
-        return {
-            **super().describe(),
-            "center": self.center.tolist(),
-            "semi_axes": self.semi_axes.tolist(),
-            "angle": self.angle,
-            "position": list(self.position),
-        }
 
-
-class Halfspace(Barrier):
+class Halfspace(Shape):
     """``h = normal · p − offset``: already affine, so every linearization is exact."""
 
     kind = "halfspace"
+    _scalars = ("offset",)
 
     def __init__(
         self,
         system: System,
-        normal: Sequence[float],
-        offset: float,
+        normal: Sequence[float | ca.SX],
+        offset: float | ca.SX,
         position: Sequence[str],
         *,
         name: str,
         linearization: str = "tangent",
+        world: World | None = None,
     ) -> None:
-        idx = _position_indices(system, position, f"barriers.{name}.position")
-        self.normal = _vector(normal, idx.size, f"barriers.{name}.normal")
-        if not np.any(self.normal):
-            raise SpecError(f"barriers.{name}.normal", normal, "must not be zero")
-        if not (isinstance(offset, int | float) and np.isfinite(offset)):
-            raise SpecError(f"barriers.{name}.offset", offset, "must be a number")
-        self.offset = float(offset)
-        self.position = tuple(position)
-        h = ca.dot(ca.DM(self.normal), system.x[idx.tolist()]) - self.offset
-        super().__init__(system, h, name=name, linearization=linearization, index=idx)
-
-    def linearize(self, Xbar: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        return np.tile(self.normal, (Xbar.shape[0], 1)), np.full(Xbar.shape[0], -self.offset)
-
-    def describe(self) -> dict[str, object]:
-        return {
-            **super().describe(),
-            "normal": self.normal.tolist(),
-            "offset": self.offset,
-            "position": list(self.position),
+        fields = {
+            "normal": _entries(normal, len(position), f"barriers.{name}.normal"),
+            "offset": _entry(offset, f"barriers.{name}.offset", "must be a number"),
         }
+        super().__init__(
+            system,
+            position,
+            fields,
+            {"normal": normal, "offset": offset},
+            name=name,
+            linearization=linearization,
+            world=world,
+        )
+
+    @property
+    def normal(self) -> np.ndarray:
+        """The normal at ``t = 0`` with the default parameters."""
+        return np.asarray(self._static["normal"])
+
+    @property
+    def offset(self) -> float:
+        """The offset at ``t = 0`` with the default parameters."""
+        return float(self._static["offset"])
+
+    def _check(self, geometry: Mapping[str, np.ndarray], when: str) -> None:
+        if not np.any(geometry["normal"]):
+            raise self._fail("normal", self._raw["normal"], f"must not be zero{when}")
+
+    def _expression(self, fields: Mapping[str, ca.SX], p: ca.SX) -> ca.SX:
+        return ca.dot(fields["normal"], p) - fields["offset"]
+
+    def _supporting(
+        self, P: np.ndarray, geometry: Mapping[str, np.ndarray]
+    ) -> tuple[np.ndarray, np.ndarray]:
+        return np.array(geometry["normal"], dtype=float), -np.asarray(geometry["offset"], float)
+
+
+def polygon_projection(
+    P: np.ndarray, V: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Nearest boundary points, signed distances and supporting normals of convex polygons.
+
+    Parameters
+    ----------
+    P : (K, 2)
+        Positions.
+    V : (K, M, 2) or (M, 2)
+        Each row's polygon, vertices counter-clockwise.
+
+    Returns
+    -------
+    nearest : (K, 2)
+        The boundary point nearest each position.
+    distance : (K,)
+        Signed distance, positive outside.
+    normal : (K, 2)
+        Unit outward normal of a supporting line through ``nearest``: the direction from
+        ``nearest`` to an outside position, else the outward normal of the nearest edge.
+    """
+    P = np.atleast_2d(np.asarray(P, dtype=float))
+    V = np.broadcast_to(V, (P.shape[0], *np.shape(V)[-2:]))
+    E = np.roll(V, -1, axis=1) - V
+    W = P[:, None, :] - V
+    along = np.clip(np.sum(W * E, axis=2) / np.sum(E * E, axis=2), 0.0, 1.0)
+    feet = V + along[..., None] * E
+    gaps = np.linalg.norm(P[:, None, :] - feet, axis=2)
+    edge = np.argmin(gaps, axis=1)
+    rows = np.arange(P.shape[0])
+    nearest = feet[rows, edge]
+    outward = np.stack([E[..., 1], -E[..., 0]], axis=-1) / np.linalg.norm(E, axis=2)[..., None]
+    side = np.sum(outward * W, axis=2)
+    outside = side.max(axis=1) > 0
+    gap = gaps[rows, edge]
+    distance = np.where(outside, gap, side.max(axis=1))
+    away = (P - nearest) / np.where(gap > 1e-12, gap, 1.0)[:, None]
+    normal = np.where((outside & (gap > 1e-12))[:, None], away, outward[rows, edge])
+    return nearest, distance, normal
+
+
+class Polygon(Shape):
+    """Outside a convex polygon: ``h`` is the signed distance to its boundary (positive
+    outside).
+
+    The linearization is the supporting half-plane ``n · (p − p̃)`` at the boundary point
+    ``p̃`` nearest the nominal position, as the circle's tangent line of Eq. (19)
+    generalizes; it equals ``h`` at the nominal position and lies below it everywhere
+    (``h`` is convex outside and the half-plane supports the polygon).
+    Vertices are given in either orientation; they may be expressions of ``t`` and the
+    parameters, and must stay a convex polygon (checked whenever they are evaluated).
+    """
+
+    kind = "polygon"
+
+    def __init__(
+        self,
+        system: System,
+        vertices: Sequence[Sequence[float | ca.SX]],
+        position: Sequence[str],
+        *,
+        name: str,
+        linearization: str = "tangent",
+        world: World | None = None,
+    ) -> None:
+        field = f"barriers.{name}.vertices"
+        if len(position) != 2:
+            raise SpecError(f"barriers.{name}.position", list(position), "a polygon needs 2")
+        if (
+            not isinstance(vertices, Sequence | np.ndarray)
+            or isinstance(vertices, str)
+            or len(vertices) < 3
+        ):
+            raise SpecError(field, _shown(vertices), "must be a list of at least 3 [x, y] points")
+        points = [_entries(v, 2, f"{field}[{i}]") for i, v in enumerate(vertices)]
+        self._ccw = True
+        super().__init__(
+            system,
+            position,
+            {"vertices": ca.vertcat(*points)},
+            {"vertices": vertices},
+            name=name,
+            linearization=linearization,
+            world=world,
+        )
+
+    def _shape_field(self, key: str, column: np.ndarray) -> np.ndarray:
+        V = column.reshape(column.shape[0], -1, 2)
+        return V if self._ccw else V[:, ::-1]
+
+    @property
+    def vertices(self) -> np.ndarray:
+        """Vertices ``(M, 2)`` at ``t = 0`` with the default parameters, counter-clockwise."""
+        return np.asarray(self._static["vertices"])
+
+    def _check(self, geometry: Mapping[str, np.ndarray], when: str) -> None:
+        V = np.asarray(geometry["vertices"])
+        E = np.roll(V, -1, axis=0) - V
+        turns = E[:, 0] * np.roll(E, -1, axis=0)[:, 1] - E[:, 1] * np.roll(E, -1, axis=0)[:, 0]
+        scale = max(float(np.max(np.abs(V - V.mean(axis=0)))), 1e-300) ** 2
+        if not when and np.sum(turns) < 0:
+            # Clockwise at construction: every later evaluation is reversed (see _shape_field).
+            self._ccw = False
+            V, turns = V[::-1], -turns[::-1]
+        if np.any(np.linalg.norm(E, axis=1) <= 1e-12 * np.sqrt(scale)) or np.any(
+            turns <= 1e-12 * scale
+        ):
+            raise self._fail(
+                "vertices",
+                self._raw["vertices"],
+                f"must be the corners of a convex polygon in order, without repeated or "
+                f"collinear points{when}",
+            )
+
+    def _valid(self, geometry: Mapping[str, np.ndarray]) -> bool:
+        V = np.asarray(geometry["vertices"])
+        E = np.roll(V, -1, axis=0) - V
+        turns = E[:, 0] * np.roll(E, -1, axis=0)[:, 1] - E[:, 1] * np.roll(E, -1, axis=0)[:, 0]
+        return bool(np.all(turns > 0))
+
+    def _edges(self, fields: Mapping[str, ca.SX]) -> list[tuple[ca.SX, ca.SX]]:
+        """Vertex pairs ``(a, b)`` of each edge, counter-clockwise."""
+        flat = fields["vertices"]
+        corners = [flat[2 * i : 2 * i + 2] for i in range(flat.numel() // 2)]
+        if not self._ccw:
+            corners = corners[::-1]
+        return [(corners[i], corners[(i + 1) % len(corners)]) for i in range(len(corners))]
+
+    @staticmethod
+    def _side(a: ca.SX, b: ca.SX, p: ca.SX) -> ca.SX:
+        """Signed distance of ``p`` to the line through edge ``a → b`` (positive outside)."""
+        e = b - a
+        return ((p[0] - a[0]) * e[1] - (p[1] - a[1]) * e[0]) / ca.norm_2(e)
+
+    def _expression(self, fields: Mapping[str, ca.SX], p: ca.SX) -> ca.SX:
+        sides, gaps = [], []
+        for a, b in self._edges(fields):
+            e = b - a
+            along = ca.fmin(ca.fmax(ca.dot(p - a, e) / ca.dot(e, e), 0), 1)
+            gaps.append(ca.sumsqr(p - (a + along * e)))
+            sides.append(self._side(a, b, p))
+        side, gap = sides[0], gaps[0]
+        for s, g in zip(sides[1:], gaps[1:], strict=True):
+            side, gap = ca.fmax(side, s), ca.fmin(gap, g)
+        # Outside: distance to the nearest edge; inside: minus the distance to the nearest
+        # edge's line, which for a convex polygon is the largest (least negative) side value.
+        return ca.if_else(side > 0, ca.sqrt(gap), side)
+
+    @cached_property
+    def nlp_expr(self) -> ca.SX:
+        """A smooth, conservative barrier for the NMPC baseline.
+
+        ``h_s = LSE_κ(s_1..s_M) − log(M)/κ`` of the edge functions ``s_i`` (signed distance
+        to edge i's line, positive outside), with ``LSE_κ(s) = max s + log Σ exp(κ(s_i −
+        max s))/κ``. Since ``max s ≤ LSE_κ(s) ≤ max s + log(M)/κ``, ``h_s ≥ 0`` implies
+        ``max_i s_i ≥ 0``, i.e. the position is outside the polygon: the smooth set is
+        inside the safe set and gives up at most ``log(M)/κ`` of clearance. ``κ`` is chosen
+        so that this margin is :data:`POLYGON_SMOOTHING_MARGIN` of the polygon's size at
+        ``t = 0``. (The max inside the LSE cancels analytically, so ``h_s`` stays smooth.)
+        """
+        flat = self._fields["vertices"][1]
+        p = self.system.x[self.index.tolist()]
+        sides = [self._side(a, b, p) for a, b in self._edges({"vertices": flat})]
+        V = self.vertices
+        size = float(np.max(np.linalg.norm(V - V.mean(axis=0), axis=1)))
+        kappa = np.log(len(sides)) / (POLYGON_SMOOTHING_MARGIN * size)
+        top = sides[0]
+        for s in sides[1:]:
+            top = ca.fmax(top, s)
+        total = sum(ca.exp(kappa * (s - top)) for s in sides)
+        return top + ca.log(total) / kappa - np.log(len(sides)) / kappa
 
 
 def _identically_zero(expr: ca.SX, args: Sequence[ca.SX], rng: np.random.Generator) -> bool:
@@ -294,19 +718,27 @@ def _identically_zero(expr: ca.SX, args: Sequence[ca.SX], rng: np.random.Generat
     return True
 
 
-def relative_degree(system: System, h: ca.SX, *, field: str = "barrier") -> int:
-    """Relative degree of ``h`` w.r.t. the discrete system (Def. 1).
+def relative_degree(
+    system: System, h: ca.SX, *, field: str = "barrier", world: World | None = None
+) -> int:
+    """Relative degree of ``h(x, t)`` w.r.t. the discrete system (Def. 1).
 
-    The smallest ``m`` with ``∂h(f̄^{m−1}(f(x, u)))/∂u ≢ 0``, where ``f̄(x) = f(x, 0)``.
+    The smallest ``m`` with ``∂h(f̄^{m−1}(f(x, u)), t + m·Δt)/∂u ≢ 0``, where
+    ``f̄(x) = f(x, 0)``: step ``m`` of the chain sees the world ``m`` steps later, and time and
+    the parameters are probed as free values like the state.
     Raises :class:`SpecError` when ``u`` never appears within ``2n + 2`` steps.
     """
+    world = world if world is not None else World()
     rng = np.random.default_rng(0)
     zero_u = ca.DM.zeros(system.q)
     propagated = system.f(system.x, system.u)
     limit = 2 * system.n + 2
+    args = [system.x, system.u, world.t, world.p]
     for degree in range(1, limit + 1):
-        hk = ca.substitute(h, system.x, propagated)
-        if not _identically_zero(ca.jacobian(hk, system.u), [system.x, system.u], rng):
+        hk = ca.substitute(
+            [h], [system.x, world.t], [propagated, world.t + degree * system.dt]
+        )[0]
+        if not _identically_zero(ca.jacobian(hk, system.u), args, rng):
             return degree
         propagated = system.f(propagated, zero_u)
     raise SpecError(field, str(h), f"the inputs never enter h within {limit} steps")
@@ -326,6 +758,9 @@ class Model:
         a declared value that disagrees with Def. 1 is an error.
     name
         Label for reports.
+    world
+        Time and run-time parameters the barriers (and references) may use; every barrier
+        must share it or use none of its parameters.
     """
 
     def __init__(
@@ -335,17 +770,24 @@ class Model:
         *,
         declared_degrees: Sequence[int | None] | None = None,
         name: str = "model",
+        world: World | None = None,
     ) -> None:
         self.system = system
         self.barriers = tuple(barriers)
         self.name = name
+        self.world = world if world is not None else World()
         names = [b.name for b in self.barriers]
         if len(set(names)) != len(names):
             raise SpecError("barriers", names, "barrier names must be unique")
+        foreign = [b.name for b in self.barriers if b.world is not self.world and b.world.size]
+        if foreign:
+            raise SpecError("barriers", foreign, "use parameters of another world than the model's")
         declared = list(declared_degrees or [None] * len(self.barriers))
         degrees = []
         for barrier, want in zip(self.barriers, declared, strict=True):
-            got = relative_degree(system, barrier.expr, field=f"barriers.{barrier.name}")
+            got = relative_degree(
+                system, barrier.expr, field=f"barriers.{barrier.name}", world=barrier.world
+            )
             if want is not None and want != got:
                 raise SpecError(
                     f"barriers.{barrier.name}.relative_degree",
@@ -360,9 +802,21 @@ class Model:
         """The smallest relative degree over all barriers (bounds ``m_cbf``)."""
         return min(self.relative_degrees) if self.relative_degrees else 0
 
-    def barrier_values(self, X: np.ndarray) -> np.ndarray:
-        """True ``h`` of every barrier at states ``X: (K, n)`` → ``(K, n_barriers)``."""
+    def barrier_values(
+        self,
+        X: np.ndarray,
+        times: np.ndarray | float | None = None,
+        params: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """True ``h(x_k, t_k, p)`` of every barrier at states ``X: (K, n)`` → ``(K, n_barriers)``.
+
+        ``times``: one time or one per state (default 0); ``params``: ``(n_p,)`` or
+        ``(K, n_p)`` (default: the world's defaults).
+        """
         X = np.atleast_2d(X)
         if not self.barriers:
             return np.zeros((X.shape[0], 0))
-        return np.column_stack([b.values(X) for b in self.barriers])
+        own = None if params is None else np.asarray(params, dtype=float)
+        return np.column_stack(
+            [b.values(X, times, own if b.world is self.world else None) for b in self.barriers]
+        )

@@ -18,11 +18,12 @@ import yaml
 
 from impc_framework.config import ConvergenceConfig, MPCConfig, gamma_tuple, weight_matrix
 from impc_framework.errors import SpecError
-from impc_framework.model.barriers import Barrier, Circle, Ellipse, Halfspace, Model
+from impc_framework.model.barriers import Barrier, Circle, Ellipse, Halfspace, Model, Polygon
 from impc_framework.model.expressions import parse_expression
 from impc_framework.model.system import System
+from impc_framework.model.world import Reference, World
 
-_TOP_KEYS = {"name", "system", "barriers", "mpc", "simulation", "solver"}
+_TOP_KEYS = {"name", "system", "parameters", "barriers", "mpc", "simulation", "solver"}
 _SYSTEM_KEYS = {
     "states",
     "inputs",
@@ -55,6 +56,7 @@ _BARRIER_KEYS = {
     "circle": {"center", "radius", "position"},
     "ellipse": {"center", "semi_axes", "angle", "position"},
     "halfspace": {"normal", "offset", "position"},
+    "polygon": {"vertices", "position"},
     "expression": {"h"},
 }
 _COMMON_BARRIER_KEYS = {"type", "name", "linearization", "relative_degree"}
@@ -74,10 +76,19 @@ class Spec:
     steps: int
     solver: str
     source: str
+    reference: Reference | None = None
 
     def with_mpc(self, **changes: Any) -> Spec:
         """A copy with MPC fields changed (validated again)."""
         return replace(self, mpc=self.mpc.with_(**changes))
+
+    def target_at(self, time: float, parameters: Any = None) -> np.ndarray:
+        """The target ``x_r: (n,)`` at ``time`` (s) with ``parameters`` (mapping or vector):
+        ``mpc.target`` unless it is an expression of ``t`` or of a parameter."""
+        if self.reference is None or not self.reference.varies:
+            return self.mpc.target
+        params = self.model.world.resolve(parameters)
+        return self.reference.evaluate(np.array([float(time)]), params)[0][0]
 
     def with_solver(self, solver: str) -> Spec:
         """A copy that uses another solver plugin."""
@@ -119,6 +130,21 @@ class Spec:
             "initial_state": self.initial_state.tolist(),
             "steps": self.steps,
             "solver": self.solver,
+            "parameters": dict(
+                zip(self.model.world.names, self.model.world.defaults.tolist(), strict=True)
+            ),
+            **(
+                {
+                    "reference": {
+                        "target": [str(v) for v in ca.vertsplit(self.reference.target_expr)],
+                        "input_ref": [
+                            str(v) for v in ca.vertsplit(self.reference.input_ref_expr)
+                        ],
+                    }
+                }
+                if self.reference is not None and self.reference.varies
+                else {}
+            ),
         }
 
 
@@ -242,7 +268,18 @@ def _system(data: Any) -> tuple[System, dict[str, Any]]:
     ), names
 
 
-def _barrier(system: System, names: Mapping[str, Any], data: Any, index: int) -> Barrier:
+def _geometry(value: Any, names: Mapping[str, Any], field: str) -> Any:
+    """Geometry as given, with every expression string parsed (numbers pass through)."""
+    if isinstance(value, str):
+        return parse_expression(value, names, field=field)
+    if isinstance(value, list):
+        return [_geometry(v, names, f"{field}[{i}]") for i, v in enumerate(value)]
+    return value
+
+
+def _barrier(
+    system: System, names: Mapping[str, Any], data: Any, index: int, world: World
+) -> Barrier:
     if not isinstance(data, Mapping) or "type" not in data:
         raise SpecError(f"barriers[{index}]", data, "must be a mapping with a 'type'")
     kind = data["type"]
@@ -259,40 +296,78 @@ def _barrier(system: System, names: Mapping[str, Any], data: Any, index: int) ->
         sorted(_BARRIER_KEYS[kind] - {"angle"}),
     )
     lin = d.get("linearization", "taylor" if kind == "expression" else "tangent")
+    # Geometry may use t, the parameters and the constants; declared names shadow t.
+    constants = {k: v for k, v in names.items() if not isinstance(v, ca.SX)}
+    shape_names = {**world.symbols, **constants}
+    g = {
+        k: _geometry(d[k], shape_names, f"{field}.{k}")
+        for k in _BARRIER_KEYS[kind] - {"position", "h"}
+        if k in d
+    }
     if kind == "circle":
         return Circle(
             system,
-            d["center"],
-            d["radius"],
+            g["center"],
+            g["radius"],
             _names(d["position"], f"{field}.position"),
             name=name,
             linearization=lin,
+            world=world,
         )
     if kind == "ellipse":
         return Ellipse(
             system,
-            d["center"],
-            d["semi_axes"],
+            g["center"],
+            g["semi_axes"],
             _names(d["position"], f"{field}.position"),
-            angle=d.get("angle", 0.0),
+            angle=g.get("angle", 0.0),
             name=name,
             linearization=lin,
+            world=world,
         )
     if kind == "halfspace":
         return Halfspace(
             system,
-            d["normal"],
-            _number(d["offset"], f"{field}.offset"),
+            g["normal"],
+            g["offset"],
             _names(d["position"], f"{field}.position"),
             name=name,
             linearization=lin,
+            world=world,
         )
-    state_names = {k: v for k, v in names.items() if k not in system.inputs}
+    if kind == "polygon":
+        return Polygon(
+            system,
+            g["vertices"],
+            _names(d["position"], f"{field}.position"),
+            name=name,
+            linearization=lin,
+            world=world,
+        )
+    state_names = {
+        **world.symbols,
+        **{k: v for k, v in names.items() if k not in system.inputs},
+    }
     h = parse_expression(d["h"], state_names, field=f"{field}.h")
-    return Barrier(system, h, name=name, linearization=lin)
+    return Barrier(system, h, name=name, linearization=lin, world=world)
 
 
-def _mpc(data: Any, system: System, model: Model, overrides: Mapping[str, Any]) -> MPCConfig:
+def _reference_vector(
+    value: Any, size: int, field: str, names: Mapping[str, Any]
+) -> ca.SX | np.ndarray:
+    """A reference as numbers, or as a CasADi column when an entry is an expression string."""
+    if not (isinstance(value, list) and any(isinstance(v, str) for v in value)):
+        return _vector(value, size, field)
+    if len(value) != size:
+        raise SpecError(field, value, f"must be a list of {size} numbers or expressions")
+    return ca.vertcat(
+        *(parse_expression(v, names, field=f"{field}[{i}]") for i, v in enumerate(value))
+    )
+
+
+def _mpc(
+    data: Any, system: System, model: Model, overrides: Mapping[str, Any], names: Mapping[str, Any]
+) -> tuple[MPCConfig, Reference]:
     d = _check_keys(data or {}, _MPC_KEYS, "mpc")
     for key, value in overrides.items():
         if value is None:
@@ -318,8 +393,18 @@ def _mpc(data: Any, system: System, model: Model, overrides: Mapping[str, Any]) 
     gamma = gamma_tuple(d.get("gamma", 0.4), mcbf)
     S = d.get("S", 1000.0)
     S_orders = gamma_tuple(S, mcbf, "mpc.S") if mcbf else ()
-    target = _vector(d.get("target", [0.0] * n), n, "mpc.target")
-    input_ref = _vector(d.get("input_ref", [0.0] * q), q, "mpc.input_ref")
+    world = model.world
+    constants = {k: v for k, v in names.items() if not isinstance(v, ca.SX)}
+    ref_names = {**world.symbols, **constants}
+    target_expr = _reference_vector(d.get("target", [0.0] * n), n, "mpc.target", ref_names)
+    input_expr = _reference_vector(d.get("input_ref", [0.0] * q), q, "mpc.input_ref", ref_names)
+    reference = Reference(world, ca.SX(target_expr), ca.SX(input_expr))
+    # The config keeps the references at t = 0 with the default parameters.
+    start = reference.evaluate(np.zeros(1), world.defaults)
+    target, input_ref = start[0][0], start[1][0]
+    for key, values in (("mpc.target", target), ("mpc.input_ref", input_ref)):
+        if not np.all(np.isfinite(values)):
+            raise SpecError(key, values.tolist(), "must be finite at t = 0")
     conv = _check_keys(
         d.get("convergence") or {}, {"policy", "abs", "rel", "max_iterations"}, "mpc.convergence"
     )
@@ -330,7 +415,7 @@ def _mpc(data: Any, system: System, model: Model, overrides: Mapping[str, Any]) 
         raise SpecError(
             "mpc.distance_states", unknown, f"must name states of {list(system.states)}"
         )
-    return MPCConfig(
+    config = MPCConfig(
         horizon=horizon,
         mcbf=mcbf,
         gamma=gamma,
@@ -348,6 +433,7 @@ def _mpc(data: Any, system: System, model: Model, overrides: Mapping[str, Any]) 
         accuracy=d.get("accuracy", MPCConfig.default("accuracy")),
         path=d.get("path", MPCConfig.default("path")),
     )
+    return config, reference
 
 
 def load_spec(
@@ -372,14 +458,27 @@ def load_spec(
     data, origin = read_spec(source)
     d = _check_keys(data, _TOP_KEYS, "spec", ["system"])
     system, names = _system(d["system"])
+    parameters = d.get("parameters") or {}
+    if not isinstance(parameters, Mapping):
+        raise SpecError("parameters", parameters, "must be a mapping of name: default number")
+    clash = sorted(set(parameters) & set(names))
+    if clash:
+        raise SpecError("parameters", clash, "names must differ from states, inputs, constants")
+    world = World(parameters)
     raw_barriers = d.get("barriers") or []
     if not isinstance(raw_barriers, list):
         raise SpecError("barriers", raw_barriers, "must be a list")
-    barriers = [_barrier(system, names, b, i) for i, b in enumerate(raw_barriers)]
+    barriers = [_barrier(system, names, b, i, world) for i, b in enumerate(raw_barriers)]
     declared = [b.get("relative_degree") for b in raw_barriers]
-    model = Model(system, barriers, declared_degrees=declared, name=str(d.get("name", "model")))
+    model = Model(
+        system,
+        barriers,
+        declared_degrees=declared,
+        name=str(d.get("name", "model")),
+        world=world,
+    )
     overrides = {"horizon": horizon, "mcbf": mcbf, "gamma": gamma, **mpc_overrides}
-    mpc = _mpc(d.get("mpc"), system, model, overrides)
+    mpc, reference = _mpc(d.get("mpc"), system, model, overrides, names)
     sim = _check_keys(d.get("simulation") or {}, {"initial_state", "steps"}, "simulation")
     x0 = _vector(sim.get("initial_state", [0.0] * system.n), system.n, "simulation.initial_state")
     h0 = model.barrier_values(x0)[0]
@@ -396,4 +495,4 @@ def load_spec(
     chosen = solver or d.get("solver", "osqp")
     if not isinstance(chosen, str):
         raise SpecError("solver", chosen, "must be a solver name")
-    return Spec(model.name, model, mpc, x0, steps, chosen, origin)
+    return Spec(model.name, model, mpc, x0, steps, chosen, origin, reference)

@@ -1,0 +1,150 @@
+"""Time and run-time parameters: what a changing world's expressions may depend on.
+
+A spec may write barrier geometry, an ``expression`` barrier's ``h`` and the references
+``mpc.target``/``mpc.input_ref`` as expressions of the time ``t`` (seconds since the start of
+the run) and of named run-time ``parameters`` (values that arrive while running, e.g. from
+perception). :class:`World` holds their CasADi symbols and defaults; :class:`Reference` the
+time-varying target and input reference. Prediction step ``k`` of the step taken at time ``t``
+sees the world at ``t + k·Δt``.
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+from collections.abc import Mapping, Sequence
+
+import casadi as ca
+import numpy as np
+
+from impc_framework.errors import SpecError
+
+__all__ = ["TIME", "Reference", "World"]
+
+TIME = "t"
+
+
+class World:
+    """The symbols of time and of the run-time parameters, with the parameters' defaults.
+
+    Parameters
+    ----------
+    parameters
+        Parameter names and default values, in the order of the parameter vector ``p``.
+    """
+
+    def __init__(self, parameters: Mapping[str, float] | None = None) -> None:
+        parameters = dict(parameters or {})
+        for name, value in parameters.items():
+            if not (isinstance(name, str) and name.isidentifier()) or name == TIME:
+                raise SpecError(
+                    "parameters", name, f"names must be identifiers other than {TIME!r}"
+                )
+            if (
+                isinstance(value, bool)
+                or not isinstance(value, numbers.Real)
+                or not math.isfinite(value)
+            ):
+                raise SpecError(f"parameters.{name}", value, "default must be a finite number")
+        self.names: tuple[str, ...] = tuple(parameters)
+        self.defaults = np.array([float(v) for v in parameters.values()])
+        self.t = ca.SX.sym(TIME)
+        self.p = ca.vertcat(*(ca.SX.sym(name) for name in self.names)) if self.names else ca.SX(0, 1)
+        self.symbols: dict[str, ca.SX] = {TIME: self.t}
+        self.symbols.update({name: self.p[i] for i, name in enumerate(self.names)})
+
+    @property
+    def size(self) -> int:
+        """Number of run-time parameters."""
+        return len(self.names)
+
+    def depends(self, expr: ca.SX) -> bool:
+        """Whether ``expr`` depends on time or on a parameter."""
+        return bool(ca.depends_on(ca.SX(expr), ca.vertcat(self.t, self.p)))
+
+    def resolve(self, parameters: Mapping[str, float] | np.ndarray | None) -> np.ndarray:
+        """The parameter vector ``p: (n_p,)``: the defaults, overridden by ``parameters``.
+
+        ``parameters`` is a mapping of some declared names to finite numbers, or an already
+        resolved vector of all of them (passed through after a shape check).
+
+        Raises
+        ------
+        SpecError
+            For an undeclared name or a value that is not a finite number.
+        """
+        if parameters is None:
+            return self.defaults.copy()
+        if isinstance(parameters, np.ndarray):
+            values = np.asarray(parameters, dtype=float).ravel()
+            if values.shape != (self.size,) or not np.all(np.isfinite(values)):
+                raise SpecError(
+                    "parameters", parameters.tolist(), f"must be {self.size} finite numbers"
+                )
+            return values
+        if not isinstance(parameters, Mapping):
+            raise SpecError("parameters", parameters, "must be a mapping of name: number")
+        values = self.defaults.copy()
+        for name, value in parameters.items():
+            if name not in self.names:
+                raise SpecError(
+                    "parameters",
+                    name,
+                    f"is not declared; declared parameters: {', '.join(self.names) or '(none)'}",
+                )
+            if (
+                isinstance(value, bool)
+                or not isinstance(value, numbers.Real)
+                or not math.isfinite(value)
+            ):
+                raise SpecError(f"parameters.{name}", value, "must be a finite number")
+            values[self.names.index(name)] = float(value)
+        return values
+
+    def function(self, name: str, outputs: Sequence[ca.SX]) -> ca.Function:
+        """``(t, p) -> outputs``, a CasADi function of time and the parameters only."""
+        return ca.Function(name, [self.t, self.p], [ca.SX(o) for o in outputs])
+
+
+def evaluate_over_time(
+    fn: ca.Function, times: np.ndarray, params: np.ndarray, cache: dict[int, ca.Function]
+) -> list[np.ndarray]:
+    """Evaluate ``fn(t, p)`` at every time of ``times: (K,)`` in one mapped call.
+
+    ``params`` is one vector ``(n_p,)`` for all times or one row per time ``(K, n_p)``. Returns,
+    per output of ``fn``, an array ``(K, rows)``.
+    """
+    times = np.atleast_1d(np.asarray(times, dtype=float))
+    K = times.size
+    if K not in cache:
+        cache[K] = fn.map(K)
+    P = np.asarray(params, dtype=float)
+    P = np.tile(P.reshape(-1, 1), (1, K)) if P.ndim == 1 else P.T
+    out = cache[K](times[None, :], P)
+    out = out if isinstance(out, list | tuple) else [out]
+    return [np.asarray(o).T.reshape(K, -1) for o in out]
+
+
+class Reference:
+    """Target ``x_r(t, p)`` and input reference ``u_r(t, p)`` of the cost (Eq. (16a)).
+
+    Parameters
+    ----------
+    world
+        The symbols the expressions are written in.
+    target, input_ref
+        CasADi columns ``(n, 1)`` and ``(q, 1)`` of ``t`` and the parameters.
+    """
+
+    def __init__(self, world: World, target: ca.SX, input_ref: ca.SX) -> None:
+        self.world = world
+        self.target_expr = ca.SX(target)
+        self.input_ref_expr = ca.SX(input_ref)
+        self.varies = world.depends(ca.vertcat(self.target_expr, self.input_ref_expr))
+        self.fn = world.function("reference", [self.target_expr, self.input_ref_expr])
+        self._maps: dict[int, ca.Function] = {}
+
+    def evaluate(self, times: np.ndarray, params: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``x_r: (K, n)`` and ``u_r: (K, q)`` at ``times: (K,)`` with parameters ``(n_p,)``."""
+        target, input_ref = evaluate_over_time(self.fn, times, params, self._maps)
+        return target, input_ref
