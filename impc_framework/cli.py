@@ -38,12 +38,18 @@ def trajectory_summary(spec, traj) -> dict:
     from impc_framework.provenance import machine, now, versions
 
     dt = spec.model.system.dt
+    world = spec.model.world
     steps = []
     for t, result in enumerate(traj.results):
         steps.append(
             {
                 "t": t,
                 "time": round(t * dt, 10),
+                **(
+                    {"parameters": dict(zip(world.names, traj.parameters[t].tolist(), strict=True))}
+                    if world.size
+                    else {}
+                ),
                 "x": traj.states[t].tolist(),
                 "u": result.u.tolist() if result.status.applied else None,
                 "iterations": result.iterations,
@@ -63,7 +69,10 @@ def trajectory_summary(spec, traj) -> dict:
         },
         "infeasible_steps": traj.infeasible_steps,
         "final_state": traj.states[-1].tolist(),
-        "final_distance": traj.distance(spec.mpc.target, spec.mpc.distance_states),
+        "final_time": round(float(traj.times[-1]), 10),
+        "final_distance": traj.distance(
+            spec.target_at(traj.times[-1], traj.parameters[-1]), spec.mpc.distance_states
+        ),
         "total_iterations": int(sum(r.iterations for r in traj.results)),
         "steps": steps,
         "config": spec.resolved(),

@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from impc_framework.model.barriers import Barrier, Circle, Ellipse, Halfspace
+from impc_framework.model.barriers import Barrier, Circle, Ellipse, Halfspace, Polygon, Shape
 from impc_framework.model.spec import Spec
 from impc_framework.simulate import Trajectory
 
@@ -59,6 +59,48 @@ def draw_barrier(ax, barrier: Barrier, plane: tuple[int, int], extent: float) ->
             )
 
 
+def draw_changing_barrier(
+    ax,
+    barrier: Barrier,
+    plane: tuple[int, int],
+    times: np.ndarray,
+    params: np.ndarray,
+    instants: int = 4,
+) -> bool:
+    """Draw a polygon, or a circle, ellipse or polygon that moves, on ``ax``.
+
+    A moving obstacle is drawn where it is at ``instants`` times spread over ``times: (T,)``
+    (with the run-time parameters ``params: (T, n_p)`` in force then), fainter the earlier,
+    each labelled with its time. Returns ``False`` (and draws nothing) for any other barrier.
+    """
+    from matplotlib import patches
+
+    moving = isinstance(barrier, Shape) and barrier.geometry_varies
+    if not isinstance(barrier, Circle | Ellipse | Polygon) or tuple(barrier.index) != plane:
+        return False
+    if not moving and not isinstance(barrier, Polygon):
+        return False
+    picks = np.unique(np.linspace(0, len(times) - 1, instants if moving else 1).round().astype(int))
+    for rank, k in enumerate(picks):
+        own = params[k] if barrier.world.size else None
+        g = {key: value[0] for key, value in barrier.geometry(times[k : k + 1], own).items()}
+        alpha = 0.25 + 0.75 * (rank + 1) / len(picks) if moving else 1.0
+        style = {"facecolor": "0.75", "edgecolor": "0.25", "zorder": 1, "alpha": alpha}
+        if isinstance(barrier, Circle):
+            shape = patches.Circle(g["center"], g["radius"], **style)
+        elif isinstance(barrier, Ellipse):
+            shape = patches.Ellipse(
+                g["center"], *(2 * g["semi_axes"]), angle=np.degrees(g["angle"]), **style
+            )
+        else:
+            shape = patches.Polygon(g["vertices"], closed=True, **style)
+        ax.add_patch(shape)
+        if moving:
+            centre = g["vertices"].mean(axis=0) if isinstance(barrier, Polygon) else g["center"]
+            ax.annotate(f"t = {times[k]:g} s", centre, ha="center", fontsize=7, zorder=2)
+    return True
+
+
 def draw_closed_loops(
     ax,
     spec: Spec,
@@ -75,8 +117,15 @@ def draw_closed_loops(
     i, j = _plane(spec)
     states = np.vstack([run[1].states for run in runs] + [spec.initial_state[None, :]])
     extent = float(np.abs(states[:, [i, j]]).max()) + 1.0
+    times = runs[0][1].times if runs and runs[0][1].times.size else np.zeros(1)
+    params = (
+        runs[0][1].parameters
+        if runs and runs[0][1].parameters.size
+        else np.tile(spec.model.world.defaults, (times.size, 1))
+    )
     for barrier in spec.model.barriers:
-        draw_barrier(ax, barrier, (i, j), extent)
+        if not draw_changing_barrier(ax, barrier, (i, j), times, params):
+            draw_barrier(ax, barrier, (i, j), extent)
     for label, traj, *style in runs:
         line_style = {"lw": 1.6, **(style[0] if style else {})}
         (line,) = ax.plot(traj.states[:, i], traj.states[:, j], label=label, zorder=3, **line_style)
@@ -91,7 +140,11 @@ def draw_closed_loops(
                 color=line.get_color(),
             )
     ax.plot(*spec.initial_state[[i, j]], "D", color="tab:blue", ms=7, zorder=4, label="start")
-    ax.plot(*spec.mpc.target[[i, j]], "D", color="tab:red", ms=7, zorder=4, label="target")
+    target = spec.target_at(times[-1], params[-1])
+    if spec.reference is not None and spec.reference.varies:
+        path = spec.reference.evaluate(times, params)[0]
+        ax.plot(path[:, i], path[:, j], ":", color="tab:red", lw=1.2, zorder=2, label="reference")
+    ax.plot(*target[[i, j]], "D", color="tab:red", ms=7, zorder=4, label="target")
     names = spec.model.system.states
     suffix = f" ({unit})" if unit else ""
     ax.set_xlabel(f"{names[i]}{suffix}")

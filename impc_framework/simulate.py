@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
@@ -17,7 +18,9 @@ class Controller(Protocol):
     spec: Spec
     method: str
 
-    def step(self, x: np.ndarray) -> StepResult: ...
+    def step(
+        self, x: np.ndarray, t: float = 0.0, parameters: Mapping[str, float] | None = None
+    ) -> StepResult: ...
 
     def reset(self) -> None: ...
 
@@ -30,8 +33,10 @@ class Trajectory:
     """A closed-loop run.
 
     ``states: (T+1, n)`` on the plant, ``inputs: (T, q)`` applied, ``h: (T+1, n_barriers)`` the
-    true barrier values at every state, ``results`` one :class:`StepResult` per attempted
-    step. ``status`` is ``completed`` or the status of the step that ended the run.
+    true barrier values ``h(x_t, t)`` at every state, ``results`` one :class:`StepResult` per
+    attempted step. ``status`` is ``completed`` or the status of the step that ended the run.
+    ``times: (T+1,)`` the time of every state (s), ``parameters: (T+1, n_p)`` the run-time
+    parameters in force there.
     """
 
     states: np.ndarray
@@ -41,6 +46,8 @@ class Trajectory:
     status: str
     method: str
     solver: str
+    times: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    parameters: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
 
     @property
     def min_h(self) -> float:
@@ -58,23 +65,41 @@ class Trajectory:
         return float(np.linalg.norm(self.states[-1, idx] - np.asarray(target)[idx]))
 
 
+ParameterSource = Mapping[str, float] | Callable[[float, np.ndarray], Mapping[str, float]]
+
+
 def simulate(
-    controller: Controller, x0: np.ndarray | None = None, steps: int | None = None
+    controller: Controller,
+    x0: np.ndarray | None = None,
+    steps: int | None = None,
+    parameters: ParameterSource | None = None,
 ) -> Trajectory:
     """Run ``steps`` time steps from ``x0`` (defaults: the spec's), applying ``u_0`` each time.
 
-    A step that yields no input (infeasible or failed) ends the run with its status; an input
-    with NaN, or of the wrong shape, is never applied.
+    Step ``k`` is taken at time ``t = k·Δt``. ``parameters`` gives the spec's run-time
+    parameters: a fixed mapping, or a callable ``(t, x) -> mapping`` asked at every state
+    (a perception system's estimate, say); undeclared names are errors, missing ones keep
+    their defaults. A step that yields no input (infeasible or failed) ends the run with its
+    status; an input with NaN, or of the wrong shape, is never applied.
     """
     spec = controller.spec
     system = spec.model.system
+    world = spec.model.world
     x = np.asarray(spec.initial_state if x0 is None else x0, dtype=float).ravel()
     steps = spec.steps if steps is None else steps
+
+    def world_at(t: float, x: np.ndarray) -> np.ndarray:
+        given = parameters(t, x.copy()) if callable(parameters) else parameters
+        return world.resolve(given)
+
     controller.reset()
     states, inputs, results = [x], [], []
+    times, values = [0.0], [world_at(0.0, x)]
     status = "completed"
-    for _ in range(steps):
-        result = controller.step(x)
+    for k in range(steps):
+        t = k * system.dt
+        named = dict(zip(world.names, values[-1].tolist(), strict=True))
+        result = controller.step(x, t=t, parameters=named)
         results.append(result)
         if not result.status.applied:
             status = result.status.value
@@ -86,13 +111,18 @@ def simulate(
         x = system.step(x, u)
         states.append(x)
         inputs.append(u)
+        times.append((k + 1) * system.dt)
+        values.append(world_at(times[-1], x))
     X = np.array(states)
+    P = np.array(values).reshape(len(states), world.size)
     return Trajectory(
         states=X,
         inputs=np.array(inputs).reshape(-1, system.q),
-        h=spec.model.barrier_values(X),
+        h=spec.model.barrier_values(X, np.array(times), P),
         results=tuple(results),
         status=status,
         method=controller.method,
         solver=controller.solver_name,
+        times=np.array(times),
+        parameters=P,
     )

@@ -25,6 +25,11 @@ Two formulations (``variant``):
     they are left out here. Its box on ``x_0`` constrains the data, not the decision, and
     is left out too.
 
+Time and run-time parameters are parameters of the NLP beside ``x(t)``: step ``k`` of the
+step taken at time ``t`` uses the barriers and references at ``t + k·Δt``. A polygon
+obstacle enters through its smooth conservative barrier (:attr:`Polygon.nlp_expr`), the
+exact signed distance being non-smooth.
+
 Both use the cost ``Σ_{k<N} ‖x_k − x_r‖²_Q + ‖u_k − u_r‖²_R + ‖x_N − x_r‖²_P +
 Σ S_i (ω_{k,i} − ω_r)²`` and free slacks.
 
@@ -162,6 +167,9 @@ class NMPC:
         system, cfg = self.model.system, self.config
         n, q, N = system.n, system.q, cfg.horizon
         x0 = ca.SX.sym("x0", n)
+        world = self.model.world
+        t0, p = ca.SX.sym("t"), ca.SX.sym("p", world.size)
+        times = [t0 + k * system.dt for k in range(N + 1)]
         X_free = ca.SX.sym("X", n, N)  # x_1..x_N, one column per step
         U = ca.SX.sym("U", q, N)
         X = ca.horzcat(x0, X_free)
@@ -182,7 +190,9 @@ class NMPC:
         cbf_rows = []
         scale = 1.0 / system.dt if self.variant == "paper" else 1.0
         for b, barrier in enumerate(self.barriers):
-            psi = [barrier.h(X[:, k]) for k in range(N + 1)]  # ψ_0 = h, Eq. (7)
+            h = ca.Function("h", [system.x, barrier.world.t, barrier.world.p], [barrier.nlp_expr])
+            own = p if barrier.world is world else ca.SX(0, 1)
+            psi = [h(X[:, k], times[k], own) for k in range(N + 1)]  # ψ_0 = h, Eq. (7)
             for i in range(1, cfg.mcbf + 1):
                 rho = 1.0 - cfg.gamma[i - 1]
                 w = W[self.slack[b][i - 1]]
@@ -191,12 +201,16 @@ class NMPC:
                 if i < cfg.mcbf:
                     psi = [scale * (psi[k + 1] - rho * psi[k]) for k in range(len(psi) - 1)]
 
-        xr, ur = ca.DM(cfg.target), ca.DM(cfg.input_ref)
+        reference = self.spec.reference
+        if reference is not None and reference.varies:
+            refs = [reference.fn(times[k], p) for k in range(N + 1)]
+        else:
+            refs = [(ca.DM(cfg.target), ca.DM(cfg.input_ref))] * (N + 1)
         cost = 0
         for k in range(N):
-            dx, du = X[:, k] - xr, U[:, k] - ur
+            dx, du = X[:, k] - refs[k][0], U[:, k] - refs[k][1]
             cost += ca.bilin(ca.DM(cfg.Q), dx, dx) + ca.bilin(ca.DM(cfg.R), du, du)
-        dN = X[:, N] - xr
+        dN = X[:, N] - refs[N][0]
         cost += ca.bilin(ca.DM(cfg.P), dN, dN)
         for orders in self.slack:
             for i, sl in enumerate(orders):
@@ -219,7 +233,10 @@ class NMPC:
         )
         try:
             self._solver = ca.nlpsol(
-                "nmpc_dhocbf", "ipopt", {"x": decision, "p": x0, "f": cost, "g": g}, self.settings
+                "nmpc_dhocbf",
+                "ipopt",
+                {"x": decision, "p": ca.vertcat(x0, t0, p), "f": cost, "g": g},
+                self.settings,
             )
         except RuntimeError as exc:
             raise SpecError(
@@ -268,16 +285,25 @@ class NMPC:
         worst = max(float(np.max(p, initial=0.0)) for p in parts)
         return worst if np.all(np.isfinite(w)) and np.all(np.isfinite(g)) else float("inf")
 
-    def step(self, x: np.ndarray) -> StepResult:
-        """Solve Eq. (8) from state ``x: (n,)`` and return the input to apply."""
+    def step(
+        self,
+        x: np.ndarray,
+        t: float = 0.0,
+        parameters: Mapping[str, float] | None = None,
+    ) -> StepResult:
+        """Solve Eq. (8) from state ``x: (n,)`` at time ``t`` (s), with run-time
+        ``parameters``, and return the input to apply."""
         x = np.asarray(x, dtype=float).ravel()
         system = self.model.system
         if x.shape != (system.n,) or not np.all(np.isfinite(x)):
             raise SpecError("state", x.tolist(), f"must be {system.n} finite numbers")
+        if isinstance(t, bool) or not isinstance(t, int | float) or not np.isfinite(t):
+            raise SpecError("t", t, "must be a finite number of seconds")
+        world_params = self.model.world.resolve(parameters)
         t0 = time.perf_counter()
         args = {
             "x0": self.initial_guess(x),
-            "p": x,
+            "p": np.concatenate([x, [float(t)], world_params]),
             "lbx": self._lbx,
             "ubx": self._ubx,
             "lbg": self._lbg,

@@ -680,6 +680,13 @@ class Polygon(Shape):
         # edge's line, which for a convex polygon is the largest (least negative) side value.
         return ca.if_else(side > 0, ca.sqrt(gap), side)
 
+    def _supporting(
+        self, P: np.ndarray, geometry: Mapping[str, np.ndarray]
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """``n · (p − p̃)``: the supporting line at the nearest boundary point ``p̃``."""
+        nearest, _, normal = polygon_projection(P, geometry["vertices"])
+        return normal, -np.einsum("kl,kl->k", normal, nearest)
+
     @cached_property
     def nlp_expr(self) -> ca.SX:
         """A smooth, conservative barrier for the NMPC baseline.

@@ -145,6 +145,7 @@ class Reference:
         self._maps: dict[int, ca.Function] = {}
 
     def evaluate(self, times: np.ndarray, params: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``x_r: (K, n)`` and ``u_r: (K, q)`` at ``times: (K,)`` with parameters ``(n_p,)``."""
+        """``x_r: (K, n)`` and ``u_r: (K, q)`` at ``times: (K,)`` with parameters ``(n_p,)``
+        (for all times) or ``(K, n_p)`` (one row per time)."""
         target, input_ref = evaluate_over_time(self.fn, times, params, self._maps)
         return target, input_ref
