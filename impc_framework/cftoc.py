@@ -204,9 +204,7 @@ class CFTOC:
     through these values, so nothing is compiled again when they change.
     """
 
-    def __init__(
-        self, model: Model, config: MPCConfig, reference: Reference | None = None
-    ) -> None:
+    def __init__(self, model: Model, config: MPCConfig, reference: Reference | None = None) -> None:
         system = model.system
         if config.mcbf > 0 and model.barriers and config.mcbf > model.min_relative_degree:
             raise SpecError(

@@ -200,9 +200,12 @@ class Shape(Barrier):
     """A barrier given by geometry numbers that may be expressions of ``t`` and parameters.
 
     Subclasses pass their geometry as CasADi columns (``fields``) and implement
-    :meth:`_expression` (the symbolic ``h``), :meth:`_check` (validity of evaluated geometry)
-    and :meth:`_supporting` (the half-planes at nominal positions).
+    :meth:`_expression` (the symbolic ``h``), :meth:`_invalid` (which evaluated geometries
+    are invalid) and :meth:`_supporting` (the half-planes at nominal positions). Geometry that
+    moves is checked every time it is evaluated, constant geometry once.
     """
+
+    _scalars: tuple[str, ...] = ()  # fields that are one number, evaluated as ``(K,)``
 
     def __init__(
         self,
@@ -225,20 +228,20 @@ class Shape(Barrier):
         self.geometry_varies = world.depends(flat)
         self._geometry_maps: dict[int, ca.Function] = {}
         self.name = name
-        first = self.geometry(np.zeros(1), world.defaults, _check=False)
-        self._check({k: v[0] for k, v in first.items()}, "")
-        # Evaluated again: the check may have fixed the orientation (polygons).
-        static = self.geometry(np.zeros(1), world.defaults, _check=False)
-        self._static = {k: v[0] for k, v in static.items()}
+        self._static = {k: v[0] for k, v in self.geometry(np.zeros(1), world.defaults).items()}
         h = self._expression(fields, system.x[idx.tolist()])
-        super().__init__(
-            system, h, name=name, linearization=linearization, index=idx, world=world
-        )
+        super().__init__(system, h, name=name, linearization=linearization, index=idx, world=world)
 
     def geometry(
-        self, times: np.ndarray, params: np.ndarray | None = None, *, _check: bool = True
+        self, times: np.ndarray, params: np.ndarray | None = None
     ) -> dict[str, np.ndarray]:
-        """The geometry at ``times: (K,)``: each field as an array ``(K, *field shape)``."""
+        """The geometry at ``times: (K,)``: each field as an array ``(K, *field shape)``.
+
+        Raises
+        ------
+        SpecError
+            Naming the field and the first time at which the geometry is invalid.
+        """
         times = np.atleast_1d(np.asarray(times, dtype=float))
         K = times.size
         if not self.geometry_varies and hasattr(self, "_static"):
@@ -249,27 +252,20 @@ class Shape(Barrier):
         for key, (size, _) in self._fields.items():
             out[key] = self._shape_field(key, flat[:, start : start + size])
             start += size
-        if _check:
-            bad = [k for k in range(K) if not self._valid({f: v[k] for f, v in out.items()})]
-            if bad:
-                self._check({f: v[bad[0]] for f, v in out.items()}, f" at t = {times[bad[0]]:g}")
+        bad, key, message = self._invalid(out)
+        if np.any(bad):
+            # At construction (the static geometry) no time is named: the spec is wrong as is.
+            when = f" at t = {times[np.argmax(bad)]:g}" if hasattr(self, "_static") else ""
+            raise self._fail(key, self._raw[key], message + when)
         return out
 
     def _shape_field(self, key: str, column: np.ndarray) -> np.ndarray:
         """A field's ``(K, size)`` block in its own shape; scalars become ``(K,)``."""
         return column[:, 0] if column.shape[1] == 1 and key in self._scalars else column
 
-    _scalars: tuple[str, ...] = ()
-
-    def _valid(self, geometry: Mapping[str, np.ndarray]) -> bool:
-        try:
-            self._check(geometry, "")
-        except SpecError:
-            return False
-        return True
-
-    def _check(self, geometry: Mapping[str, np.ndarray], when: str) -> None:
-        """Raise :class:`SpecError` naming the field if evaluated geometry is invalid."""
+    def _invalid(self, geometry: Mapping[str, np.ndarray]) -> tuple[np.ndarray, str, str]:
+        """Which of ``K`` evaluated geometries are invalid ``(K,)``, the field to blame, why."""
+        raise NotImplementedError
 
     def _expression(self, fields: Mapping[str, ca.SX], p: ca.SX) -> ca.SX:
         raise NotImplementedError
@@ -347,9 +343,8 @@ class Circle(Shape):
         """The radius at ``t = 0`` with the default parameters."""
         return float(self._static["radius"])
 
-    def _check(self, geometry: Mapping[str, np.ndarray], when: str) -> None:
-        if not geometry["radius"] > 0:
-            raise self._fail("radius", self._raw["radius"], f"must be a positive number{when}")
+    def _invalid(self, geometry: Mapping[str, np.ndarray]) -> tuple[np.ndarray, str, str]:
+        return ~(geometry["radius"] > 0), "radius", "must be a positive number"
 
     def _expression(self, fields: Mapping[str, ca.SX], p: ca.SX) -> ca.SX:
         d = p - fields["center"]
@@ -425,9 +420,8 @@ class Ellipse(Shape):
         """The angle (rad) at ``t = 0`` with the default parameters."""
         return float(self._static["angle"])
 
-    def _check(self, geometry: Mapping[str, np.ndarray], when: str) -> None:
-        if np.any(geometry["semi_axes"] <= 0):
-            raise self._fail("semi_axes", self._raw["semi_axes"], f"must be positive{when}")
+    def _invalid(self, geometry: Mapping[str, np.ndarray]) -> tuple[np.ndarray, str, str]:
+        return np.any(geometry["semi_axes"] <= 0, axis=1), "semi_axes", "must be positive"
 
     def _expression(self, fields: Mapping[str, ca.SX], p: ca.SX) -> ca.SX:
         c, s = ca.cos(fields["angle"]), ca.sin(fields["angle"])
@@ -518,9 +512,8 @@ class Halfspace(Shape):
         """The offset at ``t = 0`` with the default parameters."""
         return float(self._static["offset"])
 
-    def _check(self, geometry: Mapping[str, np.ndarray], when: str) -> None:
-        if not np.any(geometry["normal"]):
-            raise self._fail("normal", self._raw["normal"], f"must not be zero{when}")
+    def _invalid(self, geometry: Mapping[str, np.ndarray]) -> tuple[np.ndarray, str, str]:
+        return ~np.any(geometry["normal"] != 0, axis=1), "normal", "must not be zero"
 
     def _expression(self, fields: Mapping[str, ca.SX], p: ca.SX) -> ca.SX:
         return ca.dot(fields["normal"], p) - fields["offset"]
@@ -531,9 +524,12 @@ class Halfspace(Shape):
         return np.array(geometry["normal"], dtype=float), -np.asarray(geometry["offset"], float)
 
 
-def polygon_projection(
-    P: np.ndarray, V: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The z-component of the cross product of 2-D vectors along the last axis."""
+    return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+
+
+def polygon_projection(P: np.ndarray, V: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Nearest boundary points, signed distances and supporting normals of convex polygons.
 
     Parameters
@@ -607,7 +603,12 @@ class Polygon(Shape):
         ):
             raise SpecError(field, _shown(vertices), "must be a list of at least 3 [x, y] points")
         points = [_entries(v, 2, f"{field}[{i}]") for i, v in enumerate(vertices)]
-        self._ccw = True
+        world = world if world is not None else World()
+        # The orientation at t = 0 decides for all times: a polygon that turns itself
+        # inside out on the way is invalid then (no longer convex in that order).
+        V0 = np.asarray(world.function("corners", [ca.vertcat(*points)])(0.0, world.defaults))
+        V0 = V0.reshape(-1, 2)
+        self._ccw = bool(np.sum(_cross(V0, np.roll(V0, -1, axis=0))) >= 0)
         super().__init__(
             system,
             position,
@@ -627,30 +628,20 @@ class Polygon(Shape):
         """Vertices ``(M, 2)`` at ``t = 0`` with the default parameters, counter-clockwise."""
         return np.asarray(self._static["vertices"])
 
-    def _check(self, geometry: Mapping[str, np.ndarray], when: str) -> None:
-        V = np.asarray(geometry["vertices"])
-        E = np.roll(V, -1, axis=0) - V
-        turns = E[:, 0] * np.roll(E, -1, axis=0)[:, 1] - E[:, 1] * np.roll(E, -1, axis=0)[:, 0]
-        scale = max(float(np.max(np.abs(V - V.mean(axis=0)))), 1e-300) ** 2
-        if not when and np.sum(turns) < 0:
-            # Clockwise at construction: every later evaluation is reversed (see _shape_field).
-            self._ccw = False
-            V, turns = V[::-1], -turns[::-1]
-        if np.any(np.linalg.norm(E, axis=1) <= 1e-12 * np.sqrt(scale)) or np.any(
-            turns <= 1e-12 * scale
-        ):
-            raise self._fail(
-                "vertices",
-                self._raw["vertices"],
-                f"must be the corners of a convex polygon in order, without repeated or "
-                f"collinear points{when}",
-            )
-
-    def _valid(self, geometry: Mapping[str, np.ndarray]) -> bool:
-        V = np.asarray(geometry["vertices"])
-        E = np.roll(V, -1, axis=0) - V
-        turns = E[:, 0] * np.roll(E, -1, axis=0)[:, 1] - E[:, 1] * np.roll(E, -1, axis=0)[:, 0]
-        return bool(np.all(turns > 0))
+    def _invalid(self, geometry: Mapping[str, np.ndarray]) -> tuple[np.ndarray, str, str]:
+        V = geometry["vertices"]  # (K, M, 2), counter-clockwise when valid
+        E = np.roll(V, -1, axis=1) - V
+        turns = _cross(E, np.roll(E, -1, axis=1))
+        scale = np.max(np.abs(V - V.mean(axis=1, keepdims=True)), axis=(1, 2)) ** 2
+        bad = np.any(np.linalg.norm(E, axis=2) ** 2 <= 1e-24 * scale[:, None], axis=1) | np.any(
+            turns <= 1e-12 * scale[:, None], axis=1
+        )
+        return (
+            bad,
+            "vertices",
+            "must be the corners of a convex polygon in order, without repeated or collinear "
+            "points",
+        )
 
     def _edges(self, fields: Mapping[str, ca.SX]) -> list[tuple[ca.SX, ca.SX]]:
         """Vertex pairs ``(a, b)`` of each edge, counter-clockwise."""
@@ -742,9 +733,7 @@ def relative_degree(
     limit = 2 * system.n + 2
     args = [system.x, system.u, world.t, world.p]
     for degree in range(1, limit + 1):
-        hk = ca.substitute(
-            [h], [system.x, world.t], [propagated, world.t + degree * system.dt]
-        )[0]
+        hk = ca.substitute([h], [system.x, world.t], [propagated, world.t + degree * system.dt])[0]
         if not _identically_zero(ca.jacobian(hk, system.u), args, rng):
             return degree
         propagated = system.f(propagated, zero_u)

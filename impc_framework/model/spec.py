@@ -137,9 +137,7 @@ class Spec:
                 {
                     "reference": {
                         "target": [str(v) for v in ca.vertsplit(self.reference.target_expr)],
-                        "input_ref": [
-                            str(v) for v in ca.vertsplit(self.reference.input_ref_expr)
-                        ],
+                        "input_ref": [str(v) for v in ca.vertsplit(self.reference.input_ref_expr)],
                     }
                 }
                 if self.reference is not None and self.reference.varies

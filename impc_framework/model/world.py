@@ -49,7 +49,9 @@ class World:
         self.names: tuple[str, ...] = tuple(parameters)
         self.defaults = np.array([float(v) for v in parameters.values()])
         self.t = ca.SX.sym(TIME)
-        self.p = ca.vertcat(*(ca.SX.sym(name) for name in self.names)) if self.names else ca.SX(0, 1)
+        self.p = (
+            ca.vertcat(*(ca.SX.sym(name) for name in self.names)) if self.names else ca.SX(0, 1)
+        )
         self.symbols: dict[str, ca.SX] = {TIME: self.t}
         self.symbols.update({name: self.p[i] for i, name in enumerate(self.names)})
 
