@@ -273,6 +273,8 @@ class Shape(Barrier):
     def _supporting(
         self, P: np.ndarray, geometry: Mapping[str, np.ndarray]
     ) -> tuple[np.ndarray, np.ndarray]:
+        """``G: (K, L)``, ``e: (K,)`` at positions ``P: (K, L)``; each geometry field is
+        one per row ``(K, …)`` or one for all rows (its own shape)."""
         raise NotImplementedError
 
     def _fail(self, key: str, value: object, message: str) -> SpecError:
@@ -288,8 +290,10 @@ class Shape(Barrier):
         time; ``taylor`` expands ``h`` instead."""
         if self.linearization == "taylor":
             return super().linearize(Xbar, times, params)
-        K = Xbar.shape[0]
-        times = np.zeros(K) if times is None else times
+        if not self.geometry_varies:
+            # Unbatched constant geometry: the supporting maps broadcast it (hot loop).
+            return self._supporting(Xbar[:, self.index], self._static)
+        times = np.zeros(Xbar.shape[0]) if times is None else times
         return self._supporting(Xbar[:, self.index], self.geometry(times, params))
 
     def describe(self) -> dict[str, object]:
@@ -360,12 +364,15 @@ class Circle(Shape):
         # At the centre every direction is nearest; any fixed one gives a valid half-plane.
         d = np.where(norm > 1e-12, d, np.eye(1, d.shape[1]))
         norm = np.where(norm > 1e-12, norm, 1.0)
+        if C.ndim == 1:  # one circle for all rows: the products are plain matrix ones
+            G = r * d / norm
+            return G, -(G @ C) - r**2
         G = r[:, None] * d / norm
         return G, -np.einsum("kl,kl->k", G, C) - r**2
 
 
-def _rotations(angle: np.ndarray) -> np.ndarray:
-    """World → body rotations ``(K, 2, 2)`` for angles ``(K,)`` (rad)."""
+def _rotations(angle: np.ndarray | float) -> np.ndarray:
+    """World → body rotations ``(K, 2, 2)`` for angles ``(K,)`` (rad), ``(2, 2)`` for one."""
     c, s = np.cos(angle), np.sin(angle)
     return np.stack([np.stack([c, s], -1), np.stack([-s, c], -1)], -2)
 
@@ -439,13 +446,13 @@ class Ellipse(Shape):
         ``Σ (a_i y_i / (t + a_i²))² = 1``, a convex decreasing function of ``t > −min a_i²``.
         ``geometry`` gives each row's ellipse (default: the one at ``t = 0``).
         """
-        geometry = geometry or self.geometry(np.zeros(P.shape[0]))
+        geometry = geometry or self._static
         C, axes = geometry["center"], geometry["semi_axes"]
         rot = _rotations(geometry["angle"])
-        Y = np.einsum("kij,kj->ki", rot, P - C)
+        Y = (rot @ (P - C)[..., None])[..., 0]
         a2 = axes**2
         Y = np.where(np.linalg.norm(Y, axis=1, keepdims=True) > 1e-12, Y, [1e-12, 0.0])
-        lower = -a2.min(axis=1)
+        lower = -a2.min(axis=-1)
         t = np.zeros(Y.shape[0])
         for _ in range(60):
             r = axes * Y / (t[:, None] + a2)
@@ -458,7 +465,7 @@ class Ellipse(Shape):
             if np.all(np.abs(step) < 1e-13 * (1.0 + np.abs(t))):
                 break
         local = a2 * Y / (t[:, None] + a2)
-        return np.einsum("ki,kij->kj", local, rot) + C
+        return (np.swapaxes(rot, -1, -2) @ local[..., None])[..., 0] + C
 
     def _supporting(
         self, P: np.ndarray, geometry: Mapping[str, np.ndarray]
@@ -466,9 +473,9 @@ class Ellipse(Shape):
         """Supporting half-plane ``∇h(p̃)ᵀ(p − p̃) / 2`` at the nearest boundary point ``p̃``."""
         tilde = self.nearest_boundary_point(P, geometry)
         rot = _rotations(geometry["angle"])
-        local = np.einsum("kij,kj->ki", rot, tilde - geometry["center"])
-        G = np.einsum("ki,kij->kj", local / geometry["semi_axes"] ** 2, rot)
-        return G, -np.einsum("kl,kl->k", G, tilde)
+        local = (rot @ (tilde - geometry["center"])[..., None])[..., 0]
+        G = (np.swapaxes(rot, -1, -2) @ (local / geometry["semi_axes"] ** 2)[..., None])[..., 0]
+        return G, -np.sum(G * tilde, axis=1)
 
 
 class Halfspace(Shape):
@@ -521,7 +528,9 @@ class Halfspace(Shape):
     def _supporting(
         self, P: np.ndarray, geometry: Mapping[str, np.ndarray]
     ) -> tuple[np.ndarray, np.ndarray]:
-        return np.array(geometry["normal"], dtype=float), -np.asarray(geometry["offset"], float)
+        K = P.shape[0]
+        normal = np.broadcast_to(geometry["normal"], (K, P.shape[1]))
+        return normal.copy(), -np.broadcast_to(geometry["offset"], (K,)).astype(float)
 
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
