@@ -371,6 +371,16 @@ class CFTOC:
             view[:split] = targets.ravel()
             view[split:] = input_refs[:-1].ravel()
 
+    def step_references(self) -> tuple[np.ndarray, np.ndarray]:
+        """Targets ``(N+1, n)`` of ``x_0..x_N`` and input references ``(N, q)`` of
+        ``u_0..u_{N−1}`` for the current time (:meth:`set_time`), for costs evaluated
+        outside the QP."""
+        N, n, q = self.config.horizon, self.model.system.n, self.model.system.q
+        if self.reference is None:
+            return np.tile(self.config.target, (N + 1, 1)), np.tile(self.config.input_ref, (N, 1))
+        view, split = self._views["zr"], self.layout.n_state_vars
+        return view[:split].reshape(N + 1, n).copy(), view[split:].reshape(N, q).copy()
+
     # ------------------------------------------------------------------ hot loop
     def set_parameters(self, x0: np.ndarray, Xbar: np.ndarray, Ubar: np.ndarray) -> None:
         """Linearize at the nominal ``Xbar: (N+1, n)``, ``Ubar: (N, q)`` and write ``theta``.

@@ -330,3 +330,25 @@ def test_polygon_room_is_crossed_safely(tmp_path):
     for barrier in spec.model.barriers:
         assert _brute_signed_distance(X[:, :2], barrier.vertices).min() >= 0.0, barrier.name
     assert np.linalg.norm(X[-1, :2] - spec.mpc.target[:2]) <= 0.3
+
+
+def test_step_references_follow_time_and_with_mpc_replaces_them(spec):
+    cftoc = CFTOC(spec.model, spec.mpc, spec.reference)
+    cftoc.set_time(1.5)
+    targets, input_refs = cftoc.step_references()
+    times = 1.5 + DT * np.arange(spec.mpc.horizon + 1)
+    np.testing.assert_allclose(targets[:, 0], 3 * np.cos(0.2 * times))
+    np.testing.assert_allclose(input_refs, 0.0)
+    fixed = spec.with_mpc(target=[1.0, 2.0, 0.0, 0.0])
+    assert not fixed.reference.varies
+    np.testing.assert_allclose(fixed.target_at(7.0), [1, 2, 0, 0])
+    assert not CFTOC(fixed.model, fixed.mpc, fixed.reference).qp.q_varies
+
+
+def test_the_cvxpy_path_solves_the_same_time_varying_problem(spec):
+    x = np.array([-1.0, -0.3, 1.0, 0.0])
+    args = {"t": 1.2, "parameters": {"ox": 0.3}}
+    fast = IterativeMPC(spec, "clarabel").step(x, **args)
+    slow = IterativeMPC(spec.with_mpc(path="cvxpy"), "clarabel").step(x, **args)
+    assert fast.status.applied and slow.status.applied
+    np.testing.assert_allclose(fast.X, slow.X, atol=1e-3)

@@ -79,8 +79,17 @@ class Spec:
     reference: Reference | None = None
 
     def with_mpc(self, **changes: Any) -> Spec:
-        """A copy with MPC fields changed (validated again)."""
-        return replace(self, mpc=self.mpc.with_(**changes))
+        """A copy with MPC fields changed (validated again); a new ``target`` or ``input_ref``
+        (numbers) replaces that part of a time-varying reference."""
+        mpc = self.mpc.with_(**changes)
+        reference = self.reference
+        if reference is not None and {"target", "input_ref"} & set(changes):
+            reference = Reference(
+                self.model.world,
+                ca.DM(mpc.target) if "target" in changes else reference.target_expr,
+                ca.DM(mpc.input_ref) if "input_ref" in changes else reference.input_ref_expr,
+            )
+        return replace(self, mpc=mpc, reference=reference)
 
     def target_at(self, time: float, parameters: Any = None) -> np.ndarray:
         """The target ``x_r: (n,)`` at ``time`` (s) with ``parameters`` (mapping or vector):
