@@ -226,7 +226,10 @@ class Shape(Barrier):
         flat = ca.vertcat(*fields.values())
         self._geometry_fn = world.function(f"geometry_{name}", [flat])
         self.geometry_varies = world.depends(flat)
-        self._geometry_maps: dict[int, ca.Function] = {}
+        self._geometry_maps: dict[int, object] = {}
+        # The last evaluation, by its arguments: the iterations of one time step all ask for
+        # the same times and parameters.
+        self._last: tuple[bytes, dict[str, np.ndarray]] | None = None
         self.name = name
         self._static = {k: v[0] for k, v in self.geometry(np.zeros(1), world.defaults).items()}
         h = self._expression(fields, system.x[idx.tolist()])
@@ -246,7 +249,10 @@ class Shape(Barrier):
         K = times.size
         if not self.geometry_varies and hasattr(self, "_static"):
             return {k: np.broadcast_to(v, (K, *np.shape(v))) for k, v in self._static.items()}
-        params = self.world.defaults if params is None else params
+        params = self.world.defaults if params is None else np.asarray(params, dtype=float)
+        memo = times.tobytes() + b"|" + params.tobytes()
+        if self._last is not None and self._last[0] == memo:
+            return self._last[1]
         (flat,) = evaluate_over_time(self._geometry_fn, times, params, self._geometry_maps)
         out, start = {}, 0
         for key, (size, _) in self._fields.items():
@@ -257,6 +263,7 @@ class Shape(Barrier):
             # At construction (the static geometry) no time is named: the spec is wrong as is.
             when = f" at t = {times[np.argmax(bad)]:g}" if hasattr(self, "_static") else ""
             raise self._fail(key, self._raw[key], message + when)
+        self._last = (memo, out)
         return out
 
     def _shape_field(self, key: str, column: np.ndarray) -> np.ndarray:

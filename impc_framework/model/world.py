@@ -108,23 +108,42 @@ class World:
         return ca.Function(name, [self.t, self.p], [ca.SX(o) for o in outputs])
 
 
+class _MappedBuffers:
+    """``fn(t, p)`` mapped over ``K`` times, evaluated through fixed buffers: no conversion of
+    arguments or results per call (the hot loop evaluates moving geometry every iteration)."""
+
+    def __init__(self, fn: ca.Function, K: int) -> None:
+        self._buffer, self._eval = fn.map(K).buffer()
+        self.times = np.zeros(K)
+        # C-ordered (K, rows) is CasADi's column-major (rows, K).
+        self.params = np.zeros((K, fn.size1_in(1)))
+        self.outputs = [np.zeros((K, fn.size1_out(i))) for i in range(fn.n_out())]
+        self._buffer.set_arg(0, memoryview(self.times))
+        self._buffer.set_arg(1, memoryview(self.params))
+        for i, out in enumerate(self.outputs):
+            self._buffer.set_res(i, memoryview(out))
+
+    def __call__(self, times: np.ndarray, params: np.ndarray) -> list[np.ndarray]:
+        self.times[:] = times
+        self.params[:] = params
+        self._eval()
+        return [out.copy() for out in self.outputs]
+
+
 def evaluate_over_time(
-    fn: ca.Function, times: np.ndarray, params: np.ndarray, cache: dict[int, ca.Function]
+    fn: ca.Function, times: np.ndarray, params: np.ndarray, cache: dict[int, object]
 ) -> list[np.ndarray]:
     """Evaluate ``fn(t, p)`` at every time of ``times: (K,)`` in one mapped call.
 
-    ``params`` is one vector ``(n_p,)`` for all times or one row per time ``(K, n_p)``. Returns,
-    per output of ``fn``, an array ``(K, rows)``.
+    ``params`` is one vector ``(n_p,)`` for all times or one row per time ``(K, n_p)``;
+    ``cache`` keeps the compiled map per ``K``. Returns, per output of ``fn``, an array
+    ``(K, rows)``.
     """
     times = np.atleast_1d(np.asarray(times, dtype=float))
     K = times.size
     if K not in cache:
-        cache[K] = fn.map(K)
-    P = np.asarray(params, dtype=float)
-    P = np.tile(P.reshape(-1, 1), (1, K)) if P.ndim == 1 else P.T
-    out = cache[K](times[None, :], P)
-    out = out if isinstance(out, list | tuple) else [out]
-    return [np.asarray(o).T.reshape(K, -1) for o in out]
+        cache[K] = _MappedBuffers(fn, K)
+    return cache[K](times, np.asarray(params, dtype=float))
 
 
 class Reference:
@@ -144,7 +163,7 @@ class Reference:
         self.input_ref_expr = ca.SX(input_ref)
         self.varies = world.depends(ca.vertcat(self.target_expr, self.input_ref_expr))
         self.fn = world.function("reference", [self.target_expr, self.input_ref_expr])
-        self._maps: dict[int, ca.Function] = {}
+        self._maps: dict[int, object] = {}
 
     def evaluate(self, times: np.ndarray, params: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``x_r: (K, n)`` and ``u_r: (K, q)`` at ``times: (K,)`` with parameters ``(n_p,)``
