@@ -639,6 +639,9 @@ class Polygon(Shape):
         V = column.reshape(column.shape[0], -1, 2)
         return V if self._ccw else V[:, ::-1]
 
+    def describe(self) -> dict[str, object]:
+        return {**super().describe(), "h": "signed distance to the polygon (positive outside)"}
+
     @property
     def vertices(self) -> np.ndarray:
         """Vertices ``(M, 2)`` at ``t = 0`` with the default parameters, counter-clockwise."""

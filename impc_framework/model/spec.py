@@ -143,12 +143,7 @@ class Spec:
                 zip(self.model.world.names, self.model.world.defaults.tolist(), strict=True)
             ),
             **(
-                {
-                    "reference": {
-                        "target": [str(v) for v in ca.vertsplit(self.reference.target_expr)],
-                        "input_ref": [str(v) for v in ca.vertsplit(self.reference.input_ref_expr)],
-                    }
-                }
+                {"reference": self.reference.text}
                 if self.reference is not None and self.reference.varies
                 else {}
             ),
@@ -403,9 +398,18 @@ def _mpc(
     world = model.world
     constants = {k: v for k, v in names.items() if not isinstance(v, ca.SX)}
     ref_names = {**world.symbols, **constants}
-    target_expr = _reference_vector(d.get("target", [0.0] * n), n, "mpc.target", ref_names)
-    input_expr = _reference_vector(d.get("input_ref", [0.0] * q), q, "mpc.input_ref", ref_names)
-    reference = Reference(world, ca.SX(target_expr), ca.SX(input_expr))
+    raw_target, raw_input = d.get("target", [0.0] * n), d.get("input_ref", [0.0] * q)
+    target_expr = _reference_vector(raw_target, n, "mpc.target", ref_names)
+    input_expr = _reference_vector(raw_input, q, "mpc.input_ref", ref_names)
+    reference = Reference(
+        world,
+        ca.SX(target_expr),
+        ca.SX(input_expr),
+        text={
+            "target": raw_target if isinstance(raw_target, list) else [raw_target] * n,
+            "input_ref": raw_input if isinstance(raw_input, list) else [raw_input] * q,
+        },
+    )
     # The config keeps the references at t = 0 with the default parameters.
     start = reference.evaluate(np.zeros(1), world.defaults)
     target, input_ref = start[0][0], start[1][0]

@@ -155,10 +155,24 @@ class Reference:
         The symbols the expressions are written in.
     target, input_ref
         CasADi columns ``(n, 1)`` and ``(q, 1)`` of ``t`` and the parameters.
+    text
+        The entries as the user wrote them, for reports (default: CasADi's printout).
     """
 
-    def __init__(self, world: World, target: ca.SX, input_ref: ca.SX) -> None:
+    def __init__(
+        self,
+        world: World,
+        target: ca.SX,
+        input_ref: ca.SX,
+        text: Mapping[str, Sequence[object]] | None = None,
+    ) -> None:
         self.world = world
+        self.text = {
+            key: [str(v) for v in values]
+            for key, values in (
+                text or {"target": ca.vertsplit(target), "input_ref": ca.vertsplit(input_ref)}
+            ).items()
+        }
         self.target_expr = ca.SX(target)
         self.input_ref_expr = ca.SX(input_ref)
         self.varies = world.depends(ca.vertcat(self.target_expr, self.input_ref_expr))
