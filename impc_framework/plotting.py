@@ -66,12 +66,17 @@ def draw_changing_barrier(
     times: np.ndarray,
     params: np.ndarray,
     instants: int = 4,
+    positions: np.ndarray | None = None,
+    focus: int | None = None,
 ) -> bool:
     """Draw a polygon, or a circle, ellipse or polygon that moves, on ``ax``.
 
     A moving obstacle is drawn where it is at ``instants`` times spread over ``times: (T,)``
     (with the run-time parameters ``params: (T, n_p)`` in force then), fainter the earlier,
-    each labelled with its time. Returns ``False`` (and draws nothing) for any other barrier.
+    each labelled with its time; ``positions: (T, 2)`` (a run's path in the plane) are marked
+    at the same instants. With ``focus`` (an index of ``times``, e.g. the closest approach)
+    the instants span twice that stretch, centred on it, instead of the whole run.
+    Returns ``False`` (and draws nothing) for any other barrier.
     """
     from matplotlib import patches
 
@@ -80,7 +85,8 @@ def draw_changing_barrier(
         return False
     if not moving and not isinstance(barrier, Polygon):
         return False
-    picks = np.unique(np.linspace(0, len(times) - 1, instants if moving else 1).round().astype(int))
+    last = len(times) - 1 if focus is None else min(2 * focus, len(times) - 1)
+    picks = np.unique(np.linspace(0, last, instants if moving else 1).round().astype(int))
     for rank, k in enumerate(picks):
         own = params[k] if barrier.world.size else None
         g = {key: value[0] for key, value in barrier.geometry(times[k : k + 1], own).items()}
@@ -98,6 +104,8 @@ def draw_changing_barrier(
         if moving:
             centre = g["vertices"].mean(axis=0) if isinstance(barrier, Polygon) else g["center"]
             ax.annotate(f"t = {times[k]:g} s", centre, ha="center", fontsize=7, zorder=2)
+            if positions is not None:
+                ax.plot(*positions[k], "o", color="k", ms=4, alpha=alpha, zorder=4)
     return True
 
 
@@ -123,8 +131,14 @@ def draw_closed_loops(
         if runs and runs[0][1].parameters.size
         else np.tile(spec.model.world.defaults, (times.size, 1))
     )
-    for barrier in spec.model.barriers:
-        if not draw_changing_barrier(ax, barrier, (i, j), times, params):
+    for b, barrier in enumerate(spec.model.barriers):
+        path = runs[0][1].states[:, [i, j]] if runs else None
+        # The instants of a moving obstacle are spread around the first run's closest approach.
+        h = runs[0][1].h if runs else np.zeros((0, 0))
+        focus = int(np.argmin(h[:, b])) if h.shape[0] == times.size and h.size else None
+        if not draw_changing_barrier(
+            ax, barrier, (i, j), times, params, positions=path, focus=focus
+        ):
             draw_barrier(ax, barrier, (i, j), extent)
     for label, traj, *style in runs:
         line_style = {"lw": 1.6, **(style[0] if style else {})}

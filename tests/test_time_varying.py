@@ -352,3 +352,26 @@ def test_the_cvxpy_path_solves_the_same_time_varying_problem(spec):
     slow = IterativeMPC(spec.with_mpc(path="cvxpy"), "clarabel").step(x, **args)
     assert fast.status.applied and slow.status.applied
     np.testing.assert_allclose(fast.X, slow.X, atol=1e-3)
+
+
+def test_plot_draws_a_moving_obstacle_at_instants_and_polygons(tmp_path):
+    from matplotlib import patches
+
+    from impc_framework.plotting import plot_trajectories
+
+    spec = load_spec(EXAMPLES / "moving_obstacle.yaml")
+    traj = simulate(IterativeMPC(spec, "piqp"), steps=30)
+    fig = plot_trajectories(spec, [("run", traj)], tmp_path / "moving.png")
+    discs = [p for p in fig.axes[0].patches if isinstance(p, patches.Circle)]
+    assert len(discs) == 4
+    # Each disc is the obstacle at one state's time: y = −1.6 + 0.8 t, t a multiple of Δt.
+    times = (np.array([d.center[1] for d in discs]) + 1.6) / 0.8
+    np.testing.assert_allclose(times / DT, np.round(times / DT), atol=1e-9)
+    assert times[0] == 0.0 and np.all(np.diff(times) > 0) and times[-1] <= 3.0
+    assert sorted(d.get_alpha() for d in discs) == [d.get_alpha() for d in discs]  # fading in
+    room = load_spec(EXAMPLES / "polygon_room.yaml")
+    fig = plot_trajectories(room, [("run", simulate(IterativeMPC(room, "piqp"), steps=2))])
+    drawn = [p for p in fig.axes[0].patches if isinstance(p, patches.Polygon)]
+    assert len(drawn) == len(room.model.barriers)
+    np.testing.assert_allclose(drawn[-1].get_xy()[:4], room.model.barriers[-1].vertices)
+    assert (tmp_path / "moving.png").stat().st_size > 0
