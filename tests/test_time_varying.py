@@ -367,7 +367,7 @@ def test_plot_draws_a_moving_obstacle_at_instants_and_polygons(tmp_path):
     # Each disc is the obstacle at one state's time: y = −1.6 + 0.8 t, t a multiple of Δt.
     times = (np.array([d.center[1] for d in discs]) + 1.6) / 0.8
     np.testing.assert_allclose(times / DT, np.round(times / DT), atol=1e-9)
-    assert times[0] == 0.0 and np.all(np.diff(times) > 0) and times[-1] <= 3.0
+    assert times[0] == 0.0 and np.all(np.diff(times) > 0) and times[-1] <= 3.0 + 1e-9
     assert sorted(d.get_alpha() for d in discs) == [d.get_alpha() for d in discs]  # fading in
     room = load_spec(EXAMPLES / "polygon_room.yaml")
     fig = plot_trajectories(room, [("run", simulate(IterativeMPC(room, "piqp"), steps=2))])
