@@ -13,6 +13,7 @@ import numpy as np
 from impc_framework.cftoc import CFTOC
 from impc_framework.errors import SpecError
 from impc_framework.model.spec import Spec
+from impc_framework.model.world import check_time
 from impc_framework.solvers import QPSolver, QPStatus, SolverPlugin, get_solver
 
 
@@ -192,9 +193,7 @@ class IterativeMPC:
         x = np.asarray(x, dtype=float).ravel()
         if x.shape != (self.model.system.n,) or not np.all(np.isfinite(x)):
             raise SpecError("state", x.tolist(), f"must be {self.model.system.n} finite numbers")
-        if isinstance(t, bool) or not isinstance(t, int | float) or not np.isfinite(t):
-            raise SpecError("t", t, "must be a finite number of seconds")
-        self.cftoc.set_time(t, self.model.world.resolve(parameters))
+        self.cftoc.set_time(check_time(t), self.model.world.resolve(parameters))
         t_start = time.perf_counter()
         conv = self.config.convergence
         damping = self.config.damping

@@ -62,6 +62,7 @@ import numpy as np
 from impc_framework.controller import StepResult, StepStatus, Timings, shift_guess
 from impc_framework.errors import SpecError
 from impc_framework.model.spec import Spec
+from impc_framework.model.world import check_time
 
 VARIANTS = ("clean", "paper")
 INITIAL_GUESSES = ("rollout", "zeros")
@@ -297,13 +298,12 @@ class NMPC:
         system = self.model.system
         if x.shape != (system.n,) or not np.all(np.isfinite(x)):
             raise SpecError("state", x.tolist(), f"must be {system.n} finite numbers")
-        if isinstance(t, bool) or not isinstance(t, int | float) or not np.isfinite(t):
-            raise SpecError("t", t, "must be a finite number of seconds")
+        t = check_time(t)
         world_params = self.model.world.resolve(parameters)
         t0 = time.perf_counter()
         args = {
             "x0": self.initial_guess(x),
-            "p": np.concatenate([x, [float(t)], world_params]),
+            "p": np.concatenate([x, [t], world_params]),
             "lbx": self._lbx,
             "ubx": self._ubx,
             "lbg": self._lbg,

@@ -19,7 +19,7 @@ import numpy as np
 
 from impc_framework.errors import SpecError
 
-__all__ = ["TIME", "Reference", "World"]
+__all__ = ["TIME", "Reference", "World", "check_time"]
 
 TIME = "t"
 
@@ -128,6 +128,13 @@ class _MappedBuffers:
         self.params[:] = params
         self._eval()
         return [out.copy() for out in self.outputs]
+
+
+def check_time(t: object) -> float:
+    """``t`` (s) as a float; :class:`SpecError` naming ``t`` unless it is a finite number."""
+    if isinstance(t, bool) or not isinstance(t, numbers.Real) or not math.isfinite(t):
+        raise SpecError("t", t, "must be a finite number of seconds")
+    return float(t)
 
 
 def evaluate_over_time(
