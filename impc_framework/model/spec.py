@@ -105,7 +105,7 @@ class Spec:
 
     def resolved(self) -> dict[str, Any]:
         """The resolved configuration as plain JSON-ready data."""
-        cfg = self.mpc
+        cfg, world = self.mpc, self.model.world
         return {
             "name": self.name,
             "source": self.source,
@@ -139,8 +139,10 @@ class Spec:
             "initial_state": self.initial_state.tolist(),
             "steps": self.steps,
             "solver": self.solver,
-            "parameters": dict(
-                zip(self.model.world.names, self.model.world.defaults.tolist(), strict=True)
+            **(
+                {"parameters": dict(zip(world.names, world.defaults.tolist(), strict=True))}
+                if world.size
+                else {}
             ),
             **(
                 {"reference": self.reference.text}
