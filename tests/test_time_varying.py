@@ -375,3 +375,59 @@ def test_plot_draws_a_moving_obstacle_at_instants_and_polygons(tmp_path):
     assert len(drawn) == len(room.model.barriers)
     np.testing.assert_allclose(drawn[-1].get_xy()[:4], room.model.barriers[-1].vertices)
     assert (tmp_path / "moving.png").stat().st_size > 0
+
+
+@pytest.mark.parametrize(
+    ("moving", "static"),
+    [
+        (
+            {
+                "type": "ellipse",
+                "center": ["0.3*t", "-1 + 0.2*t"],
+                "semi_axes": ["0.6 + 0.1*t", 0.4],
+                "angle": "0.5*t",
+            },
+            lambda t: {
+                "type": "ellipse",
+                "center": [0.3 * t, -1 + 0.2 * t],
+                "semi_axes": [0.6 + 0.1 * t, 0.4],
+                "angle": 0.5 * t,
+            },
+        ),
+        (
+            {"type": "halfspace", "normal": ["cos(t)", "sin(t)"], "offset": "-4 + 0.1*t"},
+            lambda t: {
+                "type": "halfspace",
+                "normal": [np.cos(t), np.sin(t)],
+                "offset": -4 + 0.1 * t,
+            },
+        ),
+        (
+            {"type": "expression", "h": "(px - 0.3*t)^2 + (py + 1)^2 - 0.25"},
+            lambda t: {
+                "type": "expression",
+                "h": f"(px - {float(0.3 * t)!r})^2 + (py + 1)^2 - 0.25",
+            },
+        ),
+    ],
+    ids=["ellipse", "halfspace", "expression"],
+)
+def test_every_shape_is_linearized_with_its_geometry_at_t_plus_k_dt(moving, static):
+    position = {} if moving["type"] == "expression" else {"position": ["px", "py"]}
+    raw = copy.deepcopy(BASE)
+    raw["barriers"] = [{**moving, **position, "name": "b"}]
+    spec = load_spec(raw)
+    X, _ = _nominal(spec, seed=5)
+    t = 0.9
+    times = t + DT * np.arange(X.shape[0])
+    G, e = spec.model.barriers[0].linearize(X, times, spec.model.world.defaults)
+    h = spec.model.barriers[0].values(X, times)
+    for k in (0, 4, 12):
+        fixed = copy.deepcopy(raw)
+        fixed["barriers"] = [{**static(times[k]), **position, "name": "b"}]
+        twin = load_spec(fixed).model.barriers[0]
+        assert not twin.time_varying
+        Gs, es = twin.linearize(X[k : k + 1])
+        np.testing.assert_allclose(G[k], Gs[0], atol=1e-9)
+        np.testing.assert_allclose(e[k], es[0], atol=1e-9)
+        np.testing.assert_allclose(h[k], twin.values(X[k])[0], atol=1e-12)
