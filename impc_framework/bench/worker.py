@@ -106,7 +106,8 @@ def run_trial(controller: Controller, x0: np.ndarray) -> dict[str, Any]:
     model = controller.spec.model
     h_min = None
     if applied and model.barriers:
-        h_min = float(model.barrier_values(result.X[1])[0].min())
+        # The predicted state after the step, in the world one step later (a trial is at t = 0).
+        h_min = float(model.barrier_values(result.X[1], model.system.dt)[0].min())
     return {
         "status": result.status.value,
         "qp_status": result.qp_status,
