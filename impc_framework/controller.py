@@ -13,6 +13,7 @@ import numpy as np
 from impc_framework import validate
 from impc_framework.cftoc import CFTOC
 from impc_framework.model.spec import Spec
+from impc_framework.model.world import check_time
 from impc_framework.solvers import QPSolver, QPStatus, SolverPlugin, get_solver
 
 
@@ -121,7 +122,7 @@ class IterativeMPC:
         self.settings = self.plugin.settings(self.config.accuracy, solver_options)
         self.record_iterates = record_iterates
         start = time.perf_counter()
-        self.cftoc = CFTOC(self.model, self.config)
+        self.cftoc = CFTOC(self.model, self.config, spec.reference)
         self.compile_time_s = time.perf_counter() - start
         self._solver: QPSolver | None = None
         self._U_prev: np.ndarray | None = None
@@ -180,9 +181,17 @@ class IterativeMPC:
         )
         return np.asarray(z), status, str(problem.status), float("nan"), int(iters), t_update
 
-    def step(self, x: np.ndarray) -> StepResult:
-        """Run Algorithm 1 from state ``x: (n,)`` and return the input to apply."""
+    def step(
+        self,
+        x: np.ndarray,
+        t: float = 0.0,
+        parameters: Mapping[str, float] | None = None,
+    ) -> StepResult:
+        """Run Algorithm 1 from state ``x: (n,)`` at time ``t`` (s) and return the input to
+        apply. ``parameters`` sets run-time parameters of the spec (the rest keep their
+        defaults); time and parameters only change values of the compiled CFTOC."""
         x = validate.state(x, self.model.system.n)
+        self.cftoc.set_time(check_time(t), self.model.world.resolve(parameters))
         t_start = time.perf_counter()
         conv = self.config.convergence
         damping = self.config.damping
