@@ -1,4 +1,4 @@
-"""One-step time of NMPC-DHOCBF (CasADi + IPOPT, built once) against iMPC-DHOCBF (OSQP).
+"""One-step time of NMPC-DHOCBF (CasADi + IPOPT or FATROP, built once) against iMPC-DHOCBF.
 
 The paper's Tables I–II compare the two on one time step from 1000 random states; its NMPC
 rebuilt a YALMIP model inside the timed region. Here every controller is compiled once per
@@ -15,7 +15,9 @@ Configurations (γ = 0.4, m_cbf = 2, the paper's Table I):
 - ``impc code-test``: the same with the authors' code's stopping test (``reference``);
 - ``nmpc clean/rollout``: Eq. (8) as this framework builds it, warm guess = ``Ū = 0`` rollout;
 - ``nmpc clean/zeros``: the same started from zeros;
-- ``nmpc paper/zeros``: the released baseline's formulation and (absent) initial guess.
+- ``nmpc paper/zeros``: the released baseline's formulation and (absent) initial guess;
+- ``nmpc-fatrop clean/rollout``: the clean formulation on FATROP (stage-wise form, JIT), the
+  strongest NLP baseline here (its C compile is part of the build, never of a step).
 
 Usage::
 
@@ -40,6 +42,9 @@ from impc_framework.provenance import machine, now, versions
 
 STATES = data_path("initial_states_1000.csv")
 REFERENCE = "impc paper-test"
+# The same NLP on both NLP solvers, compared with each other as well.
+IPOPT_BASELINE = "nmpc clean/rollout"
+FATROP_BASELINE = "nmpc-fatrop clean/rollout"
 
 
 def controllers(horizon: int) -> dict[str, object]:
@@ -51,14 +56,15 @@ def controllers(horizon: int) -> dict[str, object]:
     return {
         REFERENCE: IterativeMPC(spec, "osqp"),
         "impc code-test": IterativeMPC(code_test, "osqp"),
-        "nmpc clean/rollout": NMPC(spec, variant="clean", initial_guess="rollout"),
+        IPOPT_BASELINE: NMPC(spec, variant="clean", initial_guess="rollout"),
         "nmpc clean/zeros": NMPC(spec, variant="clean", initial_guess="zeros"),
         "nmpc paper/zeros": NMPC(spec, variant="paper", initial_guess="zeros"),
+        FATROP_BASELINE: NMPC(spec, nlp_solver="fatrop", jit=True),
     }
 
 
 def settings(controller) -> dict[str, object]:
-    """The solver options a controller ran with (an iMPC plugin's or IPOPT's)."""
+    """The solver options a controller ran with (an iMPC plugin's, IPOPT's or FATROP's)."""
     options = controller.settings
     return dict(getattr(options, "options", options))
 
@@ -113,8 +119,8 @@ def main() -> None:
     }
     print(f"{len(states)} states from {args.states}; one time step each, fresh controller")
     header = (
-        f"{'N':>3}  {'configuration':<20}{'mean ms':>9}{'median ms':>11}"
-        f"{'applied-only mean':>19}{'IPOPT/OSQP own ms':>19}{'iters':>7}  statuses"
+        f"{'N':>3}  {'configuration':<27}{'mean ms':>9}{'median ms':>11}"
+        f"{'applied-only mean':>19}{'solver own ms':>15}{'iters':>7}  statuses"
     )
     print(header)
     for N in args.horizons:
@@ -129,8 +135,8 @@ def main() -> None:
         summary = {name: summarize(r) for name, r in rows.items()}
         for name, s in summary.items():
             print(
-                f"{N:>3}  {name:<20}{s['mean_ms']:>9.2f}{s['median_ms']:>11.2f}"
-                f"{s['mean_applied_ms']:>19.2f}{s['solver_mean_ms']:>19.2f}"
+                f"{N:>3}  {name:<27}{s['mean_ms']:>9.2f}{s['median_ms']:>11.2f}"
+                f"{s['mean_applied_ms']:>19.2f}{s['solver_mean_ms']:>15.2f}"
                 f"{s['mean_iterations']:>7.1f}  {s['statuses']}"
             )
         ref = summary[REFERENCE]
@@ -141,6 +147,12 @@ def main() -> None:
                     f"{s['mean_ms'] / ref['mean_ms']:.2f}×, median "
                     f"{s['median_ms'] / ref['median_ms']:.2f}×"
                 )
+        ipopt, fatrop = summary[IPOPT_BASELINE], summary[FATROP_BASELINE]
+        print(
+            f"{N:>3}  ratio {IPOPT_BASELINE} / {FATROP_BASELINE}: mean "
+            f"{ipopt['mean_ms'] / fatrop['mean_ms']:.2f}×, median "
+            f"{ipopt['median_ms'] / fatrop['median_ms']:.2f}×"
+        )
         record["horizons"][str(N)] = {
             "compile_s": compile_s,
             "summary": summary,

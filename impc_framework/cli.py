@@ -113,6 +113,7 @@ def simulate(
     linearization: str = typer.Option(None, help="previous-iterate (Eq. 16b) or sqp."),
     variant: str = typer.Option(None, help="NMPC formulation: clean or paper (nmpc only)."),
     initial_guess: str = typer.Option(None, help="NMPC initial guess: rollout or zeros (nmpc)."),
+    nlp_solver: str = typer.Option(None, help="NMPC's NLP solver: ipopt or fatrop (nmpc)."),
     json_path: Path = typer.Option(None, "--json", help="Write the run as JSON here."),
     plot: Path = typer.Option(None, help="Write a PNG of the trajectory here."),
 ) -> None:
@@ -137,11 +138,17 @@ def simulate(
         )
         nmpc_options = {
             k: v
-            for k, v in {"variant": variant, "initial_guess": initial_guess}.items()
+            for k, v in {
+                "variant": variant,
+                "initial_guess": initial_guess,
+                "nlp_solver": nlp_solver,
+            }.items()
             if v is not None
         }
         if nmpc_options and method != "nmpc":
-            raise SpecError("method", method, "--variant and --initial-guess need --method nmpc")
+            raise SpecError(
+                "method", method, "--variant, --initial-guess and --nlp-solver need --method nmpc"
+            )
         controller = make_controller(loaded, method, solver, **nmpc_options)
         traj = run(controller, steps=steps)
     except (SpecError, SolverNotFound) as exc:
@@ -290,7 +297,9 @@ def _summary_table(summary, title: str) -> Table:
 @bench_app.command("run")
 def bench_run(
     spec: str = typer.Argument(..., help="A .yaml/.toml spec file or a built-in name (unicycle)."),
-    methods: list[str] = typer.Option(None, help="impc,nmpc (default both)."),
+    methods: list[str] = typer.Option(
+        None, help="impc,nmpc,nmpc-fatrop (nmpc = nmpc-ipopt; default impc,nmpc)."
+    ),
     solvers: list[str] = typer.Option(
         None, help="QP solvers of impc: osqp,clarabel,piqp (default the spec's)."
     ),

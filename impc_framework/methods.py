@@ -9,18 +9,25 @@ from impc_framework.model.spec import Spec
 from impc_framework.simulate import Controller
 
 METHODS = ("impc", "nmpc")
+# Names of the NMPC baseline with its NLP solver, for sweeps: ``nmpc`` is IPOPT, as it always was.
+NMPC_METHODS = {"nmpc": "ipopt", "nmpc-ipopt": "ipopt", "nmpc-fatrop": "fatrop"}
 
 
 def make_controller(
     spec: Spec, method: str = "impc", solver: str | None = None, **options: Any
 ) -> Controller:
-    """A controller for ``spec``: ``impc`` uses a QP solver plugin, ``nmpc`` CasADi + IPOPT."""
+    """A controller for ``spec``: ``impc`` uses a QP solver plugin, ``nmpc`` CasADi + IPOPT.
+
+    ``nmpc`` takes ``nlp_solver="fatrop"`` (or the method name ``nmpc-fatrop``) for FATROP.
+    """
     if method == "impc":
         from impc_framework.controller import IterativeMPC
 
         return IterativeMPC(spec, solver, **options)
-    if method == "nmpc":
+    if method in NMPC_METHODS:
         from impc_framework.baselines.nmpc import NMPC
 
+        if method != "nmpc":
+            options = {"nlp_solver": NMPC_METHODS[method], **options}
         return NMPC(spec, **options)
-    raise SpecError("method", method, f"must be one of {', '.join(METHODS)}")
+    raise SpecError("method", method, f"must be one of {', '.join(('impc', *NMPC_METHODS))}")

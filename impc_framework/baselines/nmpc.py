@@ -1,4 +1,4 @@
-"""NMPC-DHOCBF, the paper's baseline: Eq. (8) with relaxed DHOCBF constraints, CasADi + IPOPT.
+"""NMPC-DHOCBF, the paper's baseline: Eq. (8), relaxed DHOCBF rows, CasADi + IPOPT or FATROP.
 
 Built from the same :class:`~impc_framework.model.spec.Spec` as :class:`IterativeMPC`: the
 nonlinear dynamics ``x_{k+1} = f(x_k, u_k)``, the nonlinear barriers, the same costs and
@@ -41,13 +41,24 @@ as the paper's baseline did (YALMIP without ``usex0``). Only the primal point is
 Statuses: ``Solve_Succeeded`` and ``Solved_To_Acceptable_Level`` → converged;
 ``Infeasible_Problem_Detected`` (IPOPT's "converged to a point of local infeasibility") and
 ``Restoration_Failed`` → infeasible; ``Maximum_Iterations_Exceeded`` → max_iterations;
-everything else → solver_error. An IPOPT iterate is not a solution just because it exists: a
-converged or max-iterations outcome is applied only if its point satisfies every constraint
-within ``ipopt.constr_viol_tol`` (the tolerance IPOPT itself uses to call a point feasible);
-otherwise the step is a solver_error whose message says by how much it failed. So
-max_iterations here means "feasible but not proven optimal", the counterpart of iMPC reaching
-``j_max``. The paper counted every non-solved status as infeasible; ``qp_status`` keeps IPOPT's
-own word for anyone who wants that count.
+everything else → solver_error.
+
+NLP solver (``nlp_solver``): ``ipopt`` solves the NLP as written; ``fatrop`` solves the same NLP
+in the stage-wise form of :mod:`~impc_framework.baselines.stagewise` (FATROP's Riccati-based
+interior point needs it). FATROP's return flags map the same way: ``Success`` and
+``StopAtAcceptablePoint`` → converged, ``LocalInfeasibility`` → infeasible,
+``MaxIterExceeded`` → max_iterations, everything else → solver_error. Its solution is mapped back
+to ``[x_1..x_N, u, ω]`` and checked on the *original* constraints with the same tolerance.
+``jit=True`` compiles the NLP's functions with the C compiler when the solver is built; that
+time is part of ``compile_time_s``, never of a step.
+
+An iterate is not a solution just because it exists: a converged or max-iterations outcome
+is applied only if its point satisfies every original constraint within
+``ipopt.constr_viol_tol`` (``fatrop.constr_viol_tol``: the tolerance the solver itself uses to
+call a point feasible); otherwise the step is a solver_error whose message says by how much it
+failed. So max_iterations here means "feasible but not proven optimal", the counterpart of iMPC
+reaching ``j_max``. The paper counted every non-solved status as infeasible; ``qp_status``
+keeps the solver's own word for anyone who wants that count.
 """
 
 from __future__ import annotations
@@ -60,6 +71,14 @@ import casadi as ca
 import numpy as np
 
 from impc_framework import validate
+from impc_framework.baselines.fatrop import (
+    FATROP_DEFAULTS,
+    JIT_OPTIONS,
+    check_fatrop_options,
+    fatrop_outcome,
+    jit_build,
+)
+from impc_framework.baselines.stagewise import StagewiseNLP, build_stagewise, lifted_states
 from impc_framework.controller import StepResult, StepStatus, Timings, shift_guess
 from impc_framework.errors import SpecError
 from impc_framework.model.spec import Spec
@@ -67,6 +86,7 @@ from impc_framework.model.world import check_time
 
 VARIANTS = ("clean", "paper")
 INITIAL_GUESSES = ("rollout", "zeros")
+NLP_SOLVERS = ("ipopt", "fatrop")
 
 # IPOPT's own defaults for everything that decides the answer, written out so that a result
 # records them; only output and timing options differ from a bare IPOPT.
@@ -85,6 +105,10 @@ IPOPT_DEFAULTS: dict[str, Any] = {
     "ipopt.mu_strategy": "monotone",
 }
 
+_DEFAULTS = {"ipopt": IPOPT_DEFAULTS, "fatrop": FATROP_DEFAULTS}
+# Where each solver keeps the constraint tolerance a point is accepted with.
+_TOLERANCE = {"ipopt": "ipopt.constr_viol_tol", "fatrop": "fatrop.constr_viol_tol"}
+
 _IPOPT_STATUS = {
     "Solve_Succeeded": StepStatus.CONVERGED,
     "Solved_To_Acceptable_Level": StepStatus.CONVERGED,
@@ -101,7 +125,7 @@ def cbf_steps(variant: str, horizon: int, order: int) -> range:
 
 
 class NMPC:
-    """NMPC-DHOCBF on CasADi + IPOPT, compiled once; ``.step(x)``/``.reset()`` as iMPC.
+    """NMPC-DHOCBF on CasADi + IPOPT or FATROP, compiled once; ``.step(x)``/``.reset()`` as iMPC.
 
     Parameters
     ----------
@@ -112,12 +136,17 @@ class NMPC:
         ``clean`` or ``paper`` (module docstring).
     initial_guess
         ``rollout`` or ``zeros`` (module docstring).
+    nlp_solver
+        ``ipopt`` or ``fatrop`` (module docstring).
     ipopt_options
         Overrides of :data:`IPOPT_DEFAULTS` (CasADi ``nlpsol`` option names, ``ipopt.*``).
+    fatrop_options
+        Overrides of :data:`FATROP_DEFAULTS` (``fatrop.*`` and CasADi ``nlpsol`` options).
+    jit
+        Compile the NLP's functions to C at build time (:data:`JIT_OPTIONS`).
     """
 
     method = "nmpc"
-    solver_name = "ipopt"
 
     def __init__(
         self,
@@ -125,14 +154,29 @@ class NMPC:
         *,
         variant: str = "clean",
         initial_guess: str = "rollout",
+        nlp_solver: str = "ipopt",
         ipopt_options: Mapping[str, Any] | None = None,
+        fatrop_options: Mapping[str, Any] | None = None,
+        jit: bool = False,
         **kwargs: Any,
     ) -> None:
         if kwargs:
             raise SpecError(
                 "nmpc",
                 sorted(kwargs),
-                "unknown options; NMPC takes variant, initial_guess, ipopt_options",
+                "unknown options; NMPC takes variant, initial_guess, nlp_solver, "
+                "ipopt_options, fatrop_options, jit",
+            )
+        if nlp_solver not in NLP_SOLVERS:
+            raise SpecError(
+                "nmpc.nlp_solver", nlp_solver, f"must be one of {', '.join(NLP_SOLVERS)}"
+            )
+        other, misplaced = (
+            ("fatrop", fatrop_options) if nlp_solver == "ipopt" else ("ipopt", ipopt_options)
+        )
+        if misplaced is not None:
+            raise SpecError(
+                f"nmpc.{other}_options", misplaced, f"needs nlp_solver {other}, not {nlp_solver}"
             )
         if variant not in VARIANTS:
             raise SpecError("nmpc.variant", variant, f"must be one of {', '.join(VARIANTS)}")
@@ -145,8 +189,14 @@ class NMPC:
         self.config = spec.mpc
         self.variant = variant
         self.initial_guess_mode = initial_guess
-        self._overrides = dict(ipopt_options or {})
-        self.settings: dict[str, Any] = {**IPOPT_DEFAULTS, **self._overrides}
+        self.nlp_solver = self.solver_name = nlp_solver
+        self.jit = bool(jit)
+        self._overrides = dict((ipopt_options if nlp_solver == "ipopt" else fatrop_options) or {})
+        self.settings: dict[str, Any] = {
+            **_DEFAULTS[nlp_solver],
+            **(JIT_OPTIONS if self.jit else {}),
+            **self._overrides,
+        }
         system, cfg = self.model.system, self.config
         if cfg.mcbf > 0 and self.model.barriers and cfg.mcbf > self.model.min_relative_degree:
             raise SpecError(
@@ -159,6 +209,7 @@ class NMPC:
         self._n_x = cfg.horizon * system.n
         self._n_u = cfg.horizon * system.q
         self.slack: tuple[tuple[slice, ...], ...] = ()
+        self.stagewise: StagewiseNLP | None = None
         start = time.perf_counter()
         self._build()
         self.compile_time_s = time.perf_counter() - start
@@ -191,10 +242,12 @@ class NMPC:
         dynamics = [X[:, k + 1] - system.f(X[:, k], U[:, k]) for k in range(N)]
         cbf_rows = []
         scale = 1.0 / system.dt if self.variant == "paper" else 1.0
+        h_stages = []  # h_stages[b](x, k): ψ_0 of barrier b at state x and step k's time
         for b, barrier in enumerate(self.barriers):
             h = ca.Function("h", [system.x, barrier.world.t, barrier.world.p], [barrier.nlp_expr])
             own = p if barrier.world is world else ca.SX(0, 1)
-            psi = [h(X[:, k], times[k], own) for k in range(N + 1)]  # ψ_0 = h, Eq. (7)
+            h_stages.append(lambda xk, k, h=h, own=own: h(xk, times[k], own))
+            psi = [h_stages[b](X[:, k], k) for k in range(N + 1)]  # ψ_0 = h, Eq. (7)
             for i in range(1, cfg.mcbf + 1):
                 rho = 1.0 - cfg.gamma[i - 1]
                 w = W[self.slack[b][i - 1]]
@@ -233,19 +286,41 @@ class NMPC:
         self._ubx = np.concatenate(
             [x_hi.ravel(), np.tile(system.u_upper, N), np.full(self._n_w, np.inf)]
         )
-        try:
-            self._solver = ca.nlpsol(
-                "nmpc_dhocbf",
-                "ipopt",
-                {"x": decision, "p": ca.vertcat(x0, t0, p), "f": cost, "g": g},
-                self.settings,
+        # The original rows and cost, on which every solver's answer is judged; the NLP's
+        # parameter is (x(t), t, run-time parameters).
+        params = ca.vertcat(x0, t0, p)
+        self._constraints = ca.Function("g", [decision, params], [g])
+        self._cost = ca.Function("J", [decision, params], [cost])
+        nlp, options = {"x": decision, "p": params, "f": cost, "g": g}, self.settings
+        if self.nlp_solver == "fatrop":
+            self.stagewise = build_stagewise(
+                self.spec,
+                h_stages,
+                params,
+                [cbf_steps(self.variant, N, i) for i in range(1, cfg.mcbf + 1)],
+                self.slack,
+                boxed,
+                scale,
+                self._cost,
             )
+            nlp = self.stagewise.nlp
+            options = {**options, "equality": list(self.stagewise.equality)}
+        start = time.perf_counter()
+        try:
+            if self.jit:
+                with jit_build(options) as jit_options:
+                    self._solver = ca.nlpsol("nmpc_dhocbf", self.nlp_solver, nlp, jit_options)
+            else:
+                self._solver = ca.nlpsol("nmpc_dhocbf", self.nlp_solver, nlp, options)
+            if self.nlp_solver == "fatrop" and self._overrides:
+                check_fatrop_options(options)
         except RuntimeError as exc:
             raise SpecError(
-                "nmpc.ipopt_options",
+                f"nmpc.{self.nlp_solver}_options",
                 self._overrides,
-                f"rejected by CasADi/IPOPT: {str(exc).splitlines()[-1]}",
+                f"rejected by CasADi/{self.nlp_solver.upper()}: {str(exc).splitlines()[-1]}",
             ) from exc
+        self.solver_build_time_s = time.perf_counter() - start
 
     # ------------------------------------------------------------------ per step
     def reset(self) -> None:
@@ -300,34 +375,48 @@ class NMPC:
         t = check_time(t)
         world_params = self.model.world.resolve(parameters)
         t0 = time.perf_counter()
+        guess = self.initial_guess(x)
+        params = np.concatenate([x, [t], world_params])
+        stage = self.stagewise
+        if stage is None:
+            bounds = (self._lbx, self._ubx, self._lbg, self._ubg)
+        else:  # the stage-wise guess also carries the barrier history of the guessed states
+            X_guess = np.vstack([x, guess[: self._n_x].reshape(-1, system.n)])
+            times = t + system.dt * np.arange(X_guess.shape[0])
+            lifted = lifted_states(self.barriers, X_guess, self.config.mcbf, times, world_params)
+            guess = stage.to_stagewise(x, guess, lifted)
+            bounds = (stage.lbv, stage.ubv, stage.lbg, stage.ubg)
         args = {
-            "x0": self.initial_guess(x),
-            "p": np.concatenate([x, [t], world_params]),
-            "lbx": self._lbx,
-            "ubx": self._ubx,
-            "lbg": self._lbg,
-            "ubg": self._ubg,
+            "x0": guess,
+            "p": params,
+            **dict(zip(("lbx", "ubx", "lbg", "ubg"), bounds, strict=True)),
         }
         t1 = time.perf_counter()
         try:
             sol = self._solver(**args)
             failure = ""
-        except RuntimeError as exc:  # an evaluation error (NaN, domain) inside IPOPT's calls
+        except RuntimeError as exc:  # an evaluation error (NaN, domain) inside the solver's calls
             sol, failure = None, str(exc).splitlines()[-1]
         t2 = time.perf_counter()
         stats = self._solver.stats()
-        raw = str(stats.get("return_status", "exception")) if sol is not None else "exception"
-        status = _IPOPT_STATUS.get(raw, StepStatus.SOLVER_ERROR)
-        message = "" if status is StepStatus.CONVERGED else f"ipopt reported {raw}{failure}"
+        if sol is None:
+            raw, status, solver_time = "exception", StepStatus.SOLVER_ERROR, float("nan")
+        else:
+            raw, status, solver_time = self._outcome(stats)
+        name = self.nlp_solver
+        message = "" if status is StepStatus.CONVERGED else f"{name} reported {raw}{failure}"
         n_total = self._n_x + self._n_u + self._n_w
-        w = np.asarray(sol["x"]).ravel() if sol is not None else np.full(n_total, np.nan)
+        w = np.full(n_total, np.nan)
+        if sol is not None:
+            w = np.asarray(sol["x"]).ravel()
+            w = w if stage is None else stage.to_original(w)
         if status.applied:
-            worst = self.violation(w, np.asarray(sol["g"]).ravel())
-            tol = float(self.settings["ipopt.constr_viol_tol"])
+            worst = self.violation(w, np.asarray(self._constraints(w, params)).ravel())
+            tol = float(self.settings[_TOLERANCE[name]])
             if worst > tol:
                 status = StepStatus.SOLVER_ERROR
                 message = (
-                    f"ipopt reported {raw} but its point violates the constraints by "
+                    f"{name} reported {raw} but its point violates the constraints by "
                     f"{worst:.3g} > constr_viol_tol {tol:g}"
                 )
         X, U, omega = self._unpack(x, w)
@@ -340,7 +429,7 @@ class NMPC:
             linearize=np.zeros(1),
             update=np.array([t1 - t0]),
             solve=np.array([t2 - t1]),
-            solver=np.array([float(stats.get("t_wall_total", np.nan))]),
+            solver=np.array([solver_time]),
             total=np.array([t_end - t0]),
         )
         return StepResult(
@@ -360,15 +449,48 @@ class NMPC:
             settings=dict(self.settings),
         )
 
+    def _outcome(self, stats: Mapping[str, Any]) -> tuple[str, StepStatus, float]:
+        """The solver's own status word, its mapped status and its own wall time (s)."""
+        if self.nlp_solver == "fatrop":
+            return fatrop_outcome(stats)
+        raw = str(stats.get("return_status", "exception"))
+        status = _IPOPT_STATUS.get(raw, StepStatus.SOLVER_ERROR)
+        return raw, status, float(stats.get("t_wall_total", np.nan))
+
+    def objective(
+        self,
+        result: StepResult,
+        t: float = 0.0,
+        parameters: Mapping[str, float] | None = None,
+    ) -> float:
+        """The cost of Eq. (8) at a step's plan taken at time ``t`` with run-time
+        ``parameters`` (``nan`` where the plan is not finite)."""
+        w = self._pack(result.X, result.U, self._slack_vector(result.omega))
+        if not np.all(np.isfinite(w)):
+            return float("nan")
+        params = np.concatenate([result.X[0], [t], self.model.world.resolve(parameters)])
+        return float(self._cost(w, params))
+
+    def _slack_vector(self, omega: np.ndarray) -> np.ndarray:
+        parts = [
+            omega[b, i, : sl.stop - sl.start]
+            for b, orders in enumerate(self.slack)
+            for i, sl in enumerate(orders)
+        ]
+        return np.concatenate(parts) if parts else np.zeros(0)
+
     def describe(self) -> dict[str, Any]:
-        """What was built: variant, guess, sizes, IPOPT options (JSON-ready, for reports)."""
+        """What was built: variant, guess, NLP solver, sizes, options (JSON-ready, for reports)."""
         return {
             "method": self.method,
             "solver": self.solver_name,
+            "nlp_solver": self.nlp_solver,
+            "jit": self.jit,
             "variant": self.variant,
             "initial_guess": self.initial_guess_mode,
             "variables": int(self._n_x + self._n_u + self._n_w),
             "constraints": int(self._lbg.size),
             "compile_time_s": self.compile_time_s,
+            "solver_build_time_s": self.solver_build_time_s,
             "options": dict(self.settings),
         }

@@ -11,13 +11,16 @@ from typing import Any
 
 from impc_framework.config import CONVERGENCE_POLICIES
 from impc_framework.errors import SpecError
-from impc_framework.methods import METHODS
+from impc_framework.methods import METHODS, NMPC_METHODS
 from impc_framework.model.spec import Spec, load_spec, read_spec
 
-# The NMPC baseline solves its NLP with IPOPT whatever QP solvers are swept, and neither the
-# stopping test of Algorithm 1 nor the QP accuracy tier applies to it: its cells say so.
-NMPC_SOLVER = "ipopt"
+# The NMPC baseline solves its NLP with IPOPT (``nmpc``, ``nmpc-ipopt``) or FATROP
+# (``nmpc-fatrop``) whatever QP solvers are swept, and neither the stopping test of Algorithm 1
+# nor the QP accuracy tier applies to it: its cells say so.
+NMPC_SOLVER = NMPC_METHODS["nmpc"]
+NMPC_VARIANT = "clean"
 NOT_APPLICABLE = "-"
+BENCH_METHODS = ("impc", *NMPC_METHODS)
 
 PAPER_HORIZONS = (4, 8, 12, 16, 20, 24)
 PAPER_MCBF = (1, 2)
@@ -32,8 +35,8 @@ QUICK_GAMMA = (0.4,)
 class BenchConfig:
     """One cell of the sweep; ``gamma`` is used for every order (the paper's γ₁ = γ₂).
 
-    ``solver``, ``policy`` and ``accuracy`` are the iMPC's; an NMPC cell holds ``ipopt``,
-    ``-`` and ``-``.
+    ``solver``, ``policy`` and ``accuracy`` are the iMPC's; an NMPC cell holds its NLP solver
+    (``ipopt`` or ``fatrop``), ``-`` and ``-``, and its formulation in ``variant``.
     """
 
     method: str
@@ -43,6 +46,18 @@ class BenchConfig:
     gamma: float
     policy: str
     accuracy: str
+    variant: str | None = None
+
+    @property
+    def nlp_solver(self) -> str | None:
+        """The NLP solver of an NMPC cell (``None`` for iMPC)."""
+        return self.solver if self.method == "nmpc" else None
+
+    def controller_options(self) -> dict[str, Any]:
+        """Keyword arguments of :func:`make_controller` beyond the method and QP solver."""
+        if self.method != "nmpc":
+            return {}
+        return {"nlp_solver": self.solver, "variant": self.variant or NMPC_VARIANT}
 
     def overrides(self) -> dict[str, Any]:
         """Keyword arguments of :func:`load_spec` that make the spec this cell."""
@@ -57,9 +72,11 @@ class BenchConfig:
 
     def config_id(self, spec_hash: str) -> str:
         """A readable id, unique per spec content: ``impc-osqp/N24/m2/g0.4/paper/low/<hash>``."""
+        # The default variant adds nothing, so ids of stores written before it was recorded hold.
+        variant = f"/{self.variant}" if self.variant not in (None, NMPC_VARIANT) else ""
         return (
             f"{self.method}-{self.solver}/N{self.horizon}/m{self.mcbf}/g{self.gamma:g}/"
-            f"{self.policy}/{self.accuracy}/{spec_hash}"
+            f"{self.policy}/{self.accuracy}{variant}/{spec_hash}"
         )
 
 
@@ -89,7 +106,10 @@ class SpecSource:
 
 @dataclass(frozen=True)
 class Grid:
-    """The cross product of a sweep; ``solvers`` apply to ``impc`` only (NMPC uses IPOPT).
+    """The cross product of a sweep; ``solvers`` apply to ``impc`` only.
+
+    ``methods`` among :data:`BENCH_METHODS`: ``nmpc`` and ``nmpc-ipopt`` are the NMPC baseline
+    on IPOPT (one cell), ``nmpc-fatrop`` on FATROP.
 
     ``policy`` and ``accuracy`` default to the spec's (``None``).
     """
@@ -117,9 +137,9 @@ class Grid:
         ):
             if not values:
                 raise SpecError(field, list(values), "needs at least one value")
-        unknown = sorted(set(self.methods) - set(METHODS))
+        unknown = sorted(set(self.methods) - set(BENCH_METHODS))
         if unknown:
-            raise SpecError("methods", unknown, f"must be among {', '.join(METHODS)}")
+            raise SpecError("methods", unknown, f"must be among {', '.join(BENCH_METHODS)}")
         policy = self.policy or spec.mpc.convergence.policy
         if policy not in CONVERGENCE_POLICIES:
             raise SpecError("policy", policy, f"must be one of {', '.join(CONVERGENCE_POLICIES)}")
@@ -127,11 +147,12 @@ class Grid:
         cells = []
         for method in dict.fromkeys(self.methods):
             if method == "impc":
-                solvers, tags = dict.fromkeys(self.solvers), (policy, accuracy)
+                solvers, tags, variant = dict.fromkeys(self.solvers), (policy, accuracy), None
             else:
-                solvers, tags = (NMPC_SOLVER,), (NOT_APPLICABLE, NOT_APPLICABLE)
+                solvers, tags = (NMPC_METHODS[method],), (NOT_APPLICABLE, NOT_APPLICABLE)
+                method, variant = "nmpc", NMPC_VARIANT
             for solver, N, m, g in itertools.product(
                 solvers, self.horizons, self.mcbfs, self.gammas
             ):
-                cells.append(BenchConfig(method, solver, N, m, float(g), *tags))
+                cells.append(BenchConfig(method, solver, N, m, float(g), *tags, variant))
         return list(dict.fromkeys(cells))

@@ -47,7 +47,27 @@ _TRIAL_COLUMNS = (
     "created_at",
 )
 # Columns the client adds from the configuration, the state set and the run.
-_CONFIG_COLUMNS = ("spec", "method", "solver", "horizon", "mcbf", "gamma", "policy", "accuracy")
+_CONFIG_COLUMNS = (
+    "spec",
+    "method",
+    "solver",
+    "horizon",
+    "mcbf",
+    "gamma",
+    "policy",
+    "accuracy",
+    "nlp_solver",
+    "variant",
+)
+# Columns added after the first stores were written: (table, column) → SQL type. Older stores
+# get them on opening; NULL where unknown (``nlp_solver`` is known: old NMPC rows were IPOPT's).
+_ADDED_COLUMNS = {
+    ("configs", "nlp_solver"): "TEXT",
+    ("configs", "variant"): "TEXT",
+    ("trials", "nlp_solver"): "TEXT",
+    ("trials", "variant"): "TEXT",
+}
+_ADDED_NAMES = {column for _, column in _ADDED_COLUMNS}
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS runs (
@@ -60,7 +80,8 @@ CREATE TABLE IF NOT EXISTS runs (
 CREATE TABLE IF NOT EXISTS configs (
     config_id TEXT PRIMARY KEY, spec TEXT NOT NULL, spec_hash TEXT NOT NULL,
     method TEXT NOT NULL, solver TEXT NOT NULL, horizon INTEGER NOT NULL, mcbf INTEGER NOT NULL,
-    gamma REAL NOT NULL, policy TEXT NOT NULL, accuracy TEXT NOT NULL, resolved TEXT NOT NULL
+    gamma REAL NOT NULL, policy TEXT NOT NULL, accuracy TEXT NOT NULL, resolved TEXT NOT NULL,
+    nlp_solver TEXT, variant TEXT
 );
 CREATE TABLE IF NOT EXISTS states (
     state_index INTEGER PRIMARY KEY, x0 TEXT NOT NULL, source TEXT NOT NULL
@@ -75,10 +96,39 @@ CREATE TABLE IF NOT EXISTS trials (
     mcbf INTEGER NOT NULL, gamma REAL NOT NULL, policy TEXT NOT NULL, accuracy TEXT NOT NULL,
     status TEXT NOT NULL, qp_status TEXT, iterations INTEGER NOT NULL, qp_iterations INTEGER,
     time_s REAL, solver_time_s REAL, x0 TEXT NOT NULL, u0 TEXT, h_min REAL, seed INTEGER,
-    message TEXT, worker TEXT, created_at TEXT NOT NULL,
+    message TEXT, worker TEXT, created_at TEXT NOT NULL, nlp_solver TEXT, variant TEXT,
     UNIQUE (config_id, state_index)
 );
 """
+
+
+def _add_columns(conn: sqlite3.Connection) -> None:
+    """Bring a store written by an older version up to the current columns (in place)."""
+    for (table, column), kind in _ADDED_COLUMNS.items():
+        present = {row[1] for row in conn.execute(f"PRAGMA table_info({table})")}
+        if column not in present:
+            conn.execute(f"ALTER TABLE {table} ADD COLUMN {column} {kind}")
+            if column == "nlp_solver":
+                conn.execute(f"UPDATE {table} SET nlp_solver = solver WHERE method = 'nmpc'")
+
+
+def _value(row: Mapping[str, Any], column: str) -> Any:
+    """``row[column]``; an added column may be absent (a caller that predates it): NULL."""
+    return row.get(column) if column in _ADDED_NAMES else row[column]
+
+
+def _known_columns(df: pd.DataFrame) -> pd.DataFrame:
+    """``df`` with the added columns (text or ``None``), also from a store that lacks them."""
+    if "nlp_solver" not in df:
+        df["nlp_solver"] = df["solver"].where(df["method"] == "nmpc", None)
+    if "variant" not in df:
+        df["variant"] = None
+    for col in ("nlp_solver", "variant"):
+        # pandas reads SQL NULLs as None or NaN depending on the column's other values.
+        df[col] = pd.Series(
+            [v if isinstance(v, str) else None for v in df[col]], index=df.index, dtype=object
+        )
+    return df
 
 
 def state_json(x: np.ndarray) -> str:
@@ -175,6 +225,7 @@ class TrialStore:
         self.conn = _connect(self.path)
         with self.conn:
             self.conn.executescript(_SCHEMA)
+            _add_columns(self.conn)
             # The lock is ours, so a run still marked running died without saying so.
             self.conn.execute("UPDATE runs SET status = 'interrupted' WHERE status = 'running'")
 
@@ -256,7 +307,7 @@ class TrialStore:
             self.conn.executemany(
                 f"INSERT OR IGNORE INTO configs ({', '.join(cols)}) "
                 f"VALUES ({', '.join('?' * len(cols))})",
-                [tuple(row[c] for c in cols) for row in rows],
+                [tuple(_value(row, c) for c in cols) for row in rows],
             )
 
     def finished(self) -> set[tuple[str, int]]:
@@ -273,10 +324,11 @@ class TrialStore:
     ) -> int:
         """Insert a block's trials in one transaction; returns how many rows were new.
 
-        ``config`` holds the values of ``spec, method, …, accuracy`` for ``block.config_id``.
+        ``config`` holds the values of ``spec, method, …, accuracy, nlp_solver, variant`` for
+        ``block.config_id`` (the last two may be absent: NULL).
         """
         cols = ("config_id", "run_id", *_CONFIG_COLUMNS, "x0", "seed", "worker", *_TRIAL_COLUMNS)
-        fixed = (block.config_id, run_id, *(config[c] for c in _CONFIG_COLUMNS))
+        fixed = (block.config_id, run_id, *(_value(config, c) for c in _CONFIG_COLUMNS))
         values = [
             (*fixed, x0[row["state_index"]], seed, block.worker, *(row[c] for c in _TRIAL_COLUMNS))
             for row in block.rows
@@ -311,8 +363,10 @@ def load_trials(store: str | Path, *, decode: bool = True) -> pd.DataFrame:
 
     With ``decode``, ``x0`` and ``u0`` are lists of floats (``None`` where no input was
     applied); otherwise the stored JSON text. Readable while a sweep writes (WAL).
+    ``nlp_solver`` and ``variant`` are the NMPC's NLP solver and formulation (``None`` for
+    iMPC, and ``variant`` ``None`` in stores written before it was recorded).
     """
-    df = _read_table(store, "SELECT * FROM trials ORDER BY config_id, state_index")
+    df = _known_columns(_read_table(store, "SELECT * FROM trials ORDER BY config_id, state_index"))
     if decode:
         for col in ("x0", "u0"):
             # pandas reads SQL NULLs as None or NaN depending on the column's other values.

@@ -191,6 +191,8 @@ def _config_rows(source: SpecSource, configs: Sequence[BenchConfig]) -> list[dic
                 "gamma": config.gamma,
                 "policy": config.policy,
                 "accuracy": config.accuracy,
+                "nlp_solver": config.nlp_solver,
+                "variant": config.variant,
                 "resolved": json.dumps(spec.resolved(), sort_keys=True),
             }
         )

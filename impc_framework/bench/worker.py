@@ -66,7 +66,10 @@ def _controller(task: Task) -> tuple[Controller, float | None]:
     spec = task.spec.load(task.config)
     start = time.perf_counter()
     controller = make_controller(
-        spec, task.config.method, task.config.solver if task.config.method == "impc" else None
+        spec,
+        task.config.method,
+        task.config.solver if task.config.method == "impc" else None,
+        **task.config.controller_options(),
     )
     compile_time = time.perf_counter() - start
     if controller.solver_name != task.config.solver:

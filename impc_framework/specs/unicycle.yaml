@@ -13,7 +13,7 @@ barriers:
 mpc:
   horizon: 24
   mcbf: 2
-  gamma: [0.4, 0.4]
+  gamma: 0.4                  # every order; a list gives one per order
   Q: 10
   R: 1
   P: 10
