@@ -6,13 +6,12 @@ import json
 import sys
 from pathlib import Path
 
-import numpy as np
 import typer
 from rich import box
 from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
-from typer.core import TyperGroup
+from typer.core import TyperCommand, TyperGroup
 
 from impc_framework.errors import SolverNotFound, SpecError
 
@@ -28,52 +27,41 @@ err_console = Console(stderr=True)
 _MULTI_VALUE = ("--gamma",)
 
 
+class _SpecDefaultsCommand(TyperCommand):
+    """Options whose default comes from the spec show it resolved for the built-in spec
+    (``[default: from spec, unicycle: 24]``); the spec is loaded only when help is shown."""
+
+    def format_help(self, ctx, formatter):
+        from impc_framework.model.spec import load_spec
+
+        spec = load_spec("unicycle")
+        resolved = {
+            "solver": spec.solver,
+            "horizon": spec.mpc.horizon,
+            "mcbf": spec.mpc.mcbf,
+            "gamma": " ".join(f"{g:g}" for g in spec.mpc.gamma),
+            "steps": spec.steps,
+            "policy": spec.mpc.convergence.policy,
+            "accuracy": spec.mpc.accuracy,
+            "path": spec.mpc.path,
+            "linearization": spec.mpc.linearization,
+        }
+        for param in self.params:
+            if param.name in resolved:
+                param.show_default = f"from spec, unicycle: {resolved[param.name]}"
+        return super().format_help(ctx, formatter)
+
+
 def _fail(message: str) -> None:
     err_console.print(f"[bold red]error:[/] {escape(message)}", highlight=False, soft_wrap=True)
     raise typer.Exit(code=2)
 
 
-def trajectory_summary(spec, traj) -> dict:
-    """The JSON record of a closed loop (``impc simulate --json``)."""
-    from impc_framework.provenance import machine, now, versions
-
-    dt = spec.model.system.dt
-    steps = []
-    for t, result in enumerate(traj.results):
-        steps.append(
-            {
-                "t": t,
-                "time": round(t * dt, 10),
-                "x": traj.states[t].tolist(),
-                "u": result.u.tolist() if result.status.applied else None,
-                "iterations": result.iterations,
-                "status": result.status.value,
-                "qp_status": result.qp_status,
-                "time_s": result.time_s,
-                "message": result.message,
-            }
-        )
-    return {
-        "status": traj.status,
-        "method": traj.method,
-        "solver": traj.solver,
-        "min_h": traj.min_h,
-        "min_h_per_barrier": {
-            b.name: float(traj.h[:, i].min()) for i, b in enumerate(spec.model.barriers)
-        },
-        "infeasible_steps": traj.infeasible_steps,
-        "final_state": traj.states[-1].tolist(),
-        "final_distance": traj.distance(spec.mpc.target, spec.mpc.distance_states),
-        "total_iterations": int(sum(r.iterations for r in traj.results)),
-        "steps": steps,
-        "config": spec.resolved(),
-        "versions": versions(),
-        "machine": machine(),
-        "created_at": now(),
-    }
-
-
-@app.command()
+@app.command(
+    cls=_SpecDefaultsCommand,
+    epilog="Exit codes: 0 the run completed (and passed every --fail-on-* check); 1 it ended "
+    "on an infeasible or failed step, or a --fail-on-* check found trouble; 2 bad input.",
+)
 def simulate(
     spec: str = typer.Argument(..., help="A .yaml/.toml spec file or a built-in name (unicycle)."),
     solver: str = typer.Option(None, help="QP solver plugin (impc) — see `impc solvers`."),
@@ -90,11 +78,28 @@ def simulate(
     initial_guess: str = typer.Option(None, help="NMPC initial guess: rollout or zeros (nmpc)."),
     json_path: Path = typer.Option(None, "--json", help="Write the run as JSON here."),
     plot: Path = typer.Option(None, help="Write a PNG of the trajectory here."),
+    animate: Path = typer.Option(
+        None, help="Write the closed loop with every step's prediction as .gif or .mp4."
+    ),
+    fail_on_unsafe: bool = typer.Option(
+        False,
+        "--fail-on-unsafe",
+        help="Exit 1 if any plant state has h < 0 (default: report it, exit 0).",
+    ),
+    fail_on_jmax: bool = typer.Option(
+        False, "--fail-on-jmax", help="Exit 1 if any step stopped at j_max."
+    ),
+    fail_on_stall: bool = typer.Option(
+        False,
+        "--fail-on-stall",
+        help="Exit 1 if the run stalled (far from the target, inputs ≈ reference).",
+    ),
 ) -> None:
     """Run a closed loop on the true nonlinear plant and report safety and convergence."""
     from impc_framework.methods import make_controller
     from impc_framework.model.spec import load_spec
     from impc_framework.simulate import simulate as run
+    from impc_framework.summary import summarize_run, summary_table, trajectory_record
 
     overrides = {
         k: v
@@ -104,6 +109,8 @@ def simulate(
     if policy is not None:
         overrides["convergence"] = {"policy": policy}
     try:
+        if animate is not None and animate.suffix.lower() not in (".gif", ".mp4"):
+            raise SpecError("--animate", str(animate), "must end in .gif or .mp4")
         loaded = load_spec(
             spec, horizon=horizon, mcbf=mcbf, gamma=gamma or None, solver=solver, **overrides
         )
@@ -118,29 +125,19 @@ def simulate(
         traj = run(controller, steps=steps)
     except (SpecError, SolverNotFound) as exc:
         _fail(str(exc))
-    summary = trajectory_summary(loaded, traj)
-    table = Table(
-        title=f"{loaded.name}: {method} ({traj.solver}), N = {loaded.mpc.horizon}, "
-        f"m_cbf = {loaded.mpc.mcbf}, γ = {list(loaded.mpc.gamma)}"
+    summary = summarize_run(loaded, traj)
+    console.print(
+        summary_table(
+            summary,
+            f"{loaded.name}: {method} ({traj.solver}), N = {loaded.mpc.horizon}, "
+            f"m_cbf = {loaded.mpc.mcbf}, γ = {list(loaded.mpc.gamma)}",
+        )
     )
-    table.add_column("quantity")
-    table.add_column("value", justify="right")
-    table.add_row("status", traj.status)
-    table.add_row("steps run", str(len(traj.results)))
-    table.add_row(
-        "min h on the plant",
-        f"{traj.min_h:.4f}" + ("  (safe)" if traj.min_h >= 0 else "  (UNSAFE)"),
-    )
-    table.add_row("infeasible steps", str(traj.infeasible_steps or "none"))
-    table.add_row("final state", np.array2string(traj.states[-1], precision=3))
-    table.add_row("final distance to target", f"{summary['final_distance']:.4f}")
-    iters = [r.iterations for r in traj.results]
-    table.add_row("iterations per step", f"mean {np.mean(iters):.1f}, max {max(iters)}")
-    table.add_row("time per step", f"mean {1e3 * np.mean([r.time_s for r in traj.results]):.2f} ms")
-    console.print(table)
+    for line in summary.problems:
+        err_console.print(f"[bold yellow]{escape(line)}[/]", highlight=False, soft_wrap=True)
     if json_path is not None:
         json_path.parent.mkdir(parents=True, exist_ok=True)
-        json_path.write_text(json.dumps(summary, indent=2))
+        json_path.write_text(json.dumps(trajectory_record(loaded, traj, summary), indent=2))
         console.print(f"wrote {json_path}")
     if plot is not None:
         from impc_framework.plotting import plot_trajectories
@@ -153,7 +150,18 @@ def simulate(
             title=f"{loaded.name}, N = {loaded.mpc.horizon}",
         )
         console.print(f"wrote {plot}")
-    if traj.status != "completed":
+    if animate is not None:
+        from impc_framework.animation import animate_closed_loop
+
+        animate.parent.mkdir(parents=True, exist_ok=True)
+        animate_closed_loop(loaded, traj, animate)
+        console.print(f"wrote {animate}")
+    if (
+        traj.status != "completed"
+        or (fail_on_unsafe and not summary.safe)
+        or (fail_on_jmax and summary.max_iterations_steps)
+        or (fail_on_stall and summary.stalled)
+    ):
         raise typer.Exit(code=1)
 
 
@@ -199,6 +207,14 @@ class _BenchGroup(TyperGroup):
         if args and args[0] not in self.commands and args[0] not in ("--help", "-h"):
             args = ["run", *args]
         return super().parse_args(ctx, args)
+
+    def get_usage(self, ctx) -> str:
+        # The form the README uses first; the subcommands after it.
+        path = ctx.command_path
+        return (
+            f"Usage: {path} SPEC [OPTIONS]   (= {path} run SPEC [OPTIONS], see {path} run --help)\n"
+            f"       {path} COMMAND [ARGS]..."
+        )
 
 
 bench_app = typer.Typer(

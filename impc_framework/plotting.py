@@ -1,4 +1,11 @@
-"""Figures of closed loops: the plane of the barriers' positions, obstacles and target."""
+"""Figures of closed loops: the plane of the barriers' positions, every barrier, start, target.
+
+The view is the trajectory's extent plus a margin (:func:`view_box`); every barrier is drawn
+clipped to it and gets a legend entry. Shapes (circle, ellipse, half-space) are drawn exactly;
+any other barrier whose ``h`` depends on the two plotted states only is drawn as its ``h = 0``
+contour with the unsafe side shaded; a barrier that also depends on other states has no single
+curve in this plane, so its legend entry says it is not drawn and why.
+"""
 
 from __future__ import annotations
 
@@ -12,51 +19,131 @@ from impc_framework.model.barriers import Barrier, Circle, Ellipse, Halfspace
 from impc_framework.model.spec import Spec
 from impc_framework.simulate import Trajectory
 
+Box = tuple[float, float, float, float]
+"""``(x_min, x_max, y_min, y_max)`` of the plotted plane."""
+
+MARGIN = 0.1
+"""Margin of the view on every side, as a fraction of the larger span of the trajectory."""
+
+_FACE = "0.8"
+# One edge colour per barrier, so overlapping unsafe regions stay tellable in the legend.
+_EDGES = ("0.15", "tab:brown", "tab:olive", "tab:cyan", "tab:pink", "0.5")
+_GRID = 240  # contour resolution per axis: smooth at the figure's size, ~60k h evaluations
+
 
 def _plane(spec: Spec) -> tuple[int, int]:
     """State indices drawn on the axes: the first 2-D barrier position, else states 0 and 1."""
     for barrier in spec.model.barriers:
         if getattr(barrier, "position", None) and len(barrier.index) == 2:
             return int(barrier.index[0]), int(barrier.index[1])
-    return 0, 1
+    return 0, min(1, spec.model.system.n - 1)
 
 
-def draw_barrier(ax, barrier: Barrier, plane: tuple[int, int], extent: float) -> None:
-    """Shade the unsafe region of one barrier on ``ax`` (matplotlib axes)."""
+def view_box(points: np.ndarray, margin: float = MARGIN) -> Box:
+    """The extent of ``points: (K, 2)`` plus ``margin`` × its larger span (≥ 0.1) on each side."""
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    pad = margin * max(float((hi - lo).max()), 1.0)
+    return (lo[0] - pad, hi[0] + pad, lo[1] - pad, hi[1] + pad)
+
+
+def _bounded_extent(barrier: Barrier, plane: tuple[int, int]) -> np.ndarray | None:
+    """Corners ``(2, 2)`` of the bounding box of a circle's or ellipse's unsafe set, else None."""
+    if not isinstance(barrier, Circle | Ellipse) or tuple(barrier.index) != plane:
+        return None
+    if isinstance(barrier, Circle):
+        half = np.full(2, barrier.radius)
+    else:
+        a, b = barrier.semi_axes
+        c, s = np.cos(barrier.angle), np.sin(barrier.angle)
+        half = np.hypot([a * c, a * s], [b * s, b * c])
+    return np.vstack([barrier.center - half, barrier.center + half])
+
+
+def _overlaps(corners: np.ndarray, box: Box) -> bool:
+    return bool(
+        corners[0, 0] <= box[1]
+        and corners[1, 0] >= box[0]
+        and corners[0, 1] <= box[3]
+        and corners[1, 1] >= box[2]
+    )
+
+
+def _clip_halfplane(box: Box, normal: np.ndarray, offset: float) -> np.ndarray:
+    """The polygon ``{p ∈ box : normal·p − offset ≤ 0}`` (the unsafe side), ``(V, 2)``.
+
+    One Sutherland–Hodgman pass of the box's corners against the line ``h = 0``.
+    """
+    x0, x1, y0, y1 = box
+    corners = np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]])
+    h = corners @ normal - offset
+    out = []
+    for k in range(4):
+        p, q, hp, hq = corners[k], corners[(k + 1) % 4], h[k], h[(k + 1) % 4]
+        if hp <= 0:
+            out.append(p)
+        if (hp < 0 < hq) or (hq < 0 < hp):
+            out.append(p + (q - p) * hp / (hp - hq))
+    return np.array(out).reshape(-1, 2)
+
+
+def _contour(ax, barrier: Barrier, plane: tuple[int, int], box: Box, spec: Spec, edge: str) -> None:
+    """Shade ``h < 0`` and draw ``h = 0`` of a barrier of the two plotted states on a grid."""
+    xs = np.linspace(box[0], box[1], _GRID)
+    ys = np.linspace(box[2], box[3], _GRID)
+    gx, gy = np.meshgrid(xs, ys)
+    # h depends on the plane's states only, so the others may take any value (the target's).
+    X = np.tile(spec.mpc.target, (gx.size, 1))
+    X[:, plane[0]], X[:, plane[1]] = gx.ravel(), gy.ravel()
+    H = barrier.values(X).reshape(gx.shape)
+    if H.min() < 0:
+        ax.contourf(gx, gy, H, levels=[H.min() - 1.0, 0.0], colors=[_FACE], zorder=1)
+    if H.min() < 0 < H.max():
+        ax.contour(gx, gy, H, levels=[0.0], colors=[edge], linewidths=1.2, zorder=2)
+
+
+def draw_barrier(
+    ax, barrier: Barrier, plane: tuple[int, int], box: Box, spec: Spec, edge: str = _EDGES[0]
+) -> str:
+    """Draw one barrier's unsafe region ``h < 0`` clipped to ``box`` on ``ax``, with a legend
+    entry; returns its label, which says when and why the barrier is not drawn (its ``h``
+    depends on states off the plotted plane)."""
     from matplotlib import patches
 
-    style = {"facecolor": "0.75", "edgecolor": "0.25", "zorder": 1}
-    if isinstance(barrier, Circle) and tuple(barrier.index) == plane:
-        ax.add_patch(patches.Circle(barrier.center, barrier.radius, **style))
-    elif isinstance(barrier, Ellipse) and tuple(barrier.index) == plane:
-        ax.add_patch(
-            patches.Ellipse(
+    index = tuple(int(k) for k in barrier.index)
+    style = {"facecolor": _FACE, "edgecolor": edge, "lw": 1.2, "zorder": 1}
+    label = f"{barrier.name} ({barrier.kind})"
+    if isinstance(barrier, Circle | Ellipse) and index == plane:
+        if isinstance(barrier, Circle):
+            shape = patches.Circle(barrier.center, barrier.radius, **style)
+        else:
+            shape = patches.Ellipse(
                 barrier.center,
                 2 * barrier.semi_axes[0],
                 2 * barrier.semi_axes[1],
                 angle=np.degrees(barrier.angle),
                 **style,
             )
+        ax.add_patch(shape)
+        shape.set_clip_path(
+            patches.Rectangle(
+                (box[0], box[2]), box[1] - box[0], box[3] - box[2], transform=ax.transData
+            )
         )
-    elif isinstance(barrier, Halfspace) and tuple(barrier.index) == plane:
-        nx, ny = barrier.normal
-        t = np.linspace(-extent, extent, 2)
-        if abs(ny) > abs(nx):
-            ax.fill_between(
-                t,
-                (barrier.offset - nx * t) / ny,
-                -np.sign(ny) * extent * 10,
-                color="0.85",
-                zorder=0,
-            )
-        else:
-            ax.fill_betweenx(
-                t,
-                (barrier.offset - ny * t) / nx,
-                -np.sign(nx) * extent * 10,
-                color="0.85",
-                zorder=0,
-            )
+    elif isinstance(barrier, Halfspace) and index == plane:
+        polygon = _clip_halfplane(box, barrier.normal, barrier.offset)
+        if len(polygon) >= 3:
+            ax.add_patch(patches.Polygon(polygon, closed=True, **style))
+    elif set(index) <= set(plane):
+        _contour(ax, barrier, plane, box, spec, edge)
+        label = f"{barrier.name} ({barrier.kind}, h = 0)"
+    else:
+        names = spec.model.system.states
+        others = ", ".join(names[k] for k in index if k not in plane)
+        style = {"fill": False, "edgecolor": "none"}
+        label = f"{barrier.name}: not drawn (h depends on {others}, off this plane)"
+    # A zero-size proxy carries the legend entry the same way for every kind of barrier.
+    ax.add_patch(patches.Rectangle((box[0], box[2]), 0, 0, label=label, **style))
+    return label
 
 
 def draw_closed_loops(
@@ -65,18 +152,36 @@ def draw_closed_loops(
     runs: Sequence[tuple[str, Trajectory] | tuple[str, Trajectory, Mapping[str, Any]]],
     *,
     unit: str | None = None,
-) -> None:
-    """Closed-loop paths in the position plane on ``ax``: obstacles, start, target, and a cross
-    with its time index where a run stopped on an infeasible or failed step.
+    predictions: Sequence[int] = (),
+) -> Box:
+    """Closed-loop paths in the position plane on ``ax``: every barrier, start, target, a
+    cross with its time index where a run stopped on an infeasible or failed step, and the
+    predicted horizon ``X`` of the first run at the time steps in ``predictions``.
 
     ``runs``: ``(label, Trajectory)`` or ``(label, Trajectory, matplotlib line style)``;
-    ``unit`` labels the axes (``"m"``).
+    ``unit`` labels the axes (``"m"``). The axes are limited to :func:`view_box` of the
+    paths, start, target and the predictions drawn; that box is returned.
     """
     i, j = _plane(spec)
-    states = np.vstack([run[1].states for run in runs] + [spec.initial_state[None, :]])
-    extent = float(np.abs(states[:, [i, j]]).max()) + 1.0
-    for barrier in spec.model.barriers:
-        draw_barrier(ax, barrier, (i, j), extent)
+    first = runs[0][1]
+    shown = [
+        t
+        for t in predictions
+        if 0 <= t < len(first.results) and np.isfinite(first.results[t].X).all()
+    ]
+    points = [run[1].states[:, [i, j]] for run in runs]
+    points += [spec.initial_state[None, [i, j]], spec.mpc.target[None, [i, j]]]
+    points += [first.results[t].X[:, [i, j]] for t in shown]
+    box = view_box(np.vstack(points))
+    # A bounded obstacle the path passes is shown whole; unbounded sets stay clipped to the box.
+    points += [
+        extent
+        for b in spec.model.barriers
+        if (extent := _bounded_extent(b, (i, j))) is not None and _overlaps(extent, box)
+    ]
+    box = view_box(np.vstack(points))
+    for k, barrier in enumerate(spec.model.barriers):
+        draw_barrier(ax, barrier, (i, j), box, spec, _EDGES[k % len(_EDGES)])
     for label, traj, *style in runs:
         line_style = {"lw": 1.6, **(style[0] if style else {})}
         (line,) = ax.plot(traj.states[:, i], traj.states[:, j], label=label, zorder=3, **line_style)
@@ -90,13 +195,30 @@ def draw_closed_loops(
                 fontsize=8,
                 color=line.get_color(),
             )
+    for n, t in enumerate(shown):
+        X = first.results[t].X
+        ax.plot(
+            X[:, i],
+            X[:, j],
+            ls="--",
+            lw=1.0,
+            color="tab:purple",
+            marker=".",
+            ms=3,
+            zorder=4,
+            label=f"predicted horizon at t = {', '.join(map(str, shown))}" if n == 0 else None,
+        )
     ax.plot(*spec.initial_state[[i, j]], "D", color="tab:blue", ms=7, zorder=4, label="start")
-    ax.plot(*spec.mpc.target[[i, j]], "D", color="tab:red", ms=7, zorder=4, label="target")
+    ax.plot(*spec.mpc.target[[i, j]], "*", color="tab:red", ms=12, zorder=4, label="target")
     names = spec.model.system.states
     suffix = f" ({unit})" if unit else ""
     ax.set_xlabel(f"{names[i]}{suffix}")
     ax.set_ylabel(f"{names[j]}{suffix}")
-    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlim(box[0], box[1])
+    ax.set_ylim(box[2], box[3])
+    # "box" keeps the limits just set (``datalim`` would widen them past the margin).
+    ax.set_aspect("equal", adjustable="box")
+    return box
 
 
 def plot_trajectories(
@@ -105,23 +227,31 @@ def plot_trajectories(
     path: str | Path | None = None,
     *,
     title: str | None = None,
+    predictions: Sequence[int] | None = None,
 ):
     """A figure of :func:`draw_closed_loops`; written to ``path`` (PNG, SVG, … by suffix).
 
-    Returns the matplotlib figure.
+    ``predictions``: time steps whose predicted horizon is drawn (default: four, evenly
+    spaced over the first run). Returns the matplotlib figure.
     """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(6.4, 4.2))
-    draw_closed_loops(ax, spec, trajectories)
+    if predictions is None:
+        T = len(trajectories[0][1].results)
+        predictions = sorted({int(t) for t in np.linspace(0, max(T - 1, 0), 4)}) if T else ()
+    fig, ax = plt.subplots(figsize=(8.0, 4.6))
+    box = draw_closed_loops(ax, spec, trajectories, predictions=predictions)
+    # Equal aspect: size the figure to the box so the plot is not a strip in white space.
+    ratio = (box[3] - box[2]) / (box[1] - box[0])
+    fig.set_size_inches(8.0, float(np.clip(4.6 * ratio + 1.2, 3.0, 7.0)))
     ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=8, loc="best")
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0)
     if title:
         ax.set_title(title)
     fig.tight_layout()
     if path is not None:
-        fig.savefig(path, dpi=150)
+        fig.savefig(path, dpi=150, bbox_inches="tight")
     return fig
