@@ -31,7 +31,7 @@ _EDGES = ("0.15", "tab:brown", "tab:olive", "tab:cyan", "tab:pink", "0.5")
 _GRID = 240  # contour resolution per axis: smooth at the figure's size, ~60k h evaluations
 
 
-def _plane(spec: Spec) -> tuple[int, int]:
+def position_plane(spec: Spec) -> tuple[int, int]:
     """State indices drawn on the axes: the first 2-D barrier position, else states 0 and 1."""
     for barrier in spec.model.barriers:
         if getattr(barrier, "position", None) and len(barrier.index) == 2:
@@ -162,7 +162,7 @@ def draw_closed_loops(
     ``unit`` labels the axes (``"m"``). The axes are limited to :func:`view_box` of the
     paths, start, target and the predictions drawn; that box is returned.
     """
-    i, j = _plane(spec)
+    i, j = position_plane(spec)
     first = runs[0][1]
     shown = [
         t
@@ -206,6 +206,7 @@ def draw_closed_loops(
             marker=".",
             ms=3,
             zorder=4,
+            gid="prediction",
             label=f"predicted horizon at t = {', '.join(map(str, shown))}" if n == 0 else None,
         )
     ax.plot(*spec.initial_state[[i, j]], "D", color="tab:blue", ms=7, zorder=4, label="start")
