@@ -118,8 +118,7 @@ def _stalled(spec: Spec, traj: Trajectory, test: StallTest, initial: float, fina
     if final < max(test.far * initial, test.far_abs) or len(traj.inputs) == 0:
         return False
     system = spec.model.system
-    lower, upper = system.input_bounds
-    bound = np.maximum(np.abs(lower), np.abs(upper))
+    bound = np.maximum(np.abs(system.u_lower), np.abs(system.u_upper))
     scale = np.where(np.isfinite(bound) & (bound > 0), bound, 1.0)
     recent = traj.inputs[-test.window :] - spec.mpc.input_ref
     return bool(np.all(np.abs(recent) <= test.input_tol * scale))

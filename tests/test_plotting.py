@@ -1,0 +1,125 @@
+"""Plots show every barrier, clipped to the trajectory's extent plus a margin, and animate."""
+
+from __future__ import annotations
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+import numpy as np
+import pytest
+from matplotlib.contour import ContourSet
+from matplotlib.patches import Polygon
+
+from impc_framework import IterativeMPC, load_spec, simulate
+from impc_framework.animation import animate_closed_loop
+from impc_framework.errors import SpecError
+from impc_framework.plotting import MARGIN, plot_trajectories
+
+POINT = {
+    "states": ["x", "y", "vx", "vy"],
+    "inputs": ["ax", "ay"],
+    "dt": 0.1,
+    "integrator": "euler",
+    "dynamics": {"x": "vx", "y": "vy", "vx": "ax", "vy": "ay"},
+    "input_bounds": {"lower": [-2, -2], "upper": [2, 2]},
+}
+
+
+def _run(spec, steps):
+    return simulate(IterativeMPC(spec, "clarabel"), steps=steps)
+
+
+def _legend(ax) -> list[str]:
+    return [t.get_text() for t in ax.get_legend().get_texts()]
+
+
+def test_halfspace_is_clipped_to_the_trajectory_extent_plus_margin():
+    # Before: the floor's rectangle reached y = -45 and the axes ±40.
+    spec = load_spec(
+        {
+            "name": "floor",
+            "system": POINT,
+            "barriers": [
+                {
+                    "type": "halfspace",
+                    "name": "floor",
+                    "normal": [0.2, 1],
+                    "offset": -0.5,
+                    "position": ["x", "y"],
+                },
+            ],
+            "mpc": {"horizon": 8, "mcbf": 2, "target": [2, 0, 0, 0]},
+            "simulation": {"initial_state": [-2, 0, 0, 0], "steps": 6},
+        }
+    )
+    traj = _run(spec, 6)
+    fig = plot_trajectories(spec, [("run", traj)], predictions=[0, 3])
+    ax = fig.axes[0]
+    points = np.vstack(
+        [traj.states[:, :2], spec.mpc.target[None, :2]] + [traj.results[t].X[:, :2] for t in (0, 3)]
+    )
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    pad = MARGIN * max(float((hi - lo).max()), 1.0)
+    assert ax.get_xlim() == pytest.approx((lo[0] - pad, hi[0] + pad))
+    assert ax.get_ylim() == pytest.approx((lo[1] - pad, hi[1] + pad))
+    (polygon,) = [p for p in ax.patches if isinstance(p, Polygon)]
+    verts = polygon.get_xy()
+    assert verts[:, 1].min() >= lo[1] - pad - 1e-9 and verts[:, 0].max() <= hi[0] + pad + 1e-9
+    # The unsafe side: h = 0.2 x + y + 0.5 ≤ 0 at every vertex.
+    assert np.all(verts @ [0.2, 1.0] + 0.5 <= 1e-9)
+    assert "floor (halfspace)" in _legend(ax)
+    assert any(label.startswith("predicted horizon at t = 0, 3") for label in _legend(ax))
+    assert {"start", "target"} <= set(_legend(ax))
+
+
+def test_expression_barrier_gets_its_contour_and_the_rest_say_why_not():
+    spec = load_spec(
+        {
+            "name": "mixed",
+            "system": POINT,
+            "barriers": [
+                {"type": "expression", "name": "blob", "h": "(x^2)/1.5 + y^4 + 0.3*x*y - 0.5"},
+                {"type": "expression", "name": "speed", "h": "4 - vx^2 - y^2"},
+            ],
+            "mpc": {"horizon": 8, "mcbf": 1, "target": [1.5, 0.2, 0, 0]},
+            "simulation": {"initial_state": [-1.5, -0.2, 0, 0], "steps": 4},
+        }
+    )
+    traj = _run(spec, 4)
+    ax = plot_trajectories(spec, [("run", traj)]).axes[0]
+    contours = [c for c in ax.collections if isinstance(c, ContourSet)]
+    # The filled unsafe side and the h = 0 line of the one barrier of (x, y) only.
+    assert len(contours) == 2
+    (line,) = [c for c in contours if not c.filled]
+    assert list(line.levels) == [0.0] and len(line.allsegs[0]) >= 1
+    segment = np.vstack(line.allsegs[0])
+    h = segment[:, 0] ** 2 / 1.5 + segment[:, 1] ** 4 + 0.3 * segment.prod(axis=1) - 0.5
+    assert np.abs(h).max() < 0.05
+    labels = _legend(ax)
+    assert "blob (expression, h = 0)" in labels
+    assert "speed: not drawn (h depends on vx, off this plane)" in labels
+
+
+def test_every_barrier_of_a_spec_has_a_legend_entry(tmp_path):
+    from tests.conftest import SPECS
+
+    spec = load_spec(SPECS / "double_integrator.yaml")
+    traj = _run(spec, 2)
+    ax = plot_trajectories(spec, [("run", traj)], tmp_path / "p.png").axes[0]
+    labels = _legend(ax)
+    for barrier in spec.model.barriers:
+        assert f"{barrier.name} ({barrier.kind})" in labels
+    assert (tmp_path / "p.png").stat().st_size > 10_000
+
+
+def test_animate_writes_a_gif_with_one_frame_per_state(tmp_path, unicycle):
+    from PIL import Image
+
+    traj = _run(unicycle, 3)
+    path = animate_closed_loop(unicycle, traj, tmp_path / "loop.gif", dpi=50)
+    assert path.stat().st_size > 1_000
+    with Image.open(path) as gif:
+        assert gif.n_frames == len(traj.states)
+    with pytest.raises(SpecError, match="animate"):
+        animate_closed_loop(unicycle, traj, tmp_path / "loop.avi")
