@@ -15,3 +15,11 @@ SPECS = Path(__file__).parent / "specs"
 def unicycle():
     """The paper's case study (Sec. IV), as shipped."""
     return load_spec("unicycle")
+
+
+@pytest.fixture(scope="session")
+def docs_root(tmp_path_factory):
+    """The documentation site built once per session with ``mkdocs build --strict``."""
+    from tests.docsite import build_site
+
+    return build_site(tmp_path_factory.mktemp("site"))

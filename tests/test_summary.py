@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import yaml
 
-from impc_framework import IterativeMPC, load_spec, simulate
+from impc_framework import IterativeMPC, simulate
 from impc_framework.summary import StallTest, summarize_run, summary_table
 from tests.conftest import SPECS
 

@@ -1,0 +1,187 @@
+"""MkDocs hooks: pages generated at build time from the code itself.
+
+- ``cli.md``: the help of every ``impc`` command, rendered by the CLI (so it cannot drift).
+- ``gallery.md`` and ``gallery/*.png``: every spec in ``examples/`` run in closed loop, with
+  its summary, its plot and its source. The examples are globbed, so a new file there appears
+  here without an edit.
+"""
+
+from __future__ import annotations
+
+import io
+import re
+from pathlib import Path
+
+from mkdocs.structure.files import File, Files
+
+ROOT = Path(__file__).resolve().parent.parent
+EXAMPLES = ROOT / "examples"
+SPEC_SUFFIXES = (".yaml", ".yml", ".toml")
+# The paper's case study opens the gallery; the rest follow by name.
+FIRST = ("unicycle",)
+
+CLI_COMMANDS = (
+    (),
+    ("simulate",),
+    ("solvers",),
+    ("bench",),
+    ("bench", "run"),
+    ("bench", "summary"),
+    ("bench", "export"),
+    ("bench-overhead",),
+    ("report",),
+)
+_ANSI = re.compile(r"\x1b\[[0-9;]*m")
+
+
+def _cli_help(args: tuple[str, ...]) -> str:
+    from typer.testing import CliRunner
+
+    from impc_framework.cli import app
+
+    result = CliRunner().invoke(
+        app, [*args, "--help"], prog_name="impc", env={"COLUMNS": "100", "NO_COLOR": "1"}
+    )
+    if result.exit_code != 0:
+        raise RuntimeError(f"impc {' '.join(args)} --help failed: {result.output}")
+    return _ANSI.sub("", result.output).rstrip()
+
+
+def cli_page() -> str:
+    """Markdown of every command's ``--help``, as the CLI prints it."""
+    parts = [
+        "# Command line",
+        "",
+        "Generated at build time from `impc … --help` itself. Options of `impc simulate`"
+        " whose default comes from the spec show the value the built-in `unicycle` spec"
+        " resolves to.",
+        "",
+        "## Exit codes",
+        "",
+        "| code | meaning |",
+        "|---|---|",
+        "| 0 | the run completed; with `--fail-on-unsafe`, `--fail-on-jmax` or"
+        " `--fail-on-stall`, also none of that trouble was found |",
+        "| 1 | the closed loop ended on an infeasible or failed step; or a `--fail-on-*`"
+        " check found unsafe steps (true `h < 0` on the plant), steps at `j_max`, or a stall;"
+        " or a study of `impc report` failed |",
+        "| 2 | bad input: one line naming the field and the value |",
+        "| 130 | `impc bench` interrupted; every finished block is stored |",
+        "",
+        "Without a `--fail-on-*` flag an unsafe or stalled run still exits 0, but its summary"
+        " says UNSAFE / STALLED with the step counts, and the JSON has the same fields"
+        " (`unsafe_steps`, `max_iterations_steps`, `infeasible_steps`, `solver_errors`,"
+        " `stalled`, `problems`).",
+        "",
+        "**Stalled** means: over the last 10 applied steps every input stays within 2 % of"
+        " its bound's magnitude of `mpc.input_ref`, while the final distance to the target"
+        " (over `mpc.distance_states`) is at least 5 % of the initial one (and at least"
+        " 0.01): the robot stopped short, e.g. in front of an obstacle"
+        " ([`StallTest`][impc_framework.summary.StallTest]).",
+    ]
+    for args in CLI_COMMANDS:
+        heading = " ".join(("impc", *args))
+        parts += ["", f"## `{heading}`", "", "```text", _cli_help(args), "```"]
+    return "\n".join(parts) + "\n"
+
+
+def example_paths() -> list[Path]:
+    """Every spec file in ``examples/``, the paper's first."""
+    paths = [p for p in EXAMPLES.glob("*") if p.suffix in SPEC_SUFFIXES]
+    return sorted(paths, key=lambda p: (p.stem not in FIRST, p.name))
+
+
+def _description(text: str) -> str:
+    lines = []
+    for line in text.splitlines():
+        if not line.startswith("#"):
+            break
+        lines.append(line.lstrip("#").strip())
+    return " ".join(lines)
+
+
+def _gallery_entry(path: Path) -> tuple[str, bytes]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from impc_framework import load_spec, simulate
+    from impc_framework.methods import make_controller
+    from impc_framework.plotting import plot_trajectories
+    from impc_framework.summary import summarize_run
+
+    spec = load_spec(path)
+    traj = simulate(make_controller(spec, "impc", spec.solver))
+    summary = summarize_run(spec, traj)
+    fig = plot_trajectories(
+        spec, [(f"impc ({traj.solver})", traj)], title=f"{spec.name}, N = {spec.mpc.horizon}"
+    )
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    text = path.read_text(encoding="utf-8")
+    system = spec.model.system
+    verdict = "safe" if summary.safe else f"**UNSAFE** at {len(summary.unsafe_steps)} steps"
+    lang = "toml" if path.suffix == ".toml" else "yaml"
+    md = [
+        f"## {spec.name}",
+        "",
+        _description(text),
+        "",
+        f"![{spec.name}: closed loop, barriers, start, target and predicted horizons]"
+        f"(gallery/{path.stem}.png)",
+        "",
+        "| states | integrator | barriers (relative degree) | N | m_cbf | γ | min h | "
+        "final distance | QPs per step | trouble |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+        f"| {system.n} | {system.integrator} | "
+        + ", ".join(
+            f"{b.name}: {b.kind} ({d})"
+            for b, d in zip(spec.model.barriers, spec.model.relative_degrees, strict=True)
+        )
+        + f" | {spec.mpc.horizon} | {spec.mpc.mcbf} | {', '.join(f'{g:g}' for g in spec.mpc.gamma)}"
+        f" | {summary.min_h:.4f} ({verdict}) | {summary.final_distance:.4f}"
+        f" | {summary.mean_iterations:.1f} | {'; '.join(summary.problems) or 'none'} |",
+        "",
+        f"Run it: `impc simulate examples/{path.name} --plot out.png --animate out.gif`",
+        "",
+        f'??? note "examples/{path.name}"',
+        "",
+        f"    ```{lang}",
+        *(f"    {line}" if line else "" for line in text.rstrip().splitlines()),
+        "    ```",
+        "",
+    ]
+    return "\n".join(md), buffer.getvalue()
+
+
+def gallery_page(config) -> tuple[str, list[File]]:
+    """The gallery's markdown and its generated images (one closed loop per example)."""
+    parts = [
+        "# Gallery",
+        "",
+        "Every spec in the repository's `examples/` folder, run in closed loop on the true"
+        " plant when these pages were built (the test suite runs the same loops and requires"
+        " each to be safe, `min h ≥ 0`, and to end within 10 % of its initial distance from"
+        " the target). Shaded: the unsafe set `h < 0` of each barrier, clipped to the"
+        " trajectory's extent plus a margin; dashed: the horizon the controller predicted at"
+        " four steps.",
+        "",
+    ]
+    images = []
+    for path in example_paths():
+        md, png = _gallery_entry(path)
+        parts.append(md)
+        images.append(File.generated(config, f"gallery/{path.stem}.png", content=png))
+    return "\n".join(parts), images
+
+
+def on_files(files: Files, config) -> Files:
+    """Add the generated pages and images to the site."""
+    gallery, images = gallery_page(config)
+    files.append(File.generated(config, "gallery.md", content=gallery))
+    files.append(File.generated(config, "cli.md", content=cli_page()))
+    for image in images:
+        files.append(image)
+    return files
