@@ -132,17 +132,23 @@ def _gallery_entry(path: Path) -> tuple[str, bytes]:
         f"![{spec.name}: closed loop, barriers, start, target and predicted horizons]"
         f"(gallery/{path.stem}.png)",
         "",
-        "| states | integrator | barriers (relative degree) | N | m_cbf | γ | min h | "
-        "final distance | QPs per step | trouble |",
-        "|---|---|---|---|---|---|---|---|---|---|",
-        f"| {system.n} | {system.integrator} | "
+        "| quantity | value |",
+        "|---|---|",
+        f"| system | {system.n} states, {system.q} inputs, `{system.integrator}`, "
+        f"Δt = {system.dt:g} s |",
+        "| barriers (relative degree) | "
         + ", ".join(
             f"{b.name}: {b.kind} ({d})"
             for b, d in zip(spec.model.barriers, spec.model.relative_degrees, strict=True)
         )
-        + f" | {spec.mpc.horizon} | {spec.mpc.mcbf} | {', '.join(f'{g:g}' for g in spec.mpc.gamma)}"
-        f" | {summary.min_h:.4f} ({verdict}) | {summary.final_distance:.4f}"
-        f" | {summary.mean_iterations:.1f} | {'; '.join(summary.problems) or 'none'} |",
+        + " |",
+        f"| MPC | N = {spec.mpc.horizon}, m_cbf = {spec.mpc.mcbf}, "
+        f"γ = {', '.join(f'{g:g}' for g in spec.mpc.gamma)}, solver {traj.solver} |",
+        f"| min h on the plant | {summary.min_h:.4f} ({verdict}) |",
+        f"| final distance to target | {summary.final_distance:.4f} "
+        f"(from {summary.initial_distance:.3g}) after {summary.steps_run} steps |",
+        f"| QPs per step | mean {summary.mean_iterations:.1f}, max {summary.max_iterations} |",
+        f"| trouble | {'; '.join(summary.problems) or 'none'} |",
         "",
         f"Run it: `impc simulate examples/{path.name} --plot out.png --animate out.gif`",
         "",
