@@ -18,6 +18,24 @@ from impc_framework.simulate import Trajectory
 WRITERS = {".gif": "pillow", ".mp4": "ffmpeg"}
 
 
+def animation_writer(path: str | Path) -> str:
+    """The matplotlib writer for ``path`` by its suffix; checked before a run is started.
+
+    Raises
+    ------
+    SpecError
+        For a suffix other than ``.gif``/``.mp4``, or ``.mp4`` without ffmpeg.
+    """
+    from matplotlib import animation
+
+    writer = WRITERS.get(Path(path).suffix.lower())
+    if writer is None:
+        raise SpecError("--animate", str(path), f"must end in {' or '.join(WRITERS)}")
+    if not animation.writers.is_available(writer):
+        raise SpecError("--animate", str(path), f"needs the {writer} writer; use a .gif")
+    return writer
+
+
 def animate_closed_loop(
     spec: Spec, traj: Trajectory, path: str | Path, *, fps: int = 10, dpi: int = 100
 ) -> Path:
@@ -30,7 +48,7 @@ def animate_closed_loop(
     Raises
     ------
     SpecError
-        For a suffix other than ``.gif``/``.mp4``, or ``.mp4`` without ffmpeg.
+        As :func:`animation_writer`.
     """
     import matplotlib
 
@@ -39,11 +57,7 @@ def animate_closed_loop(
     from matplotlib import animation
 
     path = Path(path)
-    writer_name = WRITERS.get(path.suffix.lower())
-    if writer_name is None:
-        raise SpecError("animate", str(path), f"must end in {' or '.join(WRITERS)}")
-    if not animation.writers.is_available(writer_name):
-        raise SpecError("animate", str(path), f"needs the {writer_name} writer; use a .gif")
+    writer_name = animation_writer(path)
     i, j = position_plane(spec)
     fig, ax = plt.subplots(figsize=(7.5, 4.5))
     # The whole path, faint, fixes the view and the legend; the frames draw over it.

@@ -109,8 +109,10 @@ def simulate(
     if policy is not None:
         overrides["convergence"] = {"policy": policy}
     try:
-        if animate is not None and animate.suffix.lower() not in (".gif", ".mp4"):
-            raise SpecError("--animate", str(animate), "must end in .gif or .mp4")
+        if animate is not None:
+            from impc_framework.animation import animation_writer
+
+            animation_writer(animate)  # a wrong suffix fails before the loop runs
         loaded = load_spec(
             spec, horizon=horizon, mcbf=mcbf, gamma=gamma or None, solver=solver, **overrides
         )
