@@ -48,7 +48,10 @@ def _cli_help(args: tuple[str, ...]) -> str:
 
 
 def cli_page() -> str:
-    """Markdown of every command's ``--help``, as the CLI prints it."""
+    """Markdown of every command's ``--help``, as the CLI prints it, and the exit codes."""
+    from impc_framework.summary import StallTest
+
+    stall = StallTest()
     parts = [
         "# Command line",
         "",
@@ -73,10 +76,11 @@ def cli_page() -> str:
         " (`unsafe_steps`, `max_iterations_steps`, `infeasible_steps`, `solver_errors`,"
         " `stalled`, `problems`).",
         "",
-        "**Stalled** means: over the last 10 applied steps every input stays within 2 % of"
-        " its bound's magnitude of `mpc.input_ref`, while the final distance to the target"
-        " (over `mpc.distance_states`) is at least 5 % of the initial one (and at least"
-        " 0.01): the robot stopped short, e.g. in front of an obstacle"
+        f"**Stalled** means: over the last {stall.window} applied steps every input stays"
+        f" within {100 * stall.input_tol:g} % of its bound (the larger of `|lower|`,"
+        " `|upper|`) of `mpc.input_ref`, while the final distance to the target (over"
+        f" `mpc.distance_states`) is at least {100 * stall.far:g} % of the initial one and at"
+        f" least {stall.far_abs:g}: the robot stopped short, e.g. in front of an obstacle"
         " ([`StallTest`][impc_framework.summary.StallTest]).",
     ]
     for args in CLI_COMMANDS:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 
@@ -43,7 +44,8 @@ def _impc(*args: str) -> subprocess.CompletedProcess:
         capture_output=True,
         text=True,
         timeout=600,
-        env={"COLUMNS": "200", "PATH": "/usr/bin:/bin"},
+        # Wide enough that rich does not wrap the rows the tests read.
+        env={**os.environ, "COLUMNS": "200"},
     )
 
 
