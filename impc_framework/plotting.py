@@ -160,7 +160,8 @@ def draw_closed_loops(
 
     ``runs``: ``(label, Trajectory)`` or ``(label, Trajectory, matplotlib line style)``;
     ``unit`` labels the axes (``"m"``). The axes are limited to :func:`view_box` of the
-    paths, start, target and the predictions drawn; that box is returned.
+    paths, start, target, the predictions drawn and the circles and ellipses the path passes;
+    every barrier is clipped to that box, which is returned.
     """
     i, j = position_plane(spec)
     first = runs[0][1]
