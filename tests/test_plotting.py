@@ -123,3 +123,28 @@ def test_animate_writes_a_gif_with_one_frame_per_state(tmp_path, unicycle):
         assert gif.n_frames == len(traj.states)
     with pytest.raises(SpecError, match="animate"):
         animate_closed_loop(unicycle, traj, tmp_path / "loop.avi")
+
+
+def test_cli_animate_writes_a_non_empty_gif(tmp_path):
+    import subprocess
+    import sys
+
+    out = tmp_path / "run.gif"
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "impc_framework",
+            "simulate",
+            "unicycle",
+            "--steps",
+            "3",
+            "--animate",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert out.stat().st_size > 1_000
