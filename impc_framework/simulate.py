@@ -60,10 +60,11 @@ class Trajectory:
         """Time indices whose step did not yield an input."""
         return [t for t, r in enumerate(self.results) if not r.status.applied]
 
-    def distance(self, target: np.ndarray, states: tuple[int, ...] = ()) -> float:
-        """``‖x_T − target‖`` over the selected state indices (all when empty)."""
+    def distance(self, target: np.ndarray, states: tuple[int, ...] = (), step: int = -1) -> float:
+        """``‖x_step − target‖`` (the final state by default) over the selected state indices
+        (all when empty)."""
         idx = list(states) or list(range(self.states.shape[1]))
-        return float(np.linalg.norm(self.states[-1, idx] - np.asarray(target)[idx]))
+        return float(np.linalg.norm(self.states[step, idx] - np.asarray(target)[idx]))
 
 
 ParameterSource = Mapping[str, float] | Callable[[float, np.ndarray], Mapping[str, float]]

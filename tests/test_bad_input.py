@@ -356,7 +356,12 @@ CLI_ROWS = [
         "mpc.gamma",
         "0.4",
     ),
-    ("simulate-gamma-2-for-1", ["simulate", "unicycle", "--mcbf", "1"], "mpc.gamma", "0.4"),
+    (
+        "simulate-gamma-2-for-1",
+        ["simulate", "unicycle", "--mcbf", "1", "--gamma", "0.4", "0.6"],
+        "mpc.gamma",
+        "0.6",
+    ),
     ("simulate-json-folder", ["simulate", "unicycle", "--json", "folder"], "json", "folder"),
     (
         "simulate-json-store",
