@@ -19,8 +19,10 @@ SPEC_SUFFIXES = (".yaml", ".yml", ".toml")
 EXAMPLES = sorted(p for p in EXAMPLES_DIR.glob("*") if p.suffix in SPEC_SUFFIXES)
 
 # "Reaches its target": the final distance (over mpc.distance_states) is at most this
-# fraction of the initial one. The paper's unicycle ends 0.22 m from a target 6 m away.
+# fraction of the initial one, or within ON_TARGET_ABS for an example that starts on a moving
+# reference and tracks it. The paper's unicycle ends 0.22 m from a target 6 m away.
 ON_TARGET = 0.1
+ON_TARGET_ABS = 0.1
 
 
 def test_the_gallery_has_the_six_kinds_of_example():
@@ -42,5 +44,6 @@ def test_example_is_safe_and_reaches_its_target(path):
     summary = summarize_run(spec, traj)
     assert summary.status == "completed", summary.problems
     assert summary.safe and summary.min_h >= 0, summary.problems
-    assert summary.final_distance <= ON_TARGET * summary.initial_distance, summary.problems
+    reach = max(ON_TARGET * summary.initial_distance, ON_TARGET_ABS)
+    assert summary.final_distance <= reach, summary.problems
     assert not summary.stalled and not summary.problems, summary.problems
