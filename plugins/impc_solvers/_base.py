@@ -14,15 +14,25 @@ import scipy.sparse as sp
 
 from impc_framework.config import ACCURACY_TIERS
 from impc_framework.errors import SpecError
-from impc_framework.solvers import QPSolution, QPStatus, SolverSettings, nan_solution
+from impc_framework.solvers import (
+    QPData,
+    QPSolution,
+    QPSolver,
+    QPStatus,
+    SolverSettings,
+    nan_solution,
+)
+from impc_framework.solvers.checks import CheckedSolver
 
 
 class PluginBase:
     """Common parts of a :class:`impc_framework.solvers.SolverPlugin`.
 
     Subclasses set the class attributes and implement ``tier_options`` (the solver's own
-    option names for a tolerance), ``setup`` and, when CVXPY names options differently,
-    ``cvxpy_options``.
+    option names for a tolerance), ``build`` (a persistent solver) and, when CVXPY names
+    options differently, ``cvxpy_options``. :meth:`setup` wraps what ``build`` returns in a
+    :class:`CheckedSolver`: non-finite data and claimed solutions that violate the QP become
+    ``solver_error``, whatever the solver did with them.
     """
 
     name: ClassVar[str]
@@ -65,6 +75,22 @@ class PluginBase:
 
     def cvxpy_options(self, settings: SolverSettings) -> dict[str, Any]:
         return dict(settings.options)
+
+    def build(self, qp: QPData, settings: SolverSettings) -> QPSolver:
+        raise NotImplementedError
+
+    def residual_tolerance(self, settings: SolverSettings) -> float:
+        """The loosest of the tier's tolerance options as resolved (overrides included)."""
+        keys = self.tier_options(1.0)
+        return max(float(settings.options[k]) for k in keys)
+
+    def setup(self, qp: QPData, settings: SolverSettings) -> CheckedSolver:
+        return CheckedSolver(
+            lambda data: self.build(data, settings),
+            qp,
+            self.residual_tolerance(settings),
+            self.name,
+        )
 
 
 def apply_options(target: Any, options: Mapping[str, Any], solver: str) -> Any:

@@ -62,7 +62,7 @@ class ClarabelPlugin(PluginBase):
     def tier_options(self, tolerance: float) -> dict[str, Any]:
         return {"tol_gap_abs": tolerance, "tol_gap_rel": tolerance, "tol_feas": tolerance}
 
-    def setup(self, qp: QPData, settings: SolverSettings) -> _ClarabelSolver:
+    def build(self, qp: QPData, settings: SolverSettings) -> _ClarabelSolver:
         return _ClarabelSolver(qp, settings)
 
 

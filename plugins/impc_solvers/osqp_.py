@@ -50,7 +50,7 @@ class OSQPPlugin(PluginBase):
     def tier_options(self, tolerance: float) -> dict[str, Any]:
         return {"eps_abs": tolerance, "eps_rel": tolerance}
 
-    def setup(self, qp: QPData, settings: SolverSettings) -> _OSQPSolver:
+    def build(self, qp: QPData, settings: SolverSettings) -> _OSQPSolver:
         return _OSQPSolver(qp, settings)
 
 
@@ -60,9 +60,16 @@ class _OSQPSolver:
 
         self._solver = osqp.OSQP()
         self._infinity = osqp.constant("OSQP_INFTY")
-        self._solver.setup(
-            qp.P, qp.q, qp.A, self._lower(qp.l), self._upper(qp.u), **settings.options
-        )
+        try:
+            self._solver.setup(
+                qp.P, qp.q, qp.A, self._lower(qp.l), self._upper(qp.u), **settings.options
+            )
+        except osqp.OSQPException as exc:
+            # Raised with OSQP's bare error code (4 for a failed KKT factorization, which
+            # overflowing data cause); the caller maps ValueError to solver_error.
+            code = exc.args[0] if exc.args else None
+            name = next((e.name for e in osqp.SolverError if e.value == code), code)
+            raise ValueError(f"OSQP set-up failed: {name}") from exc
         self.n, self.m = qp.n_var, qp.n_con
 
     # OSQP takes ±OSQP_INFTY for absent sides. One-sided minimum/maximum instead of np.clip:

@@ -57,7 +57,7 @@ class PIQPPlugin(PluginBase):
             "eps_duality_gap_rel": tolerance,
         }
 
-    def setup(self, qp: QPData, settings: SolverSettings) -> _PIQPSolver:
+    def build(self, qp: QPData, settings: SolverSettings) -> _PIQPSolver:
         return _PIQPSolver(qp, settings)
 
 

@@ -1,0 +1,153 @@
+"""What every plugin's answer is checked against: finite data in, a feasible point out.
+
+:class:`CheckedSolver` wraps any persistent :class:`QPSolver`. It never hands NaN/inf data to
+the solver (OSQP raised out of ``IterativeMPC.step`` on it; others answered with misleading
+messages): such a QP is a ``solver_error`` naming the vector and the entry. And it tests
+every point a solver calls solved against the original rows ``l ≤ A z ≤ u``: a solver that
+transformed the QP (bounds from rows, a condensed QP) or simply erred cannot report success
+on a point that violates the QP (a condensed DAQP solve once did, by 32 on one row).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from impc_framework.solvers.protocol import QPData, QPSolution, QPSolver, QPStatus, nan_solution
+
+# A point counts as feasible when its worst row violation is within this many times the
+# tier's tolerance, scaled by the size of the data: interior point and ADMM solvers test
+# their tolerances on scaled (equilibrated) problems, which a factor of 10 absorbs here
+# (measured on the CFTOC, every plugin and tier, by the residual test in test_checks.py).
+RESIDUAL_FACTOR = 10.0
+
+
+def nonfinite(name: str, values: np.ndarray, *, infinite_ok: float = 0.0) -> str | None:
+    """A one-line description of the first bad entry of ``values``, or ``None``.
+
+    ``infinite_ok``: ``-inf`` for lower bounds, ``+inf`` for upper bounds (an absent side),
+    ``0.0`` where every entry must be finite.
+    """
+    good = np.isfinite(values)
+    if infinite_ok:
+        good |= values == infinite_ok
+    if good.all():
+        return None
+    bad = np.flatnonzero(~good)
+    first = bad[0]
+    return (
+        f"non-finite QP data: {bad.size} entries of {name}, first {name}[{first}] = {values[first]}"
+    )
+
+
+def primal_violation(Az: np.ndarray, l: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """``max(l − A z, A z − u, 0)`` per row ``(m,)``; NaN where ``A z`` is NaN."""
+    return np.maximum(np.maximum(l - Az, Az - u), 0.0)
+
+
+class CheckedSolver:
+    """A persistent solver whose inputs are tested for finiteness and whose solved points are
+    tested against the original QP.
+
+    Parameters
+    ----------
+    build
+        Sets the wrapped solver up for a QP (the plugin's own set-up).
+    qp
+        The QP at set-up; its vectors are copied and followed through every update.
+    tolerance
+        The accuracy tier's tolerance (see :data:`RESIDUAL_FACTOR`).
+    name
+        The solver's name, for messages.
+    """
+
+    def __init__(
+        self, build: Callable[[QPData], QPSolver], qp: QPData, tolerance: float, name: str
+    ) -> None:
+        self._build, self._name, self._tolerance = build, name, tolerance
+        self._P, self._A, self._n_eq = qp.P.copy(), qp.A.copy(), qp.n_eq
+        self._q, self._l, self._u = (np.array(v, dtype=float) for v in (qp.q, qp.l, qp.u))
+        self._error = self._scan(q=self._q, l=self._l, u=self._u, Px=self._P.data, Ax=self._A.data)
+        # Without finite data there is nothing to set up; the first finite update does it.
+        self._inner: QPSolver | None = None if self._error else build(qp)
+        self._stale = False
+
+    @staticmethod
+    def _scan(**vectors: np.ndarray | None) -> str | None:
+        for name, values in vectors.items():
+            if values is None:
+                continue
+            limit = {"l": -np.inf, "u": np.inf}.get(name, 0.0)
+            message = nonfinite(name, values, infinite_ok=limit)
+            if message:
+                return message
+        return None
+
+    def update(self, *, q=None, l=None, u=None, Px=None, Ax=None) -> None:
+        """Forward finite data to the solver; keep the last data either way.
+
+        After non-finite data the wrapped solver holds an older QP; the next finite update
+        hands it every vector again (or sets it up, if it never was).
+        """
+        self._error = self._scan(q=q, l=l, u=u, Px=Px, Ax=Ax)
+        if self._error or self._inner is None or self._stale:
+            self._keep(q, l, u, Px, Ax)
+            if self._error:
+                self._stale = True
+            elif self._inner is None:
+                self._inner = self._build(self.data())
+            else:
+                self._inner.update(
+                    q=self._q, l=self._l, u=self._u, Px=self._P.data, Ax=self._A.data
+                )
+                self._stale = False
+            return
+        # The solver first: data it refuses (it raises) are not kept either.
+        self._inner.update(q=q, l=l, u=u, Px=Px, Ax=Ax)
+        self._keep(q, l, u, Px, Ax)
+
+    def _keep(self, q, l, u, Px, Ax) -> None:
+        for target, values in (
+            (self._q, q),
+            (self._l, l),
+            (self._u, u),
+            (self._P.data, Px),
+            (self._A.data, Ax),
+        ):
+            if values is not None:
+                target[:] = values
+
+    def data(self) -> QPData:
+        """The QP the caller last gave (copies)."""
+        return QPData(
+            self._P, self._q.copy(), self._A.copy(), self._l.copy(), self._u.copy(), self._n_eq
+        )
+
+    def solve(self) -> QPSolution:
+        """The wrapped solver's answer, or ``solver_error`` with the numbers when the data
+        were not finite or a claimed solution violates the original rows.
+
+        The allowed violation is ``RESIDUAL_FACTOR · tolerance · max(1, ‖A z‖∞)``: at a
+        feasible point the active bounds are of the size of ``A z``.
+        """
+        n, m = self._P.shape[0], self._A.shape[0]
+        if self._error or self._inner is None:
+            raw = f"{self._error}; not passed to {self._name}"
+            return nan_solution(n, m, QPStatus.SOLVER_ERROR, raw, 0.0)
+        sol = self._inner.solve()
+        if sol.status is not QPStatus.SOLVED:
+            return sol
+        Az = self._A @ sol.x
+        violation = primal_violation(Az, self._l, self._u)
+        worst = int(np.argmax(violation))  # the first NaN, if any
+        bound = RESIDUAL_FACTOR * self._tolerance * max(1.0, float(np.abs(Az).max(initial=0.0)))
+        if violation[worst] <= bound and not np.isnan(sol.x).any():
+            return sol
+        raw = (
+            f"{self._name} reported {sol.raw_status} but row {worst} of the QP is violated by "
+            f"{violation[worst]:.3g} (allowed {bound:.3g})"
+        )
+        return nan_solution(
+            n, m, QPStatus.SOLVER_ERROR, raw, sol.solve_time_s, sol.iterations, sol.info
+        )
