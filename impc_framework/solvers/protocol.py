@@ -11,8 +11,9 @@ equalities. It knows nothing of CVXPY or of MPC; it only keeps a persistent solv
 from __future__ import annotations
 
 import enum
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
@@ -58,16 +59,25 @@ class QPData:
 
 @dataclass(frozen=True)
 class QPSolution:
-    """Result of one solve. ``x: (nz,)``, ``y: (m,)`` (NaN-filled unless solved)."""
+    """Result of one solve. ``x: (nz,)``, ``y: (m,)`` (NaN-filled unless solved).
+
+    ``y`` is given as an array or as a function computing it, called on first access: the
+    iteration never reads the multipliers, and scattering a solver's blocks back onto the
+    rows cost PIQP's plugin ≈ 25 µs per QP.
+    """
 
     x: np.ndarray
-    y: np.ndarray
+    dual: np.ndarray | Callable[[], np.ndarray] = field(repr=False)
     status: QPStatus
     objective: float
     iterations: int
     solve_time_s: float
     raw_status: str
     info: Mapping[str, Any] = field(default_factory=dict)
+
+    @cached_property
+    def y(self) -> np.ndarray:
+        return np.asarray(self.dual() if callable(self.dual) else self.dual, dtype=float)
 
 
 @dataclass(frozen=True)

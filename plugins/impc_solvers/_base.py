@@ -117,18 +117,22 @@ class RowPattern:
         self.lower = np.flatnonzero(~eq & self._finite_l)
         self.upper = np.flatnonzero(~eq & self._finite_u)
         self.ineq = np.flatnonzero(~eq & (self._finite_l | self._finite_u))
+        self._mask = np.empty(l.size, dtype=bool)
 
     def check(self, l: np.ndarray, u: np.ndarray) -> None:
-        """Raise ``ValueError`` unless ``l ≤ u`` and every row stays in its block."""
-        if not (l <= u).all():
+        """Raise ``ValueError`` unless ``l ≤ u`` and every row stays in its block.
+
+        Elementwise comparisons into one preallocated mask: this runs every iteration.
+        """
+        mask = self._mask
+        if not np.less_equal(l, u, out=mask).all():
             raise ValueError("bounds: l ≤ u violated")
-        # Equal elementwise comparisons instead of recomputing a row code: this runs every
-        # iteration (7 µs instead of 14 µs for 435 rows).
-        if not (
-            ((l == u) == self._is_eq).all()
-            and (np.isfinite(l) == self._finite_l).all()
-            and (np.isfinite(u) == self._finite_u).all()
-        ):
+        same = (
+            np.equal(np.equal(l, u, out=mask), self._is_eq, out=mask).all()
+            and np.equal(np.isfinite(l, out=mask), self._finite_l, out=mask).all()
+            and np.equal(np.isfinite(u, out=mask), self._finite_u, out=mask).all()
+        )
+        if not same:
             raise ValueError(
                 "bounds: a row changed between equality, one- and two-sided; "
                 "set the solver up again"
@@ -172,6 +176,13 @@ class RowMap:
         """Nonzeros of the picked matrix for nonzeros ``Ax`` of the original."""
         return self.sign * Ax[self.index]
 
+    def set_values(self, Ax: np.ndarray) -> sp.csc_matrix:
+        """Write the nonzeros for ``Ax`` into :attr:`matrix` in place, and return it."""
+        data = self.matrix.data
+        np.take(Ax, self.index, out=data)
+        np.multiply(data, self.sign, out=data)
+        return self.matrix
+
     def scatter_duals(self, z: np.ndarray, m: int) -> np.ndarray:
         """Multipliers ``z: (r,)`` of the picked rows as OSQP-form ``y: (m,)``.
 
@@ -179,6 +190,90 @@ class RowMap:
         their own rows, so a row picked with sign −1 contributes ``−z``.
         """
         return np.bincount(self.rows, weights=self.signs * z, minlength=m)
+
+
+class BoundRows:
+    """Inequality rows of ``l ≤ A z ≤ u`` with one structural nonzero, as bounds on variables.
+
+    A row ``l_r ≤ a_r z_j ≤ u_r`` is ``l_r/a_r ≤ z_j ≤ u_r/a_r`` (sides swapped for
+    ``a_r < 0``); the bounds of ``z_j`` are the tightest of its rows. Chosen from the sparsity
+    at set-up; ``a_r`` is read from every update, so a coefficient that varies with the
+    parameters (even in sign) is followed. A coefficient that becomes 0 would turn the row
+    into a condition on the data alone: :meth:`update` refuses it.
+
+    Parameters
+    ----------
+    A
+        ``(m, nz)`` CSC with sorted indices; its structural nonzeros decide.
+    pattern
+        The rows' blocks (only inequality rows move).
+    """
+
+    def __init__(self, A: sp.csc_matrix, pattern: RowPattern) -> None:
+        m, nz = A.shape
+        per_row = np.bincount(A.indices, minlength=m)
+        single = np.zeros(m, dtype=bool)
+        single[pattern.ineq[per_row[pattern.ineq] == 1]] = True
+        entry_col = np.repeat(np.arange(nz), np.diff(A.indptr))
+        entries = np.flatnonzero(single[A.indices])
+        # Grouped by variable, so that one reduceat gives each variable's tightest bound.
+        entries = entries[np.argsort(entry_col[entries], kind="stable")]
+        self.entries, self.rows, self.cols = entries, A.indices[entries], entry_col[entries]
+        self.vars, self.starts = np.unique(self.cols, return_index=True)
+        self.kept = pattern.ineq[~single[pattern.ineq]]
+        self.lower, self.upper = np.full(nz, -np.inf), np.full(nz, np.inf)
+        k = entries.size
+        self._a, self._lo, self._hi, self._tmp = (np.empty(k) for _ in range(4))
+        self._swap = np.empty(k, dtype=bool)
+        self._per_var = np.empty(self.vars.size)
+
+    def update(self, Ax: np.ndarray, l: np.ndarray, u: np.ndarray) -> None:
+        """Recompute :attr:`lower`, :attr:`upper` ``(nz,)`` from the rows' current data."""
+        if not self.entries.size:
+            return
+        a, lo, hi, tmp, swap = self._a, self._lo, self._hi, self._tmp, self._swap
+        np.take(Ax, self.entries, out=a)
+        if not a.all():
+            row = self.rows[np.flatnonzero(a == 0)[0]]
+            raise ValueError(
+                f"bounds: the only coefficient of row {row} became 0; set the solver up again"
+            )
+        np.less(a, 0.0, out=swap)
+        np.take(l, self.rows, out=lo)
+        np.take(u, self.rows, out=hi)
+        np.copyto(tmp, lo)
+        np.copyto(lo, hi, where=swap)
+        np.copyto(hi, tmp, where=swap)
+        np.divide(lo, a, out=lo)
+        np.divide(hi, a, out=hi)
+        self.lower[self.vars] = np.maximum.reduceat(lo, self.starts, out=self._per_var)
+        self.upper[self.vars] = np.minimum.reduceat(hi, self.starts, out=self._per_var)
+
+    def snapshot(self) -> tuple[np.ndarray, ...]:
+        """The rows' current bounds and coefficients, for :meth:`duals` after later updates."""
+        return (
+            self._lo.copy(),
+            self._hi.copy(),
+            self._a.copy(),
+            self.lower.copy(),
+            self.upper.copy(),
+        )
+
+    def duals(self, w: np.ndarray, m: int, state: tuple[np.ndarray, ...]) -> np.ndarray:
+        """Multipliers ``w: (nz,)`` of the variable bounds (``> 0`` on an active upper bound,
+        the sign of ``P z + q + … + w = 0``) as OSQP-form ``y: (m,)`` of the rows.
+
+        Each variable's multiplier goes to the rows that attain its bound (shared equally
+        among ties), divided by the row's coefficient. ``state``: :meth:`snapshot` taken when
+        the QP was solved.
+        """
+        lo, hi, a, lower, upper = state
+        cols = self.cols
+        wr = w[cols]
+        tight = ((hi == upper[cols]) & (wr > 0)) | ((lo == lower[cols]) & (wr < 0))
+        ties = np.bincount(cols, weights=tight, minlength=w.size)[cols]
+        share = np.where(tight, wr / np.maximum(ties, 1.0), 0.0)
+        return np.bincount(self.rows, weights=share / a, minlength=m)
 
 
 def finish(
@@ -196,13 +291,14 @@ def finish(
     """A :class:`QPSolution`, NaN-filled unless the solver returned a (possibly inaccurate) point.
 
     The iterates are copied: PIQP's ``result.x`` is a view of the solver's memory, which the
-    next solve overwrites (and with it the controller's nominal trajectory).
+    next solve overwrites (and with it the controller's nominal trajectory). ``y`` may be a
+    function (see :class:`QPSolution`) that reads only copies.
     """
     if status is not QPStatus.SOLVED and status is not QPStatus.SOLVED_INACCURATE:
         return nan_solution(n, m, status, raw, reported_s, iterations, info)
     return QPSolution(
         np.array(x, dtype=float),
-        np.array(y, dtype=float),
+        y if callable(y) else np.array(y, dtype=float),
         status,
         float(objective),
         iterations,

@@ -1,6 +1,8 @@
 """PIQP (proximal interior point) behind the plugin protocol, with a persistent solver.
 
-OSQP-form rows ``l ≤ A z ≤ u`` become PIQP's ``A_e z = b`` (rows with ``l = u``) and
+OSQP-form rows ``l ≤ A z ≤ u`` become PIQP's ``A_e z = b`` (rows with ``l = u``), variable
+bounds ``x_l ≤ z ≤ x_u`` (inequality rows with one structural nonzero, :class:`BoundRows`;
+22 % less solver time on the CFTOC, whose input and state boxes are such rows) and
 ``h_l ≤ G z ≤ h_u`` (the others, infinite sides kept as ±inf, which PIQP ≥ 0.6 accepts)
 once at set-up; an update gathers nonzeros into the two fixed CSC matrices in place and calls
 PIQP's ``update``, which keeps the symbolic factorization.
@@ -14,7 +16,14 @@ from typing import Any, ClassVar
 import numpy as np
 
 from impc_framework.solvers import QPData, QPSolution, QPStatus, SolverSettings, status_from_table
-from impc_solvers._base import PluginBase, RowMap, RowPattern, apply_options, finish
+from impc_solvers._base import (
+    BoundRows,
+    PluginBase,
+    RowMap,
+    RowPattern,
+    apply_options,
+    finish,
+)
 
 _STATUS = {
     "PIQP_SOLVED": QPStatus.SOLVED,
@@ -68,20 +77,26 @@ class _PIQPSolver:
         self.n, self.m = qp.n_var, qp.n_con
         self._pattern = RowPattern(qp.l, qp.u)
         pat = self._pattern
+        self._bounds = BoundRows(qp.A, pat)
         self._eq = RowMap(qp.A, pat.eq, np.ones(pat.eq.size))
-        self._ineq = RowMap(qp.A, pat.ineq, np.ones(pat.ineq.size))
+        self._ineq = RowMap(qp.A, self._bounds.kept, np.ones(self._bounds.kept.size))
         self._P = qp.P.copy()
-        self._l, self._u = qp.l.copy(), qp.u.copy()
+        self._Ax, self._l, self._u = qp.A.data.copy(), qp.l.copy(), qp.u.copy()
+        self._b = self._l[pat.eq]
+        self._h_l, self._h_u = self._l[self._bounds.kept], self._u[self._bounds.kept]
+        self._bounds.update(self._Ax, self._l, self._u)
         self._solver = piqp.SparseSolver()
         apply_options(self._solver.settings, settings.options, "PIQP")
         self._solver.setup(
             self._P,
             qp.q,
             self._eq.matrix,
-            qp.l[pat.eq],
+            self._b,
             self._ineq.matrix,
-            qp.l[pat.ineq],
-            qp.u[pat.ineq],
+            self._h_l,
+            self._h_u,
+            self._bounds.lower,
+            self._bounds.upper,
         )
 
     def update(self, *, q=None, l=None, u=None, Px=None, Ax=None) -> None:
@@ -89,19 +104,23 @@ class _PIQPSolver:
         if q is not None:
             changes["c"] = q
         if l is not None or u is not None:
-            l_new = self._l if l is None else l
-            u_new = self._u if u is None else u
-            self._pattern.check(l_new, u_new)
-            self._l, self._u = np.array(l_new, dtype=float), np.array(u_new, dtype=float)
-            ineq = self._pattern.ineq
-            changes.update(b=self._l[self._pattern.eq], h_l=self._l[ineq], h_u=self._u[ineq])
+            self._pattern.check(self._l if l is None else l, self._u if u is None else u)
+            for target, values in ((self._l, l), (self._u, u)):
+                if values is not None:
+                    target[:] = values
+            np.take(self._l, self._pattern.eq, out=self._b)
+            np.take(self._l, self._bounds.kept, out=self._h_l)
+            np.take(self._u, self._bounds.kept, out=self._h_u)
+            changes.update(b=self._b, h_l=self._h_l, h_u=self._h_u)
         if Px is not None:
             self._P.data[:] = Px
             changes["P"] = self._P
         if Ax is not None:
-            self._eq.matrix.data[:] = self._eq.values(Ax)
-            self._ineq.matrix.data[:] = self._ineq.values(Ax)
-            changes.update(A=self._eq.matrix, G=self._ineq.matrix)
+            self._Ax[:] = Ax
+            changes.update(A=self._eq.set_values(Ax), G=self._ineq.set_values(Ax))
+        if Ax is not None or l is not None or u is not None:
+            self._bounds.update(self._Ax, self._l, self._u)
+            changes.update(x_l=self._bounds.lower, x_u=self._bounds.upper)
         if changes:
             self._solver.update(**changes)
 
@@ -111,9 +130,16 @@ class _PIQPSolver:
         wall = time.perf_counter() - start
         res = self._solver.result
         info = res.info
-        y = self._eq.scatter_duals(res.y, self.m) + self._ineq.scatter_duals(
-            res.z_u - res.z_l, self.m
-        )
+        y_eq, z, w = res.y.copy(), res.z_u - res.z_l, res.z_bu - res.z_bl
+        state = self._bounds.snapshot()
+
+        def y() -> np.ndarray:
+            return (
+                self._eq.scatter_duals(y_eq, self.m)
+                + self._ineq.scatter_duals(z, self.m)
+                + self._bounds.duals(w, self.m, state)
+            )
+
         reported = float(info.update_time + info.solve_time)
         return finish(
             self.n,
