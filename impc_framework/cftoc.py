@@ -17,6 +17,7 @@ import cvxpy as cp
 import cvxpy.settings as cps
 import numpy as np
 import scipy.sparse as sp
+from scipy.sparse._sparsetools import csr_matvec
 
 from impc_framework.config import MPCConfig
 from impc_framework.errors import SpecError
@@ -97,8 +98,11 @@ class ParametricQP:
 
     For the compiled DPP problem, CVXPY's canonicalization is ``theta ↦ (P, q, A, b)`` with
     ``A z + b ∈ {0}^{n_eq} × R_+^{n_ineq}`` and ``theta`` the parameter values with a trailing 1.
-    We keep the structurally nonzero rows of those tensors as CSR matrices, so that the data
-    of a new ``theta`` is ``M @ theta``.
+    We keep the structurally nonzero rows of those tensors, fused into one CSR matrix whose
+    rows are, in order, the nonzeros of ``A`` (CSC order), ``q`` (if any parameter enters
+    it), ``l = −b`` and ``u = l`` on the equality rows: the data of a new ``theta`` is one
+    sparse product written into a preallocated buffer, whose slices are ``Ax, q, l, u``
+    (the inequality rows' ``u = +inf`` sits past the product's rows and is never touched).
     """
 
     def __init__(self, problem: cp.Problem) -> None:
@@ -118,15 +122,14 @@ class ParametricQP:
         # CSC order: by column, then row.
         order = np.lexsort((entry_row[in_A], entry_col[in_A]))
         a_rows = rows[in_A][order]
-        self._A_map = tensor_A[a_rows]
+        A_map = tensor_A[a_rows]
         r, c = entry_row[in_A][order], entry_col[in_A][order]
         self._A_pattern = sp.csc_matrix((np.ones(r.size), (r, c)), shape=(m, n))
         self._A_pattern.sort_indices()
-        # b: every row of the offset column, zero where structurally absent.
-        b_rows = n * m + np.arange(m)
-        self._b_map = tensor_A[b_rows]
+        # l = −b: every row of the offset column, zero where structurally absent.
+        l_map = -tensor_A[n * m + np.arange(m)]
         tensor_q = sp.csr_matrix(prog.q)
-        self._q_map = tensor_q[:n]
+        q_map = tensor_q[:n]
         self._d_map = tensor_q[n]
         theta = self.theta_template()
         P_full = (
@@ -141,13 +144,39 @@ class ParametricQP:
         if prog.P is not None and sp.csr_matrix(prog.P)[:, :-1].nnz:
             raise SpecError("cftoc", "P(theta)", "the quadratic cost must not depend on parameters")
         # A linear cost with no parameter in it never needs an update.
-        self.q_varies = bool(self._q_map[:, :-1].nnz)
+        self.q_varies = bool(q_map[:, :-1].nnz)
+        self._q_fixed = q_map @ theta
+        blocks = [A_map, q_map] if self.q_varies else [A_map]
+        self._map = sp.csr_matrix(sp.vstack([*blocks, l_map, l_map[: self.n_eq]], format="csr"))
+        self._map.sort_indices()
+        nnz = A_map.shape[0]
+        q_end = nnz + (n if self.q_varies else 0)
+        self._buffer = np.empty(q_end + 2 * m)
+        self._buffer[q_end + m + self.n_eq :] = np.inf
+        self._Ax = self._buffer[:nnz]
+        self._q = self._buffer[nnz:q_end] if self.q_varies else self._q_fixed
+        self._l = self._buffer[q_end : q_end + m]
+        self._u = self._buffer[q_end + m :]
+        self._mapped = self._buffer[: self._map.shape[0]]
+        self._updates = {"Ax": self._Ax, "l": self._l, "u": self._u}
+        if self.q_varies:
+            self._updates["q"] = self._q
 
     def theta_template(self) -> np.ndarray:
         """A parameter vector of zeros with its trailing constant 1."""
         theta = np.zeros(self.param_size + 1)
         theta[self.param_cols[-1]] = 1.0
         return theta
+
+    def _evaluate(self, theta: np.ndarray) -> None:
+        """``Ax, q, l, u`` for ``theta`` into the buffer: one sparse product, no allocation.
+
+        SciPy's ``M @ theta`` always allocates its result; its compiled kernel
+        ``csr_matvec`` (private, stable since SciPy 0.7) accumulates into a given array.
+        """
+        M = self._map
+        self._mapped.fill(0.0)
+        csr_matvec(M.shape[0], M.shape[1], M.indptr, M.indices, M.data, theta, self._mapped)
 
     def data(self, theta: np.ndarray) -> QPData:
         """QP data for parameter vector ``theta``; ``A`` shares one fixed sparsity pattern."""
@@ -158,24 +187,19 @@ class ParametricQP:
         return QPData(self.P, q, A, l, u, n_eq=self.n_eq)
 
     def vectors(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """``(q, A.data, l, u)`` for ``theta``."""
-        l, u = self._bounds(theta)
-        return self._q_map @ theta, self._A_map @ theta, l, u
+        """``(q, A.data, l, u)`` for ``theta`` (copies)."""
+        self._evaluate(theta)
+        return self._q.copy(), self._Ax.copy(), self._l.copy(), self._u.copy()
 
     def updates(self, theta: np.ndarray) -> dict[str, np.ndarray]:
         """What changes with ``theta``, as keywords of :meth:`QPSolver.update`: the only work
-        of an iteration's update."""
-        l, u = self._bounds(theta)
-        changes = {"Ax": self._A_map @ theta, "l": l, "u": u}
-        if self.q_varies:
-            changes["q"] = self._q_map @ theta
-        return changes
+        of an iteration's update.
 
-    def _bounds(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        l = -(self._b_map @ theta)
-        u = np.full(self.n_con, np.inf)
-        u[: self.n_eq] = l[: self.n_eq]
-        return l, u
+        The same dict of views into one buffer on every call (no allocation): the next call
+        overwrites them, so a solver must copy what it keeps (every plugin does).
+        """
+        self._evaluate(theta)
+        return self._updates
 
 
 class CFTOC:

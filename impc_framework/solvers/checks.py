@@ -10,6 +10,7 @@ on a point that violates the QP (a condensed DAQP solve once did, by 32 on one r
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 
 import numpy as np
@@ -29,6 +30,12 @@ def nonfinite(name: str, values: np.ndarray, *, infinite_ok: float = 0.0) -> str
     ``infinite_ok``: ``-inf`` for lower bounds, ``+inf`` for upper bounds (an absent side),
     ``0.0`` where every entry must be finite.
     """
+    # The sum is finite (or the allowed infinity) unless an entry is NaN or a forbidden
+    # infinity, or finite entries overflow: a scalar test without allocation for the common
+    # case, the entrywise one only when it fails.
+    total = float(np.sum(values))
+    if math.isfinite(total) or total == infinite_ok:
+        return None
     good = np.isfinite(values)
     if infinite_ok:
         good |= values == infinite_ok

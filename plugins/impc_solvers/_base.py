@@ -122,21 +122,27 @@ class RowPattern:
     def check(self, l: np.ndarray, u: np.ndarray) -> None:
         """Raise ``ValueError`` unless ``l ≤ u`` and every row stays in its block.
 
-        Elementwise comparisons into one preallocated mask: this runs every iteration.
+        Elementwise comparisons into one preallocated mask, counted with ``count_nonzero``
+        (``ndarray.all`` allocates a buffer the size of the mask): this runs every iteration.
         """
-        mask = self._mask
-        if not np.less_equal(l, u, out=mask).all():
+        mask, m = self._mask, self._mask.size
+        if np.count_nonzero(np.less_equal(l, u, out=mask)) < m:
             raise ValueError("bounds: l ≤ u violated")
         same = (
-            np.equal(np.equal(l, u, out=mask), self._is_eq, out=mask).all()
-            and np.equal(np.isfinite(l, out=mask), self._finite_l, out=mask).all()
-            and np.equal(np.isfinite(u, out=mask), self._finite_u, out=mask).all()
+            np.count_nonzero(np.equal(np.equal(l, u, out=mask), self._is_eq, out=mask)) == m
+            and np.count_nonzero(np.equal(np.isfinite(l, out=mask), self._finite_l, out=mask)) == m
+            and np.count_nonzero(np.equal(np.isfinite(u, out=mask), self._finite_u, out=mask)) == m
         )
         if not same:
             raise ValueError(
                 "bounds: a row changed between equality, one- and two-sided; "
                 "set the solver up again"
             )
+
+
+# Gathers into fixed buffers use np.take(..., out=, mode="clip"): with the default
+# mode="raise" NumPy buffers the output, an allocation of its size, and the indices are valid
+# by construction.
 
 
 class RowMap:
@@ -179,7 +185,7 @@ class RowMap:
     def set_values(self, Ax: np.ndarray) -> sp.csc_matrix:
         """Write the nonzeros for ``Ax`` into :attr:`matrix` in place, and return it."""
         data = self.matrix.data
-        np.take(Ax, self.index, out=data)
+        np.take(Ax, self.index, out=data, mode="clip")
         np.multiply(data, self.sign, out=data)
         return self.matrix
 
@@ -218,7 +224,9 @@ class BoundRows:
         entries = np.flatnonzero(single[A.indices])
         # Grouped by variable, so that one reduceat gives each variable's tightest bound.
         entries = entries[np.argsort(entry_col[entries], kind="stable")]
-        self.entries, self.rows, self.cols = entries, A.indices[entries], entry_col[entries]
+        # intp indices: np.take casts any other index type through a temporary array.
+        self.entries, self.cols = entries, entry_col[entries]
+        self.rows = A.indices[entries].astype(np.intp)
         self.vars, self.starts = np.unique(self.cols, return_index=True)
         self.kept = pattern.ineq[~single[pattern.ineq]]
         self.lower, self.upper = np.full(nz, -np.inf), np.full(nz, np.inf)
@@ -232,15 +240,15 @@ class BoundRows:
         if not self.entries.size:
             return
         a, lo, hi, tmp, swap = self._a, self._lo, self._hi, self._tmp, self._swap
-        np.take(Ax, self.entries, out=a)
-        if not a.all():
+        np.take(Ax, self.entries, out=a, mode="clip")
+        if np.count_nonzero(a) < a.size:
             row = self.rows[np.flatnonzero(a == 0)[0]]
             raise ValueError(
                 f"bounds: the only coefficient of row {row} became 0; set the solver up again"
             )
         np.less(a, 0.0, out=swap)
-        np.take(l, self.rows, out=lo)
-        np.take(u, self.rows, out=hi)
+        np.take(l, self.rows, out=lo, mode="clip")
+        np.take(u, self.rows, out=hi, mode="clip")
         np.copyto(tmp, lo)
         np.copyto(lo, hi, where=swap)
         np.copyto(hi, tmp, where=swap)

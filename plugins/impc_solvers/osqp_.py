@@ -60,6 +60,7 @@ class _OSQPSolver:
 
         self._solver = osqp.OSQP()
         self._infinity = osqp.constant("OSQP_INFTY")
+        self._l, self._u = np.empty(qp.n_con), np.empty(qp.n_con)
         try:
             self._solver.setup(
                 qp.P, qp.q, qp.A, self._lower(qp.l), self._upper(qp.u), **settings.options
@@ -72,13 +73,14 @@ class _OSQPSolver:
             raise ValueError(f"OSQP set-up failed: {name}") from exc
         self.n, self.m = qp.n_var, qp.n_con
 
-    # OSQP takes ±OSQP_INFTY for absent sides. One-sided minimum/maximum instead of np.clip:
-    # this runs every iteration and np.clip costs 6× more; an l = +inf still fails l ≤ u.
+    # OSQP takes ±OSQP_INFTY for absent sides. One-sided minimum/maximum into fixed buffers
+    # instead of np.clip: this runs every iteration and np.clip costs 6× more; an l = +inf
+    # still fails l ≤ u.
     def _lower(self, l: np.ndarray) -> np.ndarray:
-        return np.maximum(l, -self._infinity)
+        return np.maximum(l, -self._infinity, out=self._l)
 
     def _upper(self, u: np.ndarray) -> np.ndarray:
-        return np.minimum(u, self._infinity)
+        return np.minimum(u, self._infinity, out=self._u)
 
     def update(self, *, q=None, l=None, u=None, Px=None, Ax=None) -> None:
         # osqp.OSQP.update drops the C return code, and a rejected update leaves the old

@@ -108,9 +108,9 @@ class _PIQPSolver:
             for target, values in ((self._l, l), (self._u, u)):
                 if values is not None:
                     target[:] = values
-            np.take(self._l, self._pattern.eq, out=self._b)
-            np.take(self._l, self._bounds.kept, out=self._h_l)
-            np.take(self._u, self._bounds.kept, out=self._h_u)
+            np.take(self._l, self._pattern.eq, out=self._b, mode="clip")
+            np.take(self._l, self._bounds.kept, out=self._h_l, mode="clip")
+            np.take(self._u, self._bounds.kept, out=self._h_u, mode="clip")
             changes.update(b=self._b, h_l=self._h_l, h_u=self._h_u)
         if Px is not None:
             self._P.data[:] = Px
