@@ -213,14 +213,28 @@ class BoundRows:
         ``(m, nz)`` CSC with sorted indices; its structural nonzeros decide.
     pattern
         The rows' blocks (only inequality rows move).
+    columns
+        ``(nz,)`` mask of the variables that may take bounds (all by default).
+    enabled
+        ``False``: no row moves (the plain QP).
     """
 
-    def __init__(self, A: sp.csc_matrix, pattern: RowPattern) -> None:
+    def __init__(
+        self,
+        A: sp.csc_matrix,
+        pattern: RowPattern,
+        *,
+        columns: np.ndarray | None = None,
+        enabled: bool = True,
+    ) -> None:
         m, nz = A.shape
         per_row = np.bincount(A.indices, minlength=m)
-        single = np.zeros(m, dtype=bool)
-        single[pattern.ineq[per_row[pattern.ineq] == 1]] = True
         entry_col = np.repeat(np.arange(nz), np.diff(A.indptr))
+        single = np.zeros(m, dtype=bool)
+        if enabled:
+            allowed = np.ones(nz, dtype=bool) if columns is None else columns
+            single[pattern.ineq[per_row[pattern.ineq] == 1]] = True
+            single[A.indices[~allowed[entry_col]]] = False
         entries = np.flatnonzero(single[A.indices])
         # Grouped by variable, so that one reduceat gives each variable's tightest bound.
         entries = entries[np.argsort(entry_col[entries], kind="stable")]

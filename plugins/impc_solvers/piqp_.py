@@ -44,6 +44,9 @@ class PIQPPlugin(PluginBase):
     ``A``, ``G`` cost 87 µs at N = 24 instead of 26 µs, for the same closed loop at the mid
     tier. No warm start: PIQP's Python API takes no initial iterate; the persistent solver
     saves the set-up. Reported time: PIQP's ``update_time + solve_time``.
+
+    ``bounds_from_rows`` (the plugin's own option, not PIQP's): single-entry rows as
+    variable bounds; ``False`` keeps every row in ``G`` (the plain QP, for comparisons).
     """
 
     name = "piqp"
@@ -56,6 +59,7 @@ class PIQPPlugin(PluginBase):
         "compute_timings": True,
         "preconditioner_reuse_on_update": True,
         "verbose": False,
+        "bounds_from_rows": True,
     }
 
     def tier_options(self, tolerance: float) -> dict[str, Any]:
@@ -65,6 +69,9 @@ class PIQPPlugin(PluginBase):
             "eps_duality_gap_abs": tolerance,
             "eps_duality_gap_rel": tolerance,
         }
+
+    def cvxpy_options(self, settings: SolverSettings) -> dict[str, Any]:
+        return {k: v for k, v in settings.options.items() if k != "bounds_from_rows"}
 
     def build(self, qp: QPData, settings: SolverSettings) -> _PIQPSolver:
         return _PIQPSolver(qp, settings)
@@ -77,7 +84,8 @@ class _PIQPSolver:
         self.n, self.m = qp.n_var, qp.n_con
         self._pattern = RowPattern(qp.l, qp.u)
         pat = self._pattern
-        self._bounds = BoundRows(qp.A, pat)
+        options = dict(settings.options)
+        self._bounds = BoundRows(qp.A, pat, enabled=options.pop("bounds_from_rows"))
         self._eq = RowMap(qp.A, pat.eq, np.ones(pat.eq.size))
         self._ineq = RowMap(qp.A, self._bounds.kept, np.ones(self._bounds.kept.size))
         self._P = qp.P.copy()
@@ -86,7 +94,7 @@ class _PIQPSolver:
         self._h_l, self._h_u = self._l[self._bounds.kept], self._u[self._bounds.kept]
         self._bounds.update(self._Ax, self._l, self._u)
         self._solver = piqp.SparseSolver()
-        apply_options(self._solver.settings, settings.options, "PIQP")
+        apply_options(self._solver.settings, options, "PIQP")
         self._solver.setup(
             self._P,
             qp.q,

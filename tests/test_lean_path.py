@@ -1,0 +1,244 @@
+"""The lean per-iteration QP path (issue 9 item 2) and non-finite QP data (issue 13 item 5).
+
+Bounds from single-entry rows and condensing give the plain QP's solution on every shipped
+spec; the parameter map and the plugins' updates allocate nothing that grows with the QP;
+a claimed solution that violates the QP and non-finite data both end as ``solver_error``,
+for every registered plugin.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tracemalloc
+from pathlib import Path
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+
+from impc_framework import load_spec
+from impc_framework.cftoc import CFTOC
+from impc_framework.controller import IterativeMPC, StepStatus
+from impc_framework.simulate import simulate
+from impc_framework.solvers import QPData, QPStatus, get_solver
+from tests.conftest import SPECS
+from tests.test_plugins import PLUGINS
+
+SHIPPED = ["unicycle", *sorted(SPECS.glob("*.yaml"))]
+
+
+def _first_qp(spec) -> tuple[CFTOC, QPData]:
+    cftoc = CFTOC(spec.model, spec.mpc)
+    x0 = np.asarray(spec.initial_state, dtype=float)
+    U = np.zeros((spec.mpc.horizon, spec.model.system.q))
+    cftoc.set_parameters(x0, spec.model.system.rollout(x0, U), U)
+    return cftoc, cftoc.qp_data()
+
+
+def _states_and_inputs(cftoc: CFTOC, z: np.ndarray) -> np.ndarray:
+    X, U, _ = cftoc.unpack(z)
+    return np.concatenate([X.ravel(), U.ravel()])
+
+
+@pytest.mark.skipif("piqp" not in PLUGINS, reason="piqp is not installed")
+@pytest.mark.parametrize("spec", SHIPPED, ids=lambda s: Path(str(s)).stem)
+def test_bounds_from_rows_give_the_plain_qp_solution(spec):
+    cftoc, qp = _first_qp(load_spec(spec))
+    plugin = get_solver("piqp")
+    moved = plugin.setup(qp, plugin.settings("high")).solve()
+    plain = plugin.setup(qp, plugin.settings("high", {"bounds_from_rows": False})).solve()
+    assert moved.status is plain.status is QPStatus.SOLVED
+    np.testing.assert_allclose(
+        _states_and_inputs(cftoc, moved.x), _states_and_inputs(cftoc, plain.x), atol=1e-6
+    )
+    assert moved.objective == pytest.approx(plain.objective, rel=1e-9, abs=1e-9)
+
+
+def _bound_rows_qp(a: float) -> QPData:
+    """Rows ``z0 + z1 = 1``; ``a z0 ≤ 0.3·|a|`` style single-entry rows of varying sign,
+    two on the same variable (the tighter one binds), and a general row."""
+    P = sp.csc_matrix(np.diag([2.0, 1.0, 1.0]))
+    A = sp.csc_matrix(
+        np.array(
+            [
+                [1.0, 1.0, 0.0],  # equality
+                [a, 0.0, 0.0],  # single entry, coefficient a
+                [0.0, 0.0, 2.0],  # single entry: 2 z2 ≥ 1.2
+                [0.0, 0.0, -1.0],  # single entry: −z2 ≥ −0.9 (z2 ≤ 0.9)
+                [0.0, 1.0, -1.0],  # general
+            ]
+        )
+    )
+    l = np.array([1.0, -np.inf, 1.2, -0.9, -5.0])
+    u = np.array([1.0, 0.3 * a, np.inf, np.inf, 5.0])
+    return QPData(P, np.array([-3.0, -1.0, 0.0]), A, l, u, n_eq=1)
+
+
+@pytest.mark.skipif("piqp" not in PLUGINS, reason="piqp is not installed")
+def test_bound_rows_follow_coefficients_of_either_sign_and_refuse_zero():
+    plugin = get_solver("piqp")
+    settings = plugin.settings("high")
+    solver = plugin.setup(_bound_rows_qp(2.0), settings)
+    solver.solve()
+    for a in (-4.0, 0.5):
+        qp = _bound_rows_qp(a)
+        solver.update(q=qp.q, l=qp.l, u=qp.u, Ax=qp.A.data)
+        updated = solver.solve()
+        plain = plugin.setup(qp, plugin.settings("high", {"bounds_from_rows": False})).solve()
+        assert updated.status is QPStatus.SOLVED
+        np.testing.assert_allclose(updated.x, plain.x, atol=1e-7)
+        np.testing.assert_allclose(updated.y, plain.y, atol=1e-6)
+        # a z0 ≤ 0.3 a is z0 ≤ 0.3 for a > 0, z0 ≥ 0.3 for a < 0; z2 ≥ 0.6 binds.
+        assert updated.x[2] == pytest.approx(0.6, abs=1e-7)
+    Ax = _bound_rows_qp(1.0).A.data.copy()
+    Ax[1] = 0.0  # column 0 holds rows 0 and 1: the coefficient a, kept as an explicit zero
+    with pytest.raises(ValueError, match="row 1 became 0"):
+        solver.update(Ax=Ax)
+
+
+def _with_wrong_point(solver, shift: float):
+    """Make the wrapped solver claim success on a point moved by ``shift`` in z[0]."""
+    inner = solver._inner
+    honest = inner.solve
+
+    def solve():
+        sol = honest()
+        x = sol.x.copy()
+        x[0] += shift
+        return dataclasses.replace(sol, x=x)
+
+    inner.solve = solve
+
+
+@pytest.mark.parametrize("name", PLUGINS)
+def test_residual_check_turns_a_violating_solution_into_solver_error(name, unicycle):
+    cftoc, qp = _first_qp(unicycle)
+    plugin = get_solver(name)
+    solver = plugin.setup(qp, plugin.settings("mid"))
+    assert solver.solve().status is QPStatus.SOLVED
+    _with_wrong_point(solver, 32.0)  # x_0 = x(t) violated by 32, as DAQP's once was
+    sol = solver.solve()
+    assert sol.status is QPStatus.SOLVER_ERROR
+    assert "of the QP is violated by 32" in sol.raw_status
+    assert np.isnan(sol.x).all()
+
+
+@pytest.mark.parametrize("name", PLUGINS)
+def test_residual_check_accepts_what_the_tier_allows(name, unicycle):
+    """A violation well inside the tier's tolerance is not an error (the check is scaled)."""
+    _, qp = _first_qp(unicycle)
+    plugin = get_solver(name)
+    solver = plugin.setup(qp, plugin.settings("low"))
+    _with_wrong_point(solver, 1e-4)
+    assert solver.solve().status is QPStatus.SOLVED
+
+
+# h goes NaN (sqrt of a negative x, the whole left half-plane) or overflows to inf.
+NON_FINITE = {"nan": "x^2 + y^2 - 1 + 1e-9*sqrt(x)", "inf": "x^2 + y^2 - 1 + exp(900 - 300*x)"}
+
+
+def _non_finite_spec(tmp_path: Path, h: str) -> Path:
+    """The paper's unicycle at N = 8 with barrier ``h``."""
+    path = tmp_path / "non_finite.yaml"
+    path.write_text(
+        f"""
+name: non_finite
+system:
+  states: [x, y, theta, v]
+  inputs: [omega, a]
+  dt: 0.1
+  integrator: euler
+  dynamics: {{x: v*cos(theta), y: v*sin(theta), theta: omega, v: a}}
+  state_bounds: {{lower: [-10, -10, -10, -10], upper: [10, 10, 10, 10]}}
+  input_bounds: {{lower: [-7, -5], upper: [7, 5]}}
+barriers:
+  - {{type: expression, name: obstacle, h: "{h}"}}
+mpc: {{horizon: 8, mcbf: 2, gamma: [0.4, 0.4], target: [3, 0.01, 0, 0]}}
+simulation: {{initial_state: [-3, 0, 0, 0], steps: 5}}
+"""
+    )
+    return path
+
+
+@pytest.mark.filterwarnings("ignore:invalid value:RuntimeWarning")  # the point of the test
+@pytest.mark.parametrize("kind", NON_FINITE)
+@pytest.mark.parametrize("name", PLUGINS)
+def test_non_finite_qp_data_is_a_solver_error_and_never_applied(name, kind, tmp_path):
+    spec = load_spec(_non_finite_spec(tmp_path, NON_FINITE[kind]), solver=name)
+    controller = IterativeMPC(spec)
+    result = controller.step(np.asarray(spec.initial_state, dtype=float))
+    assert result.status is StepStatus.SOLVER_ERROR
+    assert name in result.message and "non-finite QP data" in result.message
+    assert np.isnan(result.u).all()
+    trajectory = simulate(controller, steps=3)
+    assert trajectory.status == "solver_error"
+    assert len(trajectory.states) == 1  # nothing applied
+
+
+@pytest.mark.parametrize("name", PLUGINS)
+def test_solver_recovers_after_non_finite_data(name, unicycle):
+    """Set up on NaN data, the plugin waits for finite data and then solves that QP."""
+    cftoc, qp = _first_qp(unicycle)
+    plugin = get_solver(name)
+    settings = plugin.settings("mid")
+    bad_q = qp.q.copy()
+    bad_q[3] = np.nan
+    solver = plugin.setup(dataclasses.replace(qp, q=bad_q), settings)
+    sol = solver.solve()
+    assert sol.status is QPStatus.SOLVER_ERROR and "q[3] = nan" in sol.raw_status
+    solver.update(q=qp.q)
+    np.testing.assert_allclose(
+        solver.solve().x, plugin.setup(qp, settings).solve().x, atol=1e-5, rtol=1e-6
+    )
+    Ax = qp.A.data.copy()
+    Ax[0] = np.inf
+    solver.update(Ax=Ax)
+    assert "Ax[0] = inf" in solver.solve().raw_status
+    solver.update(Ax=qp.A.data)
+    assert solver.solve().status is QPStatus.SOLVED
+
+
+def _update_peak_bytes(spec, name: str) -> tuple[int, int]:
+    """Peak bytes traced during one parameter map + solver update, and the bytes of Ax."""
+    controller = IterativeMPC(spec, name)
+    controller.step(np.asarray(spec.initial_state, dtype=float))
+    cftoc, solver = controller.cftoc, controller._solver
+
+    def one_update():
+        solver.update(**cftoc.qp_updates())
+
+    one_update()
+    tracemalloc.start()
+    try:
+        tracemalloc.reset_peak()
+        base = tracemalloc.get_traced_memory()[0]
+        one_update()
+        peak = tracemalloc.get_traced_memory()[1] - base
+    finally:
+        tracemalloc.stop()
+    return peak, cftoc.qp_updates()["Ax"].nbytes
+
+
+@pytest.mark.parametrize("name", [n for n in ("osqp", "piqp") if n in PLUGINS])
+def test_parameter_map_and_update_allocate_nothing_that_grows(name, unicycle):
+    """Only fixed per-call overhead (keyword dicts, scalars): no array of the QP's size
+    (at N = 48 Ax alone is 13.7 kB, a mask of the rows 0.9 kB)."""
+    peaks = []
+    for horizon in (12, 48):
+        peak, ax_bytes = _update_peak_bytes(unicycle.with_mpc(horizon=horizon), name)
+        assert peak < 2048, (horizon, peak)
+        peaks.append(peak)
+    assert ax_bytes > 4 * 2048  # so that a copy of Ax could not hide under the bound
+    assert peaks[1] <= peaks[0] + 256, peaks
+
+
+def test_fused_map_returns_views_of_one_buffer(unicycle):
+    cftoc, qp = _first_qp(unicycle)
+    first = cftoc.qp_updates()
+    kept = {k: v.copy() for k, v in first.items()}
+    cftoc.theta[:-1] = np.random.default_rng(3).normal(size=cftoc.theta.size - 1)
+    second = cftoc.qp_updates()
+    assert second is first and not np.array_equal(second["Ax"], kept["Ax"])
+    np.testing.assert_array_equal(kept["Ax"], qp.A.data)
+    np.testing.assert_array_equal(kept["l"], qp.l)
+    np.testing.assert_array_equal(kept["u"], qp.u)
