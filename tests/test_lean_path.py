@@ -19,6 +19,7 @@ import scipy.sparse as sp
 from impc_framework import load_spec
 from impc_framework.cftoc import CFTOC
 from impc_framework.controller import IterativeMPC, StepStatus
+from impc_framework.errors import SpecError
 from impc_framework.simulate import simulate
 from impc_framework.solvers import QPData, QPStatus, get_solver
 from tests.conftest import SPECS
@@ -194,6 +195,8 @@ def test_solver_recovers_after_non_finite_data(name, unicycle):
     Ax[0] = np.inf
     solver.update(Ax=Ax)
     assert "Ax[0] = inf" in solver.solve().raw_status
+    solver.update(q=qp.q)  # finite, but the Ax kept from before is not
+    assert "Ax[0] = inf" in solver.solve().raw_status
     solver.update(Ax=qp.A.data)
     assert solver.solve().status is QPStatus.SOLVED
 
@@ -208,14 +211,19 @@ def _update_peak_bytes(spec, name: str) -> tuple[int, int]:
         solver.update(**cftoc.qp_updates())
 
     one_update()
+    peaks = []
     tracemalloc.start()
     try:
-        tracemalloc.reset_peak()
-        base = tracemalloc.get_traced_memory()[0]
-        one_update()
-        peak = tracemalloc.get_traced_memory()[1] - base
+        # The least of several calls: an occasional interpreter-level allocation (a dict
+        # resized, a cache filled) is not the loop's.
+        for _ in range(7):
+            tracemalloc.reset_peak()
+            base = tracemalloc.get_traced_memory()[0]
+            one_update()
+            peaks.append(tracemalloc.get_traced_memory()[1] - base)
     finally:
         tracemalloc.stop()
+    peak = min(peaks)
     return peak, cftoc.qp_updates()["Ax"].nbytes
 
 
@@ -229,7 +237,7 @@ def test_parameter_map_and_update_allocate_nothing_that_grows(name, unicycle):
         assert peak < 2048, (horizon, peak)
         peaks.append(peak)
     assert ax_bytes > 4 * 2048  # so that a copy of Ax could not hide under the bound
-    assert peaks[1] <= peaks[0] + 256, peaks
+    assert peaks[1] <= peaks[0] + 512, peaks  # per-call noise ≈ 300 B; a row mask is 870 B
 
 
 def test_fused_map_returns_views_of_one_buffer(unicycle):
@@ -242,3 +250,60 @@ def test_fused_map_returns_views_of_one_buffer(unicycle):
     np.testing.assert_array_equal(kept["Ax"], qp.A.data)
     np.testing.assert_array_equal(kept["l"], qp.l)
     np.testing.assert_array_equal(kept["u"], qp.u)
+
+
+@pytest.mark.skipif("daqp" not in PLUGINS, reason="daqp is not installed")
+@pytest.mark.parametrize("spec", SHIPPED, ids=lambda s: Path(str(s)).stem)
+def test_condensing_gives_the_plain_qp_solution(spec):
+    """Against DAQP on the plain (dense, uncondensed) QP: the same active-set method on both
+    forms. An interior point reference at 1e-9 is not enough: on the double integrator the
+    minimizer is flat to 1e-12 of the cost, and PIQP's X differs from the exact one by 2e-4."""
+    import daqp
+
+    cftoc, qp = _first_qp(load_spec(spec))
+    plugin = get_solver("daqp")
+    sol = plugin.setup(qp, plugin.settings("high")).solve()
+    P = (qp.P + sp.triu(qp.P, 1).T).toarray()
+    sense = np.zeros(qp.n_con, dtype=np.int32)
+    sense[: qp.n_eq] = 5  # DAQP's equality constraints
+    z, _, flag, _ = daqp.solve(P, qp.q, qp.A.toarray(), qp.u, qp.l, sense, primal_tol=1e-9)
+    assert sol.status is QPStatus.SOLVED and flag == 1
+    np.testing.assert_allclose(
+        _states_and_inputs(cftoc, sol.x), _states_and_inputs(cftoc, z), atol=1e-6
+    )
+
+
+@pytest.mark.skipif("daqp" not in PLUGINS, reason="daqp is not installed")
+def test_condensing_refuses_a_qp_without_a_triangular_state_block():
+    P = sp.csc_matrix(np.eye(3))
+    A = sp.csc_matrix(np.array([[1.0, 1.0, 0.0], [0.0, 0.0, 1.0]]))  # z0 + z1 = 1: z1 above
+    l, u = np.array([1.0, 0.0]), np.array([1.0, np.inf])
+    rows_not_first = QPData(P, np.zeros(3), A[::-1].tocsc(), l[::-1], u[::-1], n_eq=1)
+    upper = QPData(
+        P,
+        np.zeros(3),
+        sp.csc_matrix(np.array([[1.0, 1, 0], [1, 1, 0], [0, 0, 1]])),
+        np.array([1.0, 2.0, 0.0]),
+        np.array([1.0, 2.0, np.inf]),
+        n_eq=2,
+    )
+    plugin = get_solver("daqp")
+    for qp, message in ((rows_not_first, "equality rows first"), (upper, "lower-triangular")):
+        with pytest.raises(SpecError, match=message):
+            plugin.setup(qp, plugin.settings("mid"))
+
+
+@pytest.mark.skipif("daqp" not in PLUGINS, reason="daqp is not installed")
+def test_condensed_update_to_an_infeasible_qp_is_infeasible(unicycle):
+    """DAQP's updated workspace claims success on an infeasible QP; the plugin asks a fresh
+    solve instead, so the status is honest (and the residual check stands behind it)."""
+    plugin = get_solver("daqp")
+    cftoc, feasible = _first_qp(unicycle)
+    solver = plugin.setup(feasible, plugin.settings("mid"))
+    assert solver.solve().status is QPStatus.SOLVED
+    x0 = np.array([9.9, 0.0, 0.0, 5.0])  # x_1 = 10.4 whatever the input: outside |x| ≤ 10
+    U = np.zeros((unicycle.mpc.horizon, unicycle.model.system.q))
+    cftoc.set_parameters(x0, unicycle.model.system.rollout(x0, U), U)
+    solver.update(**cftoc.qp_updates())
+    sol = solver.solve()
+    assert sol.status is QPStatus.INFEASIBLE and np.isnan(sol.x).all()

@@ -75,10 +75,13 @@ class CheckedSolver:
         self._build, self._name, self._tolerance = build, name, tolerance
         self._P, self._A, self._n_eq = qp.P.copy(), qp.A.copy(), qp.n_eq
         self._q, self._l, self._u = (np.array(v, dtype=float) for v in (qp.q, qp.l, qp.u))
-        self._error = self._scan(q=self._q, l=self._l, u=self._u, Px=self._P.data, Ax=self._A.data)
+        self._error = self._scan_all()
         # Without finite data there is nothing to set up; the first finite update does it.
         self._inner: QPSolver | None = None if self._error else build(qp)
-        self._stale = False
+        self._stale = self._P_changed = False
+
+    def _scan_all(self) -> str | None:
+        return self._scan(q=self._q, l=self._l, u=self._u, Px=self._P.data, Ax=self._A.data)
 
     @staticmethod
     def _scan(**vectors: np.ndarray | None) -> str | None:
@@ -100,15 +103,22 @@ class CheckedSolver:
         self._error = self._scan(q=q, l=l, u=u, Px=Px, Ax=Ax)
         if self._error or self._inner is None or self._stale:
             self._keep(q, l, u, Px, Ax)
+            self._P_changed |= Px is not None
+            self._error = self._error or self._scan_all()
             if self._error:
                 self._stale = True
-            elif self._inner is None:
+                return
+            if self._inner is None:
                 self._inner = self._build(self.data())
             else:
                 self._inner.update(
-                    q=self._q, l=self._l, u=self._u, Px=self._P.data, Ax=self._A.data
+                    q=self._q,
+                    l=self._l,
+                    u=self._u,
+                    Px=self._P.data if self._P_changed else None,
+                    Ax=self._A.data,
                 )
-                self._stale = False
+            self._stale = self._P_changed = False
             return
         # The solver first: data it refuses (it raises) are not kept either.
         self._inner.update(q=q, l=l, u=u, Px=Px, Ax=Ax)

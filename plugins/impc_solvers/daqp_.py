@@ -1,0 +1,244 @@
+"""DAQP (dual active set, dense) on the condensed QP: the states eliminated through the
+equality rows, with a persistent, hot-started DAQP workspace.
+
+Generic from :class:`QPData`, checked at set-up: the equality rows come first and their
+block on the first ``n_eq`` variables (the states ``x``) is unit lower-triangular, ``E_x``.
+Then ``x = x̂ + S w`` for the other variables ``w`` (inputs, slacks), with
+``[S | x̂] = E_x⁻¹ [−E_w | b]`` by one triangular solve, and with ``z = T w + t``,
+``T = [S; I]``, ``t = [x̂; 0]`` the QP becomes (Eq. (16) in the inputs alone)
+
+    minimize ½ wᵀ H w + fᵀ w   s.t.   lo ≤ w ≤ hi,   l_I − A_I t ≤ A_I T w ≤ u_I − A_I t
+
+``H = Tᵀ P T``, ``f = Tᵀ (P t + q)``; single-entry rows on ``w`` become DAQP's simple
+bounds (:class:`BoundRows`), the other inequality rows ``I`` stay rows. The slacks ω stay
+variables with their weight S: turning them into DAQP's soft constraints would change the
+cost of a violation from the paper's ``S (ω − ω_r)²``.
+
+Every iteration rebuilds ``H``, ``f`` and the rows (dense; ``A_k``, ``B_k`` change ``S``):
+O(N³) work, so this plugin is for short horizons. DAQP's answer is mapped back to ``z``
+and, like every plugin's, tested against the original rows by :class:`CheckedSolver`:
+an updated DAQP workspace reports success on an infeasible QP (measured: exit flag 1 on
+``5 ≤ z₁ + z₂ ≤ 1``), so a failed check here first asks a fresh DAQP solve for its status.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any, ClassVar
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.linalg import solve_triangular
+
+from impc_framework.errors import SpecError
+from impc_framework.solvers import QPData, QPSolution, QPStatus, SolverSettings, status_from_table
+from impc_framework.solvers.checks import primal_violation
+from impc_solvers._base import BoundRows, PluginBase, RowMap, RowPattern, finish
+
+_STATUS = {
+    1: QPStatus.SOLVED,
+    2: QPStatus.SOLVED,  # soft optimal: never reached, no soft constraints are set
+    -1: QPStatus.INFEASIBLE,
+    -2: QPStatus.SOLVER_ERROR,  # cycling
+    -3: QPStatus.DUAL_INFEASIBLE,
+    -4: QPStatus.MAX_ITERATIONS,
+    -5: QPStatus.SOLVER_ERROR,  # non-convex
+    -6: QPStatus.SOLVER_ERROR,  # overdetermined initial active set
+    -7: QPStatus.TIME_LIMIT,
+}
+
+
+class DAQPPlugin(PluginBase):
+    """DAQP ≥ 0.6 on the condensed QP. Defaults: 1000 iterations, otherwise DAQP's own.
+
+    Tiers set ``primal_tol`` to the tier's tolerance (DAQP's ``dual_tol`` stays 1e-12).
+    ``max_iter`` is the plugin's name for DAQP's ``iter_limit`` (one name across plugins).
+    Warm start: DAQP's workspace keeps the last active set between solves. Reported time:
+    DAQP's ``solve_time``; condensing (triangular solve, ``H``, the rows) is the framework's.
+    """
+
+    name = "daqp"
+    module = "daqp"
+    distribution = "daqp"
+    cvxpy_name = "DAQP"
+    defaults: ClassVar[dict[str, Any]] = {"max_iter": 1000}
+
+    def tier_options(self, tolerance: float) -> dict[str, Any]:
+        return {"primal_tol": tolerance}
+
+    def cvxpy_options(self, settings: SolverSettings) -> dict[str, Any]:
+        options = dict(settings.options)
+        options["iter_limit"] = options.pop("max_iter")
+        return options
+
+    def build(self, qp: QPData, settings: SolverSettings) -> _DAQPSolver:
+        return _DAQPSolver(qp, settings)
+
+
+def _condensable(qp: QPData, pattern: RowPattern) -> int:
+    """The number of states ``n_x``; a :class:`SpecError` saying what is missing otherwise."""
+    n_x = pattern.eq.size
+    if n_x == 0 or n_x >= qp.n_var or not np.array_equal(pattern.eq, np.arange(n_x)):
+        raise SpecError(
+            "solver",
+            "daqp",
+            "condensing needs the equality rows first and fewer of them than variables "
+            f"(equality rows {pattern.eq.tolist()[:8]}…, {qp.n_var} variables)",
+        )
+    block = sp.coo_matrix(qp.A[:n_x, :n_x])
+    diagonal = np.zeros(n_x, dtype=bool)
+    diagonal[block.row[block.row == block.col]] = True
+    if (block.col > block.row).any() or not diagonal.all():
+        raise SpecError(
+            "solver",
+            "daqp",
+            "condensing needs the equality rows' block on the first variables (the states) "
+            "to be lower-triangular with a structural diagonal",
+        )
+    return n_x
+
+
+class _DAQPSolver:
+    def __init__(self, qp: QPData, settings: SolverSettings) -> None:
+        import daqp
+
+        self._daqp = daqp
+        self.n, self.m = qp.n_var, qp.n_con
+        self._pattern = RowPattern(qp.l, qp.u)
+        n_x = _condensable(qp, self._pattern)
+        self._n_x, n_w = n_x, qp.n_var - n_x
+        options = dict(settings.options)
+        options["iter_limit"] = options.pop("max_iter")
+        self._options = options
+        A = qp.A
+        split = A.indptr[n_x]  # CSC: the state columns' nonzeros come first
+        A_x = sp.csc_matrix((A.data[:split], A.indices[:split], A.indptr[: n_x + 1]), (self.m, n_x))
+        A_w = sp.csc_matrix(
+            (A.data[split:], A.indices[split:], A.indptr[n_x:] - split), (self.m, n_w)
+        )
+        self._split = split
+        eq = self._pattern.eq
+        self._E_x, self._E_w = RowMap(A_x, eq, np.ones(n_x)), RowMap(A_w, eq, np.ones(n_x))
+        columns = np.arange(self.n) >= n_x
+        self._bounds = BoundRows(A, self._pattern, columns=columns)
+        kept = self._bounds.kept
+        self._I_x, self._I_w = (
+            RowMap(A_x, kept, np.ones(kept.size)),
+            RowMap(A_w, kept, np.ones(kept.size)),
+        )
+        P = (qp.P + sp.triu(qp.P, 1).T).tocsc()
+        self._P, self._A_indices, self._A_indptr = P, A.indices.copy(), A.indptr.copy()
+        self._P_xx, self._P_xw = P[:n_x, :n_x].tocsr(), P[:n_x, n_x:].tocsr()
+        self._P_ww = P[n_x:, n_x:].toarray()
+        self._q = qp.q.copy()
+        self._Ax, self._l, self._u = A.data.copy(), qp.l.copy(), qp.u.copy()
+        self._rhs = np.empty((n_x, n_w + 1))
+        self._sense = np.zeros(n_w + kept.size, dtype=np.int32)
+        self._model = daqp.Model()
+        self._ready = False
+        self._condense()
+
+    def _condense(self) -> None:
+        """``H, f``, the condensed rows and their bounds for the current data."""
+        n_x = self._n_x
+        Ax_x, Ax_w = self._Ax[: self._split], self._Ax[self._split :]
+        E_x = self._E_x.set_values(Ax_x).toarray()
+        if not np.all(np.diagonal(E_x) == 1.0):
+            raise ValueError("daqp: the states' equality block must keep a unit diagonal")
+        rhs = self._rhs
+        rhs[:, :-1] = -self._E_w.set_values(Ax_w).toarray()
+        rhs[:, -1] = self._l[:n_x]
+        solved = solve_triangular(E_x, rhs, lower=True, unit_diagonal=True, check_finite=False)
+        S, x_hat = solved[:, :-1], solved[:, -1]
+        PS = self._P_xx @ S
+        cross = S.T @ self._P_xw
+        self._H = S.T @ PS + cross + cross.T + self._P_ww
+        q_x, q_w = self._q[:n_x], self._q[n_x:]
+        self._f = S.T @ (self._P_xx @ x_hat + q_x) + self._P_xw.T @ x_hat + q_w
+        I_x = self._I_x.set_values(Ax_x)
+        self._C = I_x @ S + self._I_w.set_values(Ax_w).toarray()
+        offset = I_x @ x_hat
+        kept = self._bounds.kept
+        self._bounds.update(self._Ax, self._l, self._u)
+        self._upper = np.concatenate([self._bounds.upper[n_x:], self._u[kept] - offset])
+        self._lower = np.concatenate([self._bounds.lower[n_x:], self._l[kept] - offset])
+        self._S, self._x_hat = S, x_hat
+
+    def update(self, *, q=None, l=None, u=None, Px=None, Ax=None) -> None:
+        if Px is not None:
+            raise ValueError("daqp: P is condensed once at set-up; a new P needs a new set-up")
+        if l is not None or u is not None:
+            self._pattern.check(self._l if l is None else l, self._u if u is None else u)
+        for target, values in ((self._q, q), (self._l, l), (self._u, u), (self._Ax, Ax)):
+            if values is not None:
+                target[:] = values
+        self._condense()
+        if self._ready:
+            self._model.update(
+                H=self._H, f=self._f, A=self._C, bupper=self._upper, blower=self._lower
+            )
+
+    def _fresh(self) -> tuple[Any, ...]:
+        return self._daqp.solve(
+            self._H, self._f, self._C, self._upper, self._lower, self._sense, **self._options
+        )
+
+    def solve(self) -> QPSolution:
+        start = time.perf_counter()
+        if not self._ready:
+            flag, _ = self._model.setup(
+                self._H, self._f, self._C, self._upper, self._lower, self._sense
+            )
+            self._model.settings = self._options
+            self._ready = flag >= 0
+        if self._ready:
+            w, fval, flag, info = self._model.solve()
+            if flag > 0 and self._violates(w):
+                w, fval, flag, info = self._fresh()
+        else:
+            w, fval, flag, info = self._fresh()
+        wall = time.perf_counter() - start
+        status = status_from_table(_STATUS, int(flag))
+        if status is not QPStatus.SOLVED:
+            self._ready = False  # a workspace that failed is set up again
+        w = np.array(w, dtype=float)
+        z = np.concatenate([self._S @ w + self._x_hat, w])
+        lam = np.array(info["lam"], dtype=float)
+        state = (self._bounds.snapshot(), self._Ax.copy(), self._q.copy(), z)
+        return finish(
+            self.n,
+            self.m,
+            status,
+            f"daqp exit flag {int(flag)}",
+            z,
+            lambda: self._duals(lam, *state),
+            0.5 * z @ (self._P @ z) + self._q @ z,
+            int(info["iterations"]),
+            float(info["solve_time"]),
+            {"wall_time_s": wall},
+        )
+
+    def _violates(self, w: np.ndarray) -> bool:
+        tolerance = 10.0 * self._options["primal_tol"]
+        n_w = self._H.shape[0]
+        rows = primal_violation(self._C @ w, self._lower[n_w:], self._upper[n_w:])
+        box = primal_violation(w, self._lower[:n_w], self._upper[:n_w])
+        return bool(max(rows.max(initial=0.0), box.max(initial=0.0)) > tolerance)
+
+    def _duals(
+        self, lam: np.ndarray, bounds: tuple, Ax: np.ndarray, q: np.ndarray, z: np.ndarray
+    ) -> np.ndarray:
+        """OSQP-form ``y``: DAQP's multipliers on the rows and bounds (same sign convention),
+        and the equality rows' from the stationarity of the states,
+        ``E_xᵀ y_E = −(P z + q + A_Iᵀ y_I)_x`` (the bounds act on ``w`` only)."""
+        n_x, n_w = self._n_x, self._H.shape[0]
+        A = sp.csc_matrix((Ax, self._A_indices, self._A_indptr), (self.m, self.n))
+        y = np.zeros(self.m)
+        y[self._bounds.kept] = lam[n_w:]
+        w_bounds = np.zeros(self.n)
+        w_bounds[n_x:] = lam[:n_w]
+        y += self._bounds.duals(w_bounds, self.m, bounds)
+        gradient = self._P @ z + q + A.T @ y
+        E_x = A[:n_x, :n_x].toarray()
+        y[:n_x] = solve_triangular(E_x.T, -gradient[:n_x], lower=False, unit_diagonal=True)
+        return y
