@@ -307,3 +307,22 @@ def test_condensed_update_to_an_infeasible_qp_is_infeasible(unicycle):
     solver.update(**cftoc.qp_updates())
     sol = solver.solve()
     assert sol.status is QPStatus.INFEASIBLE and np.isnan(sol.x).all()
+
+
+@pytest.mark.parametrize("name", PLUGINS)
+def test_a_solver_that_raises_is_a_solver_error_and_set_up_again(name, unicycle):
+    """Any exception of the solver's own (not a refused update) ends as ``solver_error`` with
+    its message; the next update sets the solver up again from the kept data."""
+    _, qp = _first_qp(unicycle)
+    plugin = get_solver(name)
+    solver = plugin.setup(qp, plugin.settings("mid"))
+
+    def broken():
+        raise RuntimeError("workspace corrupted")
+
+    solver._inner.solve = broken
+    sol = solver.solve()
+    assert sol.status is QPStatus.SOLVER_ERROR
+    assert sol.raw_status == f"{name} raised RuntimeError: workspace corrupted"
+    solver.update(q=qp.q)
+    assert solver.solve().status is QPStatus.SOLVED

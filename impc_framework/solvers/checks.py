@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
@@ -76,22 +77,34 @@ class CheckedSolver:
         self._P, self._A, self._n_eq = qp.P.copy(), qp.A.copy(), qp.n_eq
         self._q, self._l, self._u = (np.array(v, dtype=float) for v in (qp.q, qp.l, qp.u))
         self._error = self._scan_all()
-        # Without finite data there is nothing to set up; the first finite update does it.
-        self._inner: QPSolver | None = None if self._error else build(qp)
         self._stale = self._P_changed = False
+        # Without finite data there is nothing to set up; the first finite update does it.
+        self._inner: QPSolver | None = None if self._error else self._guarded(build, qp)
+
+    def _guarded(self, call: Callable[..., Any], *args: Any, **kwargs: Any) -> Any:
+        """``call``, with any exception but ``ValueError`` (a refused update, the protocol's
+        way to say so) kept as this solver's error: the solver's state is then unknown, so it
+        is set up again from the kept data on the next finite update."""
+        try:
+            return call(*args, **kwargs)
+        except ValueError:
+            raise
+        except Exception as exc:  # noqa: BLE001 - a solver's own exception types vary
+            self._error = f"{self._name} raised {type(exc).__name__}: {exc}"
+            self._inner = None
+            return None
 
     def _scan_all(self) -> str | None:
         return self._scan(q=self._q, l=self._l, u=self._u, Px=self._P.data, Ax=self._A.data)
 
-    @staticmethod
-    def _scan(**vectors: np.ndarray | None) -> str | None:
+    def _scan(self, **vectors: np.ndarray | None) -> str | None:
         for name, values in vectors.items():
             if values is None:
                 continue
             limit = {"l": -np.inf, "u": np.inf}.get(name, 0.0)
             message = nonfinite(name, values, infinite_ok=limit)
             if message:
-                return message
+                return f"{message}; not passed to {self._name}"
         return None
 
     def update(self, *, q=None, l=None, u=None, Px=None, Ax=None) -> None:
@@ -109,9 +122,10 @@ class CheckedSolver:
                 self._stale = True
                 return
             if self._inner is None:
-                self._inner = self._build(self.data())
+                self._inner = self._guarded(self._build, self.data())
             else:
-                self._inner.update(
+                self._guarded(
+                    self._inner.update,
                     q=self._q,
                     l=self._l,
                     u=self._u,
@@ -121,8 +135,9 @@ class CheckedSolver:
             self._stale = self._P_changed = False
             return
         # The solver first: data it refuses (it raises) are not kept either.
-        self._inner.update(q=q, l=l, u=u, Px=Px, Ax=Ax)
+        self._guarded(self._inner.update, q=q, l=l, u=u, Px=Px, Ax=Ax)
         self._keep(q, l, u, Px, Ax)
+        self._stale = self._inner is None
 
     def _keep(self, q, l, u, Px, Ax) -> None:
         for target, values in (
@@ -150,9 +165,11 @@ class CheckedSolver:
         """
         n, m = self._P.shape[0], self._A.shape[0]
         if self._error or self._inner is None:
-            raw = f"{self._error}; not passed to {self._name}"
+            raw = self._error or f"{self._name} is not set up"
             return nan_solution(n, m, QPStatus.SOLVER_ERROR, raw, 0.0)
-        sol = self._inner.solve()
+        sol = self._guarded(self._inner.solve)
+        if sol is None:
+            return nan_solution(n, m, QPStatus.SOLVER_ERROR, self._error, 0.0)
         if sol.status is not QPStatus.SOLVED:
             return sol
         Az = self._A @ sol.x
