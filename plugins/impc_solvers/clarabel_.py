@@ -107,7 +107,7 @@ class _ClarabelSolver:
         if Px is not None:
             self._P.data[:] = Px
         if Ax is not None:
-            self._rows.matrix.data[:] = self._rows.values(Ax)
+            self._rows.set_values(Ax)
         if not self._updatable:
             self._build()
             return

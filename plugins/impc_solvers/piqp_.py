@@ -85,7 +85,7 @@ class _PIQPSolver:
         self._pattern = RowPattern(qp.l, qp.u)
         pat = self._pattern
         options = dict(settings.options)
-        self._bounds = BoundRows(qp.A, pat, enabled=options.pop("bounds_from_rows"))
+        self._bounds = BoundRows(qp.A, pat, enabled=options.pop("bounds_from_rows", True))
         self._eq = RowMap(qp.A, pat.eq, np.ones(pat.eq.size))
         self._ineq = RowMap(qp.A, self._bounds.kept, np.ones(self._bounds.kept.size))
         self._P = qp.P.copy()
