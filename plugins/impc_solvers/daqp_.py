@@ -28,12 +28,15 @@ from typing import Any, ClassVar
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.linalg import solve_triangular
+from scipy.linalg.lapack import dtrtrs
+from threadpoolctl import ThreadpoolController
 
 from impc_framework.errors import SpecError
 from impc_framework.solvers import QPData, QPSolution, QPStatus, SolverSettings, status_from_table
 from impc_framework.solvers.checks import primal_violation
 from impc_solvers._base import BoundRows, PluginBase, RowMap, RowPattern, finish
+
+_BLAS = ThreadpoolController()
 
 _STATUS = {
     1: QPStatus.SOLVED,
@@ -139,7 +142,15 @@ class _DAQPSolver:
         self._condense()
 
     def _condense(self) -> None:
-        """``H, f``, the condensed rows and their bounds for the current data."""
+        """``H, f``, the condensed rows and their bounds for the current data.
+
+        BLAS runs on one thread: these matrices are ~100 × 100, and threaded OpenBLAS spent
+        78 ms instead of 1.5 ms on one triangular solve at N = 24 on a loaded 2-core machine.
+        """
+        with _BLAS.limit(limits=1, user_api="blas"):
+            self._condense_single_threaded()
+
+    def _condense_single_threaded(self) -> None:
         n_x = self._n_x
         Ax_x, Ax_w = self._Ax[: self._split], self._Ax[self._split :]
         E_x = self._E_x.set_values(Ax_x).toarray()
@@ -148,7 +159,7 @@ class _DAQPSolver:
         rhs = self._rhs
         rhs[:, :-1] = -self._E_w.set_values(Ax_w).toarray()
         rhs[:, -1] = self._l[:n_x]
-        solved = solve_triangular(E_x, rhs, lower=True, unit_diagonal=True, check_finite=False)
+        solved, _ = dtrtrs(E_x, rhs, lower=1, unitdiag=1)
         S, x_hat = solved[:, :-1], solved[:, -1]
         PS = self._P_xx @ S
         cross = S.T @ self._P_xw
@@ -240,5 +251,5 @@ class _DAQPSolver:
         y += self._bounds.duals(w_bounds, self.m, bounds)
         gradient = self._P @ z + q + A.T @ y
         E_x = A[:n_x, :n_x].toarray()
-        y[:n_x] = solve_triangular(E_x.T, -gradient[:n_x], lower=False, unit_diagonal=True)
+        y[:n_x] = dtrtrs(E_x, -gradient[:n_x], lower=1, trans=1, unitdiag=1)[0]
         return y
