@@ -8,6 +8,7 @@ is put on ``sys.path``; the registry must list it, the controller must use it an
 from __future__ import annotations
 
 import json
+import re
 import sys
 import textwrap
 
@@ -128,5 +129,7 @@ def test_cli_turns_a_missing_solver_into_one_line(monkeypatch):
 
 
 def test_unregistered_name_lists_the_registered_ones():
-    with pytest.raises(SolverNotFound, match="registered: clarabel, osqp, piqp"):
+    names = solver_names()
+    assert {"clarabel", "osqp", "piqp"} <= set(names)
+    with pytest.raises(SolverNotFound, match=re.escape(f"registered: {', '.join(names)}")):
         get_solver("gurobi")
