@@ -29,12 +29,13 @@ from typing import Any, ClassVar
 import numpy as np
 import scipy.sparse as sp
 from scipy.linalg.lapack import dtrtrs
+from scipy.sparse._sparsetools import csr_matvec, csr_matvecs
 from threadpoolctl import ThreadpoolController
 
 from impc_framework.errors import SpecError
 from impc_framework.solvers import QPData, QPSolution, QPStatus, SolverSettings, status_from_table
 from impc_framework.solvers.checks import primal_violation
-from impc_solvers._base import BoundRows, PluginBase, RowMap, RowPattern, finish
+from impc_solvers._base import BoundRows, PluginBase, RowPattern, finish
 
 _BLAS = ThreadpoolController()
 
@@ -101,6 +102,21 @@ def _condensable(qp: QPData, pattern: RowPattern) -> int:
     return n_x
 
 
+def _scatter_plan(
+    A: sp.csc_matrix, rows: np.ndarray, columns: slice, stride: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Where the nonzeros of ``A[rows, columns]`` go in a dense C-order block of row length
+    ``stride``: ``(positions in A.data, flat positions in the block)``."""
+    position = np.full(A.shape[0], -1)
+    position[rows] = np.arange(rows.size)
+    col = np.repeat(np.arange(A.shape[1]), np.diff(A.indptr))
+    entries = np.flatnonzero(
+        (position[A.indices] >= 0) & (col >= columns.start) & (col < columns.stop)
+    )
+    flat = position[A.indices[entries]] * stride + col[entries] - columns.start
+    return entries, flat
+
+
 class _DAQPSolver:
     def __init__(self, qp: QPData, settings: SolverSettings) -> None:
         import daqp
@@ -114,28 +130,36 @@ class _DAQPSolver:
         options["iter_limit"] = options.pop("max_iter")
         self._options = options
         A = qp.A
-        split = A.indptr[n_x]  # CSC: the state columns' nonzeros come first
-        A_x = sp.csc_matrix((A.data[:split], A.indices[:split], A.indptr[: n_x + 1]), (self.m, n_x))
-        A_w = sp.csc_matrix(
-            (A.data[split:], A.indices[split:], A.indptr[n_x:] - split), (self.m, n_w)
-        )
-        self._split = split
         eq = self._pattern.eq
-        self._E_x, self._E_w = RowMap(A_x, eq, np.ones(n_x)), RowMap(A_w, eq, np.ones(n_x))
-        columns = np.arange(self.n) >= n_x
-        self._bounds = BoundRows(A, self._pattern, columns=columns)
+        states, others = slice(0, n_x), slice(n_x, self.n)
+        self._bounds = BoundRows(A, self._pattern, columns=np.arange(self.n) >= n_x)
         kept = self._bounds.kept
-        self._I_x, self._I_w = (
-            RowMap(A_x, kept, np.ones(kept.size)),
-            RowMap(A_w, kept, np.ones(kept.size)),
-        )
+        # Dense blocks filled by one gather and one scatter each from the nonzeros of A.
+        self._E_plan = _scatter_plan(A, eq, states, n_x)
+        self._Ew_plan = _scatter_plan(A, eq, others, n_w + 1)
+        self._Iw_plan = _scatter_plan(A, kept, others, n_w)
+        # The rows' state part stays sparse (CSR, values gathered in place): a product with S.
+        tags = np.arange(1, A.nnz + 1, dtype=float)  # 1-based positions in A.data
+        I_x = sp.csc_matrix((tags, A.indices, A.indptr), A.shape).tocsr()[kept][:, states]
+        I_x.sort_indices()
+        self._Ix_index = I_x.data.astype(np.intp) - 1
+        self._I_x = I_x
         P = (qp.P + sp.triu(qp.P, 1).T).tocsc()
         self._P, self._A_indices, self._A_indptr = P, A.indices.copy(), A.indptr.copy()
-        self._P_xx, self._P_xw = P[:n_x, :n_x].tocsr(), P[:n_x, n_x:].tocsr()
-        self._P_ww = P[n_x:, n_x:].toarray()
+        P_xx = P[states, states]
+        # The CFTOC's state weights are diagonal: a scaling instead of a product.
+        self._p_xx = P_xx.diagonal() if (P_xx - sp.diags(P_xx.diagonal())).nnz == 0 else None
+        self._P_xx = P_xx.toarray()
+        P_xw = P[states, others]
+        self._P_xw = P_xw.toarray() if P_xw.nnz else None
+        self._P_ww = P[others, others].toarray()
         self._q = qp.q.copy()
         self._Ax, self._l, self._u = A.data.copy(), qp.l.copy(), qp.u.copy()
-        self._rhs = np.empty((n_x, n_w + 1))
+        self._E = np.zeros((n_x, n_x))
+        self._rhs = np.zeros((n_x, n_w + 1))
+        self._C = np.zeros((kept.size, n_w))
+        self._offset = np.zeros(kept.size)
+        self._upper, self._lower = np.empty(n_w + kept.size), np.empty(n_w + kept.size)
         self._sense = np.zeros(n_w + kept.size, dtype=np.int32)
         self._model = daqp.Model()
         self._ready = False
@@ -151,28 +175,43 @@ class _DAQPSolver:
             self._condense_single_threaded()
 
     def _condense_single_threaded(self) -> None:
-        n_x = self._n_x
-        Ax_x, Ax_w = self._Ax[: self._split], self._Ax[self._split :]
-        E_x = self._E_x.set_values(Ax_x).toarray()
-        if not np.all(np.diagonal(E_x) == 1.0):
+        n_x, Ax = self._n_x, self._Ax
+        E, rhs, C = self._E, self._rhs, self._C
+        entries, flat = self._E_plan
+        E.flat[flat] = Ax[entries]
+        if not np.all(np.diagonal(E) == 1.0):
             raise ValueError("daqp: the states' equality block must keep a unit diagonal")
-        rhs = self._rhs
-        rhs[:, :-1] = -self._E_w.set_values(Ax_w).toarray()
+        entries, flat = self._Ew_plan
+        rhs.flat[flat] = -Ax[entries]
         rhs[:, -1] = self._l[:n_x]
-        solved, _ = dtrtrs(E_x, rhs, lower=1, unitdiag=1)
-        S, x_hat = solved[:, :-1], solved[:, -1]
-        PS = self._P_xx @ S
-        cross = S.T @ self._P_xw
-        self._H = S.T @ PS + cross + cross.T + self._P_ww
-        q_x, q_w = self._q[:n_x], self._q[n_x:]
-        self._f = S.T @ (self._P_xx @ x_hat + q_x) + self._P_xw.T @ x_hat + q_w
-        I_x = self._I_x.set_values(Ax_x)
-        self._C = I_x @ S + self._I_w.set_values(Ax_w).toarray()
-        offset = I_x @ x_hat
+        solved, _ = dtrtrs(E, rhs, lower=1, unitdiag=1)
+        S = np.ascontiguousarray(solved[:, :-1])
+        x_hat = solved[:, -1].copy()
+        if self._p_xx is not None:
+            PS, Px_hat = self._p_xx[:, None] * S, self._p_xx * x_hat
+        else:
+            PS, Px_hat = self._P_xx @ S, self._P_xx @ x_hat
+        self._H = S.T @ PS + self._P_ww
+        self._f = S.T @ (Px_hat + self._q[:n_x]) + self._q[n_x:]
+        if self._P_xw is not None:
+            cross = S.T @ self._P_xw
+            self._H += cross + cross.T
+            self._f += self._P_xw.T @ x_hat
+        entries, flat = self._Iw_plan
+        C.fill(0.0)
+        C.flat[flat] = Ax[entries]
+        I_x = self._I_x
+        np.take(Ax, self._Ix_index, out=I_x.data, mode="clip")
+        n_rows, n_w = C.shape
+        csr_matvecs(n_rows, n_x, n_w, I_x.indptr, I_x.indices, I_x.data, S.ravel(), C.ravel())
+        self._offset.fill(0.0)
+        csr_matvec(n_rows, n_x, I_x.indptr, I_x.indices, I_x.data, x_hat, self._offset)
         kept = self._bounds.kept
-        self._bounds.update(self._Ax, self._l, self._u)
-        self._upper = np.concatenate([self._bounds.upper[n_x:], self._u[kept] - offset])
-        self._lower = np.concatenate([self._bounds.lower[n_x:], self._l[kept] - offset])
+        self._bounds.update(Ax, self._l, self._u)
+        self._upper[:n_w] = self._bounds.upper[n_x:]
+        self._lower[:n_w] = self._bounds.lower[n_x:]
+        np.subtract(self._u[kept], self._offset, out=self._upper[n_w:])
+        np.subtract(self._l[kept], self._offset, out=self._lower[n_w:])
         self._S, self._x_hat = S, x_hat
 
     def update(self, *, q=None, l=None, u=None, Px=None, Ax=None) -> None:
