@@ -15,6 +15,7 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+from scipy.sparse._sparsetools import csc_matvec
 
 from impc_framework.solvers.protocol import QPData, QPSolution, QPSolver, QPStatus, nan_solution
 
@@ -34,7 +35,7 @@ def nonfinite(name: str, values: np.ndarray, *, infinite_ok: float = 0.0) -> str
     # The sum is finite (or the allowed infinity) unless an entry is NaN or a forbidden
     # infinity, or finite entries overflow: a scalar test without allocation for the common
     # case, the entrywise one only when it fails.
-    total = float(np.sum(values))
+    total = float(values.sum())
     if math.isfinite(total) or total == infinite_ok:
         return None
     good = np.isfinite(values)
@@ -78,6 +79,7 @@ class CheckedSolver:
         self._q, self._l, self._u = (np.array(v, dtype=float) for v in (qp.q, qp.l, qp.u))
         self._error = self._scan_all()
         self._stale = self._P_changed = False
+        self._Az, self._violation, self._scratch = (np.empty(qp.n_con) for _ in range(3))
         # Without finite data there is nothing to set up; the first finite update does it.
         self._inner: QPSolver | None = None if self._error else self._guarded(build, qp)
 
@@ -172,12 +174,17 @@ class CheckedSolver:
             return nan_solution(n, m, QPStatus.SOLVER_ERROR, self._error, 0.0)
         if sol.status is not QPStatus.SOLVED:
             return sol
-        Az = self._A @ sol.x
-        violation = primal_violation(Az, self._l, self._u)
-        worst = int(np.argmax(violation))  # the first NaN, if any
-        bound = RESIDUAL_FACTOR * self._tolerance * max(1.0, float(np.abs(Az).max(initial=0.0)))
-        if violation[worst] <= bound and not np.isnan(sol.x).any():
+        # Into fixed buffers by SciPy's compiled kernel: this runs after every solve.
+        Az, violation, A = self._Az, self._violation, self._A
+        Az.fill(0.0)
+        csc_matvec(m, n, A.indptr, A.indices, A.data, sol.x, Az)
+        np.maximum(np.subtract(self._l, Az, out=violation), 0.0, out=violation)
+        np.maximum(violation, np.subtract(Az, self._u, out=self._scratch), out=violation)
+        largest = float(np.abs(Az, out=self._scratch).max(initial=0.0))
+        bound = RESIDUAL_FACTOR * self._tolerance * max(1.0, largest)
+        if violation.max(initial=0.0) <= bound and math.isfinite(float(sol.x.sum())):
             return sol
+        worst = int(np.argmax(violation))  # the first NaN, if any
         raw = (
             f"{self._name} reported {sol.raw_status} but row {worst} of the QP is violated by "
             f"{violation[worst]:.3g} (allowed {bound:.3g})"

@@ -260,12 +260,12 @@ class BoundRows:
             raise ValueError(
                 f"bounds: the only coefficient of row {row} became 0; set the solver up again"
             )
-        np.less(a, 0.0, out=swap)
         np.take(l, self.rows, out=lo, mode="clip")
         np.take(u, self.rows, out=hi, mode="clip")
-        np.copyto(tmp, lo)
-        np.copyto(lo, hi, where=swap)
-        np.copyto(hi, tmp, where=swap)
+        if np.count_nonzero(np.less(a, 0.0, out=swap)):
+            np.copyto(tmp, lo)
+            np.copyto(lo, hi, where=swap)
+            np.copyto(hi, tmp, where=swap)
         np.divide(lo, a, out=lo)
         np.divide(hi, a, out=hi)
         self.lower[self.vars] = np.maximum.reduceat(lo, self.starts, out=self._per_var)
