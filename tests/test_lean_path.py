@@ -22,6 +22,7 @@ from impc_framework.controller import IterativeMPC, StepStatus
 from impc_framework.errors import SpecError
 from impc_framework.simulate import simulate
 from impc_framework.solvers import QPData, QPStatus, get_solver
+from impc_framework.solvers.checks import nonfinite
 from tests.conftest import SPECS
 from tests.test_plugins import PLUGINS
 
@@ -161,7 +162,7 @@ simulation: {{initial_state: [-3, 0, 0, 0], steps: 5}}
     return path
 
 
-@pytest.mark.filterwarnings("ignore:invalid value:RuntimeWarning")  # the point of the test
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")  # NaN/inf is the point of the test
 @pytest.mark.parametrize("kind", NON_FINITE)
 @pytest.mark.parametrize("name", PLUGINS)
 def test_non_finite_qp_data_is_a_solver_error_and_never_applied(name, kind, tmp_path):
@@ -326,3 +327,19 @@ def test_a_solver_that_raises_is_a_solver_error_and_set_up_again(name, unicycle)
     assert sol.raw_status == f"{name} raised RuntimeError: workspace corrupted"
     solver.update(q=qp.q)
     assert solver.solve().status is QPStatus.SOLVED
+
+
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")  # NumPy's, on the sum of bad data
+@pytest.mark.parametrize(
+    ("values", "allowed", "expected"),
+    [
+        ([1.0, -np.inf, 2.0], -np.inf, None),  # an absent lower side
+        ([1.0, np.inf, -np.inf], -np.inf, "v[1] = inf"),  # +inf is no lower bound
+        ([1e308, 1e308], 0.0, None),  # the sum overflows, the entries are finite
+        ([0.0, np.nan], np.inf, "1 entries of v, first v[1] = nan"),
+        ([np.inf], 0.0, "v[0] = inf"),
+    ],
+)
+def test_nonfinite_names_the_first_bad_entry(values, allowed, expected):
+    message = nonfinite("v", np.array(values), infinite_ok=allowed)
+    assert message is None if expected is None else expected in message

@@ -22,7 +22,8 @@ from impc_framework.solvers.protocol import QPData, QPSolution, QPSolver, QPStat
 # A point counts as feasible when its worst row violation is within this many times the
 # tier's tolerance, scaled by the size of the data: interior point and ADMM solvers test
 # their tolerances on scaled (equilibrated) problems, which a factor of 10 absorbs here
-# (measured on the CFTOC, every plugin and tier, by the residual test in test_checks.py).
+# (measured: the worst ratio over the closed loops of every shipped spec, plugin and tier
+# was 1.7, OSQP's and PIQP's at the low tier).
 RESIDUAL_FACTOR = 10.0
 
 
@@ -34,7 +35,8 @@ def nonfinite(name: str, values: np.ndarray, *, infinite_ok: float = 0.0) -> str
     """
     # The sum is finite (or the allowed infinity) unless an entry is NaN or a forbidden
     # infinity, or finite entries overflow: a scalar test without allocation for the common
-    # case, the entrywise one only when it fails.
+    # case, the entrywise one only when it fails. (On bad data NumPy warns about the sum;
+    # np.errstate would silence it but cost twice the test on every call.)
     total = float(values.sum())
     if math.isfinite(total) or total == infinite_ok:
         return None
