@@ -5,8 +5,10 @@ The QPs are those of the paper's closed loop (unicycle, m_cbf = 2, γ = 0.4) at 
 recorded once from a PIQP controller; every variant then replays them on its own persistent
 solver (update + solve, the CheckedSolver included), each QP through every variant in turn
 (the order alternating), so machine load falls on all alike. Per variant and N: the median
-over repeats of each QP's time, averaged over the QPs, in ms; the solver's own time; and the
-largest difference in states and inputs from the plain QP's solution.
+over repeats of each QP's time, averaged over the QPs, in ms; the solver's own time; the
+largest difference in states and inputs from a tight solve of the same QP (PIQP at the high
+tier, untimed); and the largest relative excess of the cost over it (negative: lower cost,
+which a looser tier buys with a violation within its tolerance).
 
 Usage::
 
@@ -53,6 +55,11 @@ def record(horizon: int, accuracy: str, steps: int):
     return cftoc, first[0], updates
 
 
+def _xu(cftoc, z: np.ndarray) -> np.ndarray:
+    X, U, _ = cftoc.unpack(z)
+    return np.concatenate([X.ravel(), U.ravel()])
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--horizons", type=int, nargs="+", default=[12, 24, 48])
@@ -61,10 +68,16 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=5)
     args = parser.parse_args()
     print(f"accuracy {args.accuracy}; ms per QP (update + solve), median of {args.repeats}")
-    head = ("N", "QPs", "variant", "total", "solver", "ratio", "max|ΔXU|")
-    print("{:>3} {:>4} {:<15} {:>7} {:>7} {:>6} {:>9}".format(*head))
+    head = ("N", "QPs", "variant", "total", "solver", "ratio", "max|ΔXU|", "cost gap")
+    print("{:>3} {:>4} {:<15} {:>7} {:>7} {:>6} {:>9} {:>9}".format(*head))
     for horizon in args.horizons:
         cftoc, qp0, updates = record(horizon, args.accuracy, args.steps)
+        reference = get_solver("piqp")
+        tight = reference.setup(qp0, reference.settings("high"))
+        exact = []
+        for changes in updates:
+            tight.update(**changes)
+            exact.append(tight.solve())
         solvers = {}
         for label, (name, options) in VARIANTS.items():
             plugin = get_solver(name)
@@ -83,16 +96,18 @@ def main() -> None:
                     total[label][rep, i] = time.perf_counter() - start
                     own[label][rep, i] = sol.solve_time_s
                     if rep == 0:
-                        X, U, _ = cftoc.unpack(sol.x)
-                        points[label].append(np.concatenate([X.ravel(), U.ravel()]))
+                        ref = exact[i]
+                        gap = (sol.objective - ref.objective) / abs(ref.objective)
+                        diff = np.abs(_xu(cftoc, sol.x) - _xu(cftoc, ref.x)).max()
+                        points[label].append((diff, gap))
         base = np.median(total["piqp rows"], axis=0).mean()
         for label in solvers:
             t = np.median(total[label], axis=0).mean()
             s = np.median(own[label], axis=0).mean()
-            diff = np.nanmax(np.abs(np.array(points[label]) - np.array(points["piqp rows"])))
+            diff, gap = np.nanmax(np.array(points[label]), axis=0)
             print(
                 f"{horizon:>3} {len(updates):>4} {label:<15} {1e3 * t:>7.3f} {1e3 * s:>7.3f} "
-                f"{t / base:>6.2f} {diff:>9.1e}"
+                f"{t / base:>6.2f} {diff:>9.1e} {gap:>9.1e}"
             )
 
 
