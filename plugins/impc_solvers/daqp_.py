@@ -15,10 +15,14 @@ variables with their weight S: turning them into DAQP's soft constraints would c
 cost of a violation from the paper's ``S (ω − ω_r)²``.
 
 Every iteration rebuilds ``H``, ``f`` and the rows (dense; ``A_k``, ``B_k`` change ``S``):
-O(N³) work, so this plugin is for short horizons. DAQP's answer is mapped back to ``z``
-and, like every plugin's, tested against the original rows by :class:`CheckedSolver`:
-an updated DAQP workspace reports success on an infeasible QP (measured: exit flag 1 on
-``5 ≤ z₁ + z₂ ≤ 1``), so a failed check here first asks a fresh DAQP solve for its status.
+O(N³) work. Measured (``benchmarks/lean_qp.py``, the paper's closed-loop QPs, mid tier):
+DAQP's own time is 5 µs at N = 12 and 16 µs at N = 24, but update + solve take 1.6× and
+2.6× PIQP's, the condensing and DAQP's refactorization of the new dense ``H`` dominating;
+what it buys is an exact active-set answer (cost within 1e-12 of a tight solve, at any tier).
+DAQP's answer is mapped back to ``z`` and, like every plugin's, tested against the original
+rows by :class:`CheckedSolver`: an updated DAQP workspace reports success on an infeasible QP
+(measured: exit flag 1 on ``5 ≤ z₁ + z₂ ≤ 1``), so a failed check here first asks a fresh
+DAQP solve for its status.
 """
 
 from __future__ import annotations

@@ -2,7 +2,8 @@
 
 OSQP-form rows ``l ≤ A z ≤ u`` become PIQP's ``A_e z = b`` (rows with ``l = u``), variable
 bounds ``x_l ≤ z ≤ x_u`` (inequality rows with one structural nonzero, :class:`BoundRows`;
-22 % less solver time on the CFTOC, whose input and state boxes are such rows) and
+about 20 % less of PIQP's own time on the CFTOC, whose input and state boxes are such rows,
+``benchmarks/lean_qp.py``) and
 ``h_l ≤ G z ≤ h_u`` (the others, infinite sides kept as ±inf, which PIQP ≥ 0.6 accepts)
 once at set-up; an update gathers nonzeros into the two fixed CSC matrices in place and calls
 PIQP's ``update``, which keeps the symbolic factorization.
