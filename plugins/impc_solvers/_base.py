@@ -14,15 +14,25 @@ import scipy.sparse as sp
 
 from impc_framework.config import ACCURACY_TIERS
 from impc_framework.errors import SpecError
-from impc_framework.solvers import QPSolution, QPStatus, SolverSettings, nan_solution
+from impc_framework.solvers import (
+    QPData,
+    QPSolution,
+    QPSolver,
+    QPStatus,
+    SolverSettings,
+    nan_solution,
+)
+from impc_framework.solvers.checks import CheckedSolver
 
 
 class PluginBase:
     """Common parts of a :class:`impc_framework.solvers.SolverPlugin`.
 
     Subclasses set the class attributes and implement ``tier_options`` (the solver's own
-    option names for a tolerance), ``setup`` and, when CVXPY names options differently,
-    ``cvxpy_options``.
+    option names for a tolerance), ``build`` (a persistent solver) and, when CVXPY names
+    options differently, ``cvxpy_options``. :meth:`setup` wraps what ``build`` returns in a
+    :class:`CheckedSolver`: non-finite data and claimed solutions that violate the QP become
+    ``solver_error``, whatever the solver did with them.
     """
 
     name: ClassVar[str]
@@ -66,6 +76,22 @@ class PluginBase:
     def cvxpy_options(self, settings: SolverSettings) -> dict[str, Any]:
         return dict(settings.options)
 
+    def build(self, qp: QPData, settings: SolverSettings) -> QPSolver:
+        raise NotImplementedError
+
+    def residual_tolerance(self, settings: SolverSettings) -> float:
+        """The loosest of the tier's tolerance options as resolved (overrides included)."""
+        keys = self.tier_options(1.0)
+        return max(float(settings.options[k]) for k in keys)
+
+    def setup(self, qp: QPData, settings: SolverSettings) -> CheckedSolver:
+        return CheckedSolver(
+            lambda data: self.build(data, settings),
+            qp,
+            self.residual_tolerance(settings),
+            self.name,
+        )
+
 
 def apply_options(target: Any, options: Mapping[str, Any], solver: str) -> Any:
     """Set each option as an attribute of a solver's settings object, naming unknown ones."""
@@ -91,22 +117,32 @@ class RowPattern:
         self.lower = np.flatnonzero(~eq & self._finite_l)
         self.upper = np.flatnonzero(~eq & self._finite_u)
         self.ineq = np.flatnonzero(~eq & (self._finite_l | self._finite_u))
+        self._mask = np.empty(l.size, dtype=bool)
 
     def check(self, l: np.ndarray, u: np.ndarray) -> None:
-        """Raise ``ValueError`` unless ``l ≤ u`` and every row stays in its block."""
-        if not (l <= u).all():
+        """Raise ``ValueError`` unless ``l ≤ u`` and every row stays in its block.
+
+        Elementwise comparisons into one preallocated mask, counted with ``count_nonzero``
+        (``ndarray.all`` allocates a buffer the size of the mask): this runs every iteration.
+        """
+        mask, m = self._mask, self._mask.size
+        if np.count_nonzero(np.less_equal(l, u, out=mask)) < m:
             raise ValueError("bounds: l ≤ u violated")
-        # Equal elementwise comparisons instead of recomputing a row code: this runs every
-        # iteration (7 µs instead of 14 µs for 435 rows).
-        if not (
-            ((l == u) == self._is_eq).all()
-            and (np.isfinite(l) == self._finite_l).all()
-            and (np.isfinite(u) == self._finite_u).all()
-        ):
+        same = (
+            np.count_nonzero(np.equal(np.equal(l, u, out=mask), self._is_eq, out=mask)) == m
+            and np.count_nonzero(np.equal(np.isfinite(l, out=mask), self._finite_l, out=mask)) == m
+            and np.count_nonzero(np.equal(np.isfinite(u, out=mask), self._finite_u, out=mask)) == m
+        )
+        if not same:
             raise ValueError(
                 "bounds: a row changed between equality, one- and two-sided; "
                 "set the solver up again"
             )
+
+
+# Gathers into fixed buffers use np.take(..., out=, mode="clip"): with the default
+# mode="raise" NumPy buffers the output, an allocation of its size, and the indices are valid
+# by construction.
 
 
 class RowMap:
@@ -146,6 +182,13 @@ class RowMap:
         """Nonzeros of the picked matrix for nonzeros ``Ax`` of the original."""
         return self.sign * Ax[self.index]
 
+    def set_values(self, Ax: np.ndarray) -> sp.csc_matrix:
+        """Write the nonzeros for ``Ax`` into :attr:`matrix` in place, and return it."""
+        data = self.matrix.data
+        np.take(Ax, self.index, out=data, mode="clip")
+        np.multiply(data, self.sign, out=data)
+        return self.matrix
+
     def scatter_duals(self, z: np.ndarray, m: int) -> np.ndarray:
         """Multipliers ``z: (r,)`` of the picked rows as OSQP-form ``y: (m,)``.
 
@@ -153,6 +196,106 @@ class RowMap:
         their own rows, so a row picked with sign −1 contributes ``−z``.
         """
         return np.bincount(self.rows, weights=self.signs * z, minlength=m)
+
+
+class BoundRows:
+    """Inequality rows of ``l ≤ A z ≤ u`` with one structural nonzero, as bounds on variables.
+
+    A row ``l_r ≤ a_r z_j ≤ u_r`` is ``l_r/a_r ≤ z_j ≤ u_r/a_r`` (sides swapped for
+    ``a_r < 0``); the bounds of ``z_j`` are the tightest of its rows. Chosen from the sparsity
+    at set-up; ``a_r`` is read from every update, so a coefficient that varies with the
+    parameters (even in sign) is followed. A coefficient that becomes 0 would turn the row
+    into a condition on the data alone: :meth:`update` refuses it.
+
+    Parameters
+    ----------
+    A
+        ``(m, nz)`` CSC with sorted indices; its structural nonzeros decide.
+    pattern
+        The rows' blocks (only inequality rows move).
+    columns
+        ``(nz,)`` mask of the variables that may take bounds (all by default).
+    enabled
+        ``False``: no row moves (the plain QP).
+    """
+
+    def __init__(
+        self,
+        A: sp.csc_matrix,
+        pattern: RowPattern,
+        *,
+        columns: np.ndarray | None = None,
+        enabled: bool = True,
+    ) -> None:
+        m, nz = A.shape
+        per_row = np.bincount(A.indices, minlength=m)
+        entry_col = np.repeat(np.arange(nz), np.diff(A.indptr))
+        single = np.zeros(m, dtype=bool)
+        if enabled:
+            allowed = np.ones(nz, dtype=bool) if columns is None else columns
+            single[pattern.ineq[per_row[pattern.ineq] == 1]] = True
+            single[A.indices[~allowed[entry_col]]] = False
+        entries = np.flatnonzero(single[A.indices])
+        # Grouped by variable, so that one reduceat gives each variable's tightest bound.
+        entries = entries[np.argsort(entry_col[entries], kind="stable")]
+        # intp indices: np.take casts any other index type through a temporary array.
+        self.entries, self.cols = entries, entry_col[entries]
+        self.rows = A.indices[entries].astype(np.intp)
+        self.vars, self.starts = np.unique(self.cols, return_index=True)
+        self.kept = pattern.ineq[~single[pattern.ineq]]
+        self.lower, self.upper = np.full(nz, -np.inf), np.full(nz, np.inf)
+        k = entries.size
+        self._a, self._lo, self._hi, self._tmp = (np.empty(k) for _ in range(4))
+        self._swap = np.empty(k, dtype=bool)
+        self._per_var = np.empty(self.vars.size)
+
+    def update(self, Ax: np.ndarray, l: np.ndarray, u: np.ndarray) -> None:
+        """Recompute :attr:`lower`, :attr:`upper` ``(nz,)`` from the rows' current data."""
+        if not self.entries.size:
+            return
+        a, lo, hi, tmp, swap = self._a, self._lo, self._hi, self._tmp, self._swap
+        np.take(Ax, self.entries, out=a, mode="clip")
+        if np.count_nonzero(a) < a.size:
+            row = self.rows[np.flatnonzero(a == 0)[0]]
+            raise ValueError(
+                f"bounds: the only coefficient of row {row} became 0; set the solver up again"
+            )
+        np.take(l, self.rows, out=lo, mode="clip")
+        np.take(u, self.rows, out=hi, mode="clip")
+        if np.count_nonzero(np.less(a, 0.0, out=swap)):
+            np.copyto(tmp, lo)
+            np.copyto(lo, hi, where=swap)
+            np.copyto(hi, tmp, where=swap)
+        np.divide(lo, a, out=lo)
+        np.divide(hi, a, out=hi)
+        self.lower[self.vars] = np.maximum.reduceat(lo, self.starts, out=self._per_var)
+        self.upper[self.vars] = np.minimum.reduceat(hi, self.starts, out=self._per_var)
+
+    def snapshot(self) -> tuple[np.ndarray, ...]:
+        """The rows' current bounds and coefficients, for :meth:`duals` after later updates."""
+        return (
+            self._lo.copy(),
+            self._hi.copy(),
+            self._a.copy(),
+            self.lower.copy(),
+            self.upper.copy(),
+        )
+
+    def duals(self, w: np.ndarray, m: int, state: tuple[np.ndarray, ...]) -> np.ndarray:
+        """Multipliers ``w: (nz,)`` of the variable bounds (``> 0`` on an active upper bound,
+        the sign of ``P z + q + … + w = 0``) as OSQP-form ``y: (m,)`` of the rows.
+
+        Each variable's multiplier goes to the rows that attain its bound (shared equally
+        among ties), divided by the row's coefficient. ``state``: :meth:`snapshot` taken when
+        the QP was solved.
+        """
+        lo, hi, a, lower, upper = state
+        cols = self.cols
+        wr = w[cols]
+        tight = ((hi == upper[cols]) & (wr > 0)) | ((lo == lower[cols]) & (wr < 0))
+        ties = np.bincount(cols, weights=tight, minlength=w.size)[cols]
+        share = np.where(tight, wr / np.maximum(ties, 1.0), 0.0)
+        return np.bincount(self.rows, weights=share / a, minlength=m)
 
 
 def finish(
@@ -170,13 +313,14 @@ def finish(
     """A :class:`QPSolution`, NaN-filled unless the solver returned a (possibly inaccurate) point.
 
     The iterates are copied: PIQP's ``result.x`` is a view of the solver's memory, which the
-    next solve overwrites (and with it the controller's nominal trajectory).
+    next solve overwrites (and with it the controller's nominal trajectory). ``y`` may be a
+    function (see :class:`QPSolution`) that reads only copies.
     """
     if status is not QPStatus.SOLVED and status is not QPStatus.SOLVED_INACCURATE:
         return nan_solution(n, m, status, raw, reported_s, iterations, info)
     return QPSolution(
         np.array(x, dtype=float),
-        np.array(y, dtype=float),
+        y if callable(y) else np.array(y, dtype=float),
         status,
         float(objective),
         iterations,

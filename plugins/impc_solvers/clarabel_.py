@@ -62,7 +62,7 @@ class ClarabelPlugin(PluginBase):
     def tier_options(self, tolerance: float) -> dict[str, Any]:
         return {"tol_gap_abs": tolerance, "tol_gap_rel": tolerance, "tol_feas": tolerance}
 
-    def setup(self, qp: QPData, settings: SolverSettings) -> _ClarabelSolver:
+    def build(self, qp: QPData, settings: SolverSettings) -> _ClarabelSolver:
         return _ClarabelSolver(qp, settings)
 
 
@@ -107,7 +107,7 @@ class _ClarabelSolver:
         if Px is not None:
             self._P.data[:] = Px
         if Ax is not None:
-            self._rows.matrix.data[:] = self._rows.values(Ax)
+            self._rows.set_values(Ax)
         if not self._updatable:
             self._build()
             return
