@@ -13,6 +13,13 @@ from impc_framework.errors import SpecError
 CONVERGENCE_POLICIES = ("paper", "reference")
 DYNAMICS_LINEARIZATIONS = ("previous-iterate", "sqp")
 ACCURACY_TIERS = {"low": 1e-3, "mid": 1e-6, "high": 1e-9}
+# Named solver profiles, accepted where a tier is, each belonging to one solver plugin (which
+# defines the profile's options). ``paper-osqp``: the authors' OSQP (eps 1e-3, polishing off,
+# set up anew at every iteration), for Tables I and II as the paper made them.
+ACCURACY_PROFILES = {"paper-osqp": "osqp"}
+# At ``mid`` every shipped plugin ends the paper's closed loop within 1e-3 of the others, and
+# PIQP is the fastest of them there (tests/test_defaults.py, studies/solver_comparison.ipynb).
+DEFAULT_SOLVER = "piqp"
 SOLVE_PATHS = ("fast", "cvxpy")
 
 
@@ -104,9 +111,9 @@ class MPCConfig:
     linearization: str = "previous-iterate"
     damping: float = 1.0
     distance_states: tuple[int, ...] = ()
-    # The paper ran OSQP at eps 1e-3; at 1e-6 OSQP hits its iteration limit on these
-    # ill-conditioned QPs (S = 1000), so the tier that reproduces the paper is the default.
-    accuracy: str = "low"
+    # At ``low`` (1e-3) the plugins' closed loops differ by up to 0.04; at ``mid`` they agree
+    # within 1e-3 and reproduce the authors' iteration counts (DESIGN.md §5).
+    accuracy: str = "mid"
     path: str = "fast"
 
     def __post_init__(self) -> None:
@@ -131,8 +138,12 @@ class MPCConfig:
             )
         if not (0.0 < self.damping <= 1.0):
             raise SpecError("mpc.damping", self.damping, "must lie in (0, 1]; 1 means no damping")
-        if self.accuracy not in ACCURACY_TIERS:
-            raise SpecError("mpc.accuracy", self.accuracy, f"must be one of {list(ACCURACY_TIERS)}")
+        if self.accuracy not in ACCURACY_TIERS and self.accuracy not in ACCURACY_PROFILES:
+            raise SpecError(
+                "mpc.accuracy",
+                self.accuracy,
+                f"must be one of {[*ACCURACY_TIERS, *ACCURACY_PROFILES]}",
+            )
         if self.path not in SOLVE_PATHS:
             raise SpecError("mpc.path", self.path, f"must be one of {', '.join(SOLVE_PATHS)}")
 

@@ -16,7 +16,14 @@ import casadi as ca
 import numpy as np
 import yaml
 
-from impc_framework.config import ConvergenceConfig, MPCConfig, gamma_tuple, weight_matrix
+from impc_framework.config import (
+    ACCURACY_PROFILES,
+    DEFAULT_SOLVER,
+    ConvergenceConfig,
+    MPCConfig,
+    gamma_tuple,
+    weight_matrix,
+)
 from impc_framework.errors import SpecError
 from impc_framework.model.barriers import Barrier, Circle, Ellipse, Halfspace, Model
 from impc_framework.model.expressions import parse_expression
@@ -350,6 +357,20 @@ def _mpc(data: Any, system: System, model: Model, overrides: Mapping[str, Any]) 
     )
 
 
+def _profile_solver(accuracy: str, solver: str, *, explicit: bool) -> str:
+    """The solver a profile belongs to (``paper-osqp`` → ``osqp``), else ``solver``.
+
+    A profile overrides the spec file's solver; a solver asked for by name that is not the
+    profile's is an error, not a silent substitution.
+    """
+    owner = ACCURACY_PROFILES.get(accuracy)
+    if owner is None:
+        return solver
+    if explicit and solver != owner:
+        raise SpecError("solver", solver, f"accuracy {accuracy!r} is a profile of {owner!r}")
+    return owner
+
+
 def load_spec(
     source: str | Path | Mapping[str, Any],
     *,
@@ -393,7 +414,8 @@ def load_spec(
     steps = sim.get("steps", 50)
     if isinstance(steps, bool) or not isinstance(steps, int) or steps < 1:
         raise SpecError("simulation.steps", steps, "must be an integer ≥ 1")
-    chosen = solver or d.get("solver", "osqp")
+    chosen = solver or d.get("solver", DEFAULT_SOLVER)
     if not isinstance(chosen, str):
         raise SpecError("solver", chosen, "must be a solver name")
+    chosen = _profile_solver(mpc.accuracy, chosen, explicit=solver is not None)
     return Spec(model.name, model, mpc, x0, steps, chosen, origin)

@@ -12,7 +12,7 @@ from typing import Any, ClassVar
 import numpy as np
 import scipy.sparse as sp
 
-from impc_framework.config import ACCURACY_TIERS
+from impc_framework.config import ACCURACY_PROFILES, ACCURACY_TIERS
 from impc_framework.errors import SpecError
 from impc_framework.solvers import QPSolution, QPStatus, SolverSettings, nan_solution
 
@@ -32,6 +32,9 @@ class PluginBase:
     supports_warm_start: ClassVar[bool] = True
     supports_update: ClassVar[bool] = True
     defaults: ClassVar[Mapping[str, Any]] = {}
+    # Named profiles this plugin owns (config.ACCURACY_PROFILES): complete option sets that
+    # replace ``defaults`` and the tiers, so a profile states every setting it depends on.
+    profiles: ClassVar[Mapping[str, Mapping[str, Any]]] = {}
 
     @property
     def install_hint(self) -> str:
@@ -54,14 +57,21 @@ class PluginBase:
         raise NotImplementedError
 
     def settings(self, accuracy: str, overrides: Mapping[str, Any] | None = None) -> SolverSettings:
-        if accuracy not in ACCURACY_TIERS:
-            raise SpecError("accuracy", accuracy, f"must be one of {list(ACCURACY_TIERS)}")
-        options = {
-            **self.defaults,
-            **self.tier_options(ACCURACY_TIERS[accuracy]),
-            **dict(overrides or {}),
-        }
-        return SolverSettings(self.name, accuracy, options)
+        if accuracy in self.profiles:
+            base = dict(self.profiles[accuracy])
+        elif accuracy in ACCURACY_PROFILES:
+            raise SpecError(
+                "accuracy",
+                accuracy,
+                f"is a profile of {ACCURACY_PROFILES[accuracy]!r}, not {self.name!r}",
+            )
+        elif accuracy in ACCURACY_TIERS:
+            base = {**self.defaults, **self.tier_options(ACCURACY_TIERS[accuracy])}
+        else:
+            raise SpecError(
+                "accuracy", accuracy, f"must be one of {[*ACCURACY_TIERS, *ACCURACY_PROFILES]}"
+            )
+        return SolverSettings(self.name, accuracy, {**base, **dict(overrides or {})})
 
     def cvxpy_options(self, settings: SolverSettings) -> dict[str, Any]:
         return dict(settings.options)

@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 from typing import Any, ClassVar
 
 import numpy as np
+import scipy.sparse as sp
 
 from impc_framework.solvers import QPData, QPSolution, QPStatus, SolverSettings, status_from_table
 from impc_solvers._base import PluginBase, finish
@@ -33,6 +35,12 @@ class OSQPPlugin(PluginBase):
     interval keeps runs reproducible. Warm start: primal and dual iterates of the previous
     solve (``warm_starting``). Reported time: OSQP's ``update_time + solve_time +
     polish_time`` (the matrix update refactorizes the KKT system, which is solver work).
+
+    Profile ``paper-osqp`` (the authors' code): OSQP's defaults of the time — eps 1e-3,
+    polishing off, 4000 iterations — and ``setup_every_iteration``: every ``update`` builds a
+    new OSQP from the current data, so no iteration is warm-started and each pays a set-up
+    (counted in the reported time). ρ adapts every 25 iterations, as in the tiers, instead of
+    on OSQP's wall-clock schedule, so that iteration counts do not depend on the machine's load.
     """
 
     name = "osqp"
@@ -47,8 +55,25 @@ class OSQPPlugin(PluginBase):
         "verbose": False,
     }
 
+    profiles: ClassVar[dict[str, dict[str, Any]]] = {
+        "paper-osqp": {
+            "eps_abs": 1e-3,
+            "eps_rel": 1e-3,
+            "max_iter": 4000,
+            "polishing": False,
+            "adaptive_rho_interval": 25,
+            "warm_starting": False,
+            "verbose": False,
+            "setup_every_iteration": True,
+        }
+    }
+
     def tier_options(self, tolerance: float) -> dict[str, Any]:
         return {"eps_abs": tolerance, "eps_rel": tolerance}
+
+    def cvxpy_options(self, settings: SolverSettings) -> dict[str, Any]:
+        # problem.solve builds its own OSQP per call: the plugin-level option is not OSQP's.
+        return {k: v for k, v in settings.options.items() if k != "setup_every_iteration"}
 
     def setup(self, qp: QPData, settings: SolverSettings) -> _OSQPSolver:
         return _OSQPSolver(qp, settings)
@@ -58,12 +83,36 @@ class _OSQPSolver:
     def __init__(self, qp: QPData, settings: SolverSettings) -> None:
         import osqp
 
-        self._solver = osqp.OSQP()
+        self._options = dict(settings.options)
+        self._anew = bool(self._options.pop("setup_every_iteration", False))
         self._infinity = osqp.constant("OSQP_INFTY")
-        self._solver.setup(
-            qp.P, qp.q, qp.A, self._lower(qp.l), self._upper(qp.u), **settings.options
-        )
+        self._setup(qp)
         self.n, self.m = qp.n_var, qp.n_con
+
+    def _setup(self, qp: QPData) -> None:
+        import osqp
+
+        self._qp = qp
+        self._solver = osqp.OSQP()
+        self._solver.setup(qp.P, qp.q, qp.A, self._lower(qp.l), self._upper(qp.u), **self._options)
+
+    def _setup_anew(self, q, l, u, Px, Ax) -> None:
+        """The authors' scheme: a new OSQP on the current data (same sparsity), no warm start."""
+        qp = self._qp
+        self._setup(
+            replace(
+                qp,
+                P=qp.P
+                if Px is None
+                else sp.csc_matrix((Px, qp.P.indices, qp.P.indptr), qp.P.shape),
+                A=qp.A
+                if Ax is None
+                else sp.csc_matrix((Ax, qp.A.indices, qp.A.indptr), qp.A.shape),
+                q=qp.q if q is None else q,
+                l=qp.l if l is None else l,
+                u=qp.u if u is None else u,
+            )
+        )
 
     # OSQP takes ±OSQP_INFTY for absent sides. One-sided minimum/maximum instead of np.clip:
     # this runs every iteration and np.clip costs 6× more; an l = +inf still fails l ≤ u.
@@ -74,6 +123,9 @@ class _OSQPSolver:
         return np.minimum(u, self._infinity)
 
     def update(self, *, q=None, l=None, u=None, Px=None, Ax=None) -> None:
+        if self._anew:
+            self._setup_anew(q, l, u, Px, Ax)
+            return
         # osqp.OSQP.update drops the C return code, and a rejected update leaves the old
         # QP in place (cvxpy#2235): call the extension directly and check it.
         ext = self._solver._solver
@@ -95,7 +147,12 @@ class _OSQPSolver:
         result = self._solver.solve(raise_error=False)
         wall = time.perf_counter() - start
         info = result.info
-        reported = float(info.update_time + info.solve_time + info.polish_time)
+        reported = float(
+            info.update_time
+            + info.solve_time
+            + info.polish_time
+            + (info.setup_time if self._anew else 0.0)
+        )
         extra = {
             "wall_time_s": wall,
             "setup_time_s": float(info.setup_time),
