@@ -2,7 +2,8 @@
 
 Layout of a report folder::
 
-    README.md                 every figure and table embedded, provenance, the reproduction notes
+    README.md                 findings, every figure, short tables, links to the long ones
+    report.html               the README as one self-contained page (figures as data URIs)
     provenance.json           seed, versions, machine, date, the command, per-study status
     notebooks/<study>.ipynb   the executed notebooks
     figures/<name>.png|.svg   written by :func:`save_figure`
@@ -16,7 +17,13 @@ report with a missing figure or table is an error, not a silent gap.
 
 from __future__ import annotations
 
+import base64
+import fcntl
+import html
 import json
+import os
+import re
+import tempfile
 import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
@@ -75,30 +82,13 @@ STUDIES: tuple[Study, ...] = (
     ),
 )
 
-# What the reproduction section always says: how the paper's numbers were made (from the
-# authors' released code, see shared/paper/README.md and impc_framework/data/PROVENANCE.md).
-REPRODUCTION_PREAMBLE = """\
-Our numbers and the paper's are set side by side; they are not expected to agree to the digit.
-What differs, and why:
-
-- **Convergence test.** The paper's text stops when `e_abs < ε_abs` *or* `e_rel < ε_rel`; the
-  authors' code (which made the figures and tables) requires *both*, with `e_abs` an RMS change.
-  Every figure here uses the code's test, `convergence={"policy": "reference"}`; the policy of
-  the benchmark rows is stated with Tables I and II. With the text's test the closed loop needs
-  far fewer QPs per step (Fig. 4 shows both).
-- **The paper's "iMPC-DHOCBF (m_cbf = 1)" rows** of Tables I and II were produced by its
-  m_cbf = 2 code (hence their infeasibility rates identical to the m_cbf = 2 rows). Our m_cbf = 1
-  rows are true m_cbf = 1; compare the paper's m_cbf = 1 rows with our m_cbf = 2 rows as well.
-- **The paper's NMPC baseline timed YALMIP model building** inside every time step (a new model
-  per call, MATLAB on an i7-8700). Ours builds the CasADi/IPOPT problem once and times the
-  solve; its build time is reported separately. The NMPC/iMPC ratio therefore shrinks by orders
-  of magnitude, and that is the honest comparison of the two methods.
-- **OSQP settings**: eps 1e-3 (accuracy tier `low`) as in the authors' code, but one persistent,
-  warm-started solver per time step instead of a new one per iteration.
-- **Infeasible** means: the solver named in the row said so (or returned another non-solved
-  status). A solver's infeasibility is a claim, not a fact about the problem (see the solver
-  comparison).
-"""
+# The report's opening text and its explanations belong to the studies, not to this runner:
+# ``studies/report_intro.md`` (if present) is placed under the README's title.
+INTRO_FILE = "report_intro.md"
+# A note's paragraphs that start with this word are collected at the top of the README.
+FINDING = "Finding:"
+# Tables longer than this are linked as CSV, never pasted into the README.
+MAX_INLINE_ROWS = 25
 
 
 # --------------------------------------------------------------------------- helpers for notebooks
@@ -125,14 +115,36 @@ def plain_log_axis(ax, axis: str = "y") -> None:
     target.set_minor_formatter(NullFormatter())
 
 
+def _atomic_write(path: Path, write: Callable[[Path], Any]) -> Path:
+    """Call ``write(tmp)`` on a temporary file beside ``path``, then rename it over ``path``.
+
+    A reader (or a report interrupted half-way) never sees a half-written file. Local until the
+    shared ``impc_framework.fileio.atomic_write`` exists.
+    """
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=path.suffix)
+    os.close(fd)
+    tmp = Path(name)
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return path
+
+
+def _write_text(path: Path, text: str) -> Path:
+    return _atomic_write(path, lambda tmp: tmp.write_text(text, encoding="utf-8"))
+
+
 def save_figure(fig, out_dir: str | Path, name: str) -> tuple[Path, Path]:
     """Write a matplotlib figure as ``figures/<name>.png`` and ``.svg``; return both paths."""
     folder = Path(out_dir) / FIGURES
-    folder.mkdir(parents=True, exist_ok=True)
-    paths = (folder / f"{name}.png", folder / f"{name}.svg")
-    fig.savefig(paths[0], dpi=150, bbox_inches="tight")
-    fig.savefig(paths[1], bbox_inches="tight")
-    return paths
+    png = _atomic_write(
+        folder / f"{name}.png", lambda tmp: fig.savefig(tmp, dpi=150, bbox_inches="tight")
+    )
+    svg = _atomic_write(folder / f"{name}.svg", lambda tmp: fig.savefig(tmp, bbox_inches="tight"))
+    return png, svg
 
 
 def _cell(value: Any) -> str:
@@ -158,24 +170,18 @@ def save_table(
 ) -> tuple[Path, Path]:
     """Write ``tables/<name>.csv`` and ``tables/<name>.md``; return both paths."""
     folder = Path(out_dir) / TABLES
-    folder.mkdir(parents=True, exist_ok=True)
-    paths = (folder / f"{name}.csv", folder / f"{name}.md")
-    df.to_csv(paths[0], index=index)
-    paths[1].write_text(markdown_table(df, index=index), encoding="utf-8")
-    return paths
+    csv = _atomic_write(folder / f"{name}.csv", lambda tmp: df.to_csv(tmp, index=index))
+    return csv, _write_text(folder / f"{name}.md", markdown_table(df, index=index))
 
 
 def save_note(out_dir: str | Path, study: str, text: str) -> Path:
-    """Write ``notes/<study>.md``: prose with measured numbers, shown under the study's section.
+    """Write ``notes/<study>.md``: Markdown with measured numbers, the study's README section.
 
-    A note's paragraphs that start with ``Paper:`` are also collected into the README's
-    reproduction section, so every comparison with the paper is stated once.
+    Paragraphs that start with ``Finding:`` are also collected, in study order, into the
+    README's findings at the top. Keep a note short: one small table per result (see
+    :func:`markdown_table`), the explanation of a difference next to its number.
     """
-    folder = Path(out_dir) / NOTES
-    folder.mkdir(parents=True, exist_ok=True)
-    path = folder / f"{study}.md"
-    path.write_text(text.strip() + "\n", encoding="utf-8")
-    return path
+    return _write_text(Path(out_dir) / NOTES / f"{study}.md", text.strip() + "\n")
 
 
 def closed_loop_row(label: str, spec, traj) -> dict[str, Any]:
@@ -333,6 +339,8 @@ def run_report(
                 kernel_name=KERNEL,
                 cwd=str(out),
                 progress_bar=False,
+                # ipykernel ≥ 7 warns on every start that a local TCP kernel is unencrypted.
+                extra_arguments=["--IPKernelApp.log_level=ERROR"],
             )
         except Exception as exc:  # noqa: BLE001 - one failed study must not stop the others
             error = f"{type(exc).__name__}: {str(exc).strip().splitlines()[-1] if str(exc) else ''}"
@@ -352,7 +360,25 @@ def run_report(
     readme = write_readme(
         out, runs, studies=studies, quick=quick, seed=seed, store=store, command=command
     )
+    write_html(out)
+    _remove_idle_lock(store)
     return ReportResult(out, readme, tuple(runs))
+
+
+def _remove_idle_lock(store: Path) -> None:
+    """Delete the store's writer lock file when no sweep holds it (it is left behind on close).
+
+    Taken without waiting first: a sweep still writing keeps its lock file.
+    """
+    lock = store.with_name(store.name + ".lock")
+    if not lock.is_file():
+        return
+    with open(lock, "a") as handle:
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            return
+        lock.unlink(missing_ok=True)
 
 
 # --------------------------------------------------------------------------- README
@@ -365,13 +391,28 @@ def _relative(path: Path, base: Path) -> str:
         return str(path)
 
 
-def _paper_paragraphs(text: str) -> list[str]:
-    """The paragraphs of a note that compare with the paper, each on one line."""
+def _findings(text: str) -> list[str]:
+    """The paragraphs of a note that state a finding, each on one line, without the prefix."""
     return [
-        " ".join(p.split()).removeprefix("Paper:").strip()
+        " ".join(p.split()).removeprefix(FINDING).strip()
         for p in text.split("\n\n")
-        if p.strip().startswith("Paper:")
+        if p.strip().startswith(FINDING)
     ]
+
+
+def _without_findings(text: str) -> str:
+    return "\n\n".join(p for p in text.split("\n\n") if not p.strip().startswith(FINDING))
+
+
+def _table_links(out: Path, tables: Sequence[str]) -> str:
+    """``tables: [a](tables/a.csv) (12 rows) · …``; short tables are also inlined by notes."""
+    links = []
+    for table in tables:
+        csv = out / TABLES / f"{table}.csv"
+        if csv.is_file():
+            rows = max(sum(1 for _ in csv.open(encoding="utf-8")) - 1, 0)
+            links.append(f"[{table}.csv](tables/{table}.csv) ({rows} rows)")
+    return "Tables: " + " · ".join(links) if links else ""
 
 
 def write_readme(
@@ -384,7 +425,12 @@ def write_readme(
     store: Path,
     command: str,
 ) -> Path:
-    """``README.md`` of the report: provenance, every figure and table, the reproduction notes."""
+    """``README.md`` of the report, to be read in two minutes.
+
+    Order: the studies' intro (``studies/report_intro.md``), the findings collected from the
+    notes, one section per study (its note — a short table and the explanation next to each
+    number —, its figures, links to its tables as CSV), then provenance and run status.
+    """
     from impc_framework.provenance import machine, now, versions
 
     out = Path(out_dir)
@@ -398,32 +444,58 @@ def write_readme(
         "versions": versions(),
         "studies": [r.__dict__ | {"missing": list(r.missing)} for r in runs],
     }
-    (out / "provenance.json").write_text(json.dumps(info, indent=2), encoding="utf-8")
+    _write_text(out / "provenance.json", json.dumps(info, indent=2))
     by_name = {r.study: r for r in runs}
-    mach = info["machine"]
-    lines = [
-        "# impc_framework report" + (" (quick run)" if quick else ""),
-        "",
-        f"Regenerate with `{command}` from the repository root. Every number below comes from "
-        "that run of the code.",
-        "",
-        "| | |",
-        "| --- | --- |",
-        f"| created | {info['created_at']} |",
-        f"| seed | {seed} |",
-        f"| benchmark store | `{info['store']}` |",
-        f"| machine | {mach['cpu']}, {mach['cores']} cores, {mach['memory_gib']} GiB, "
-        f"{mach['system']} ({mach['machine']}) |",
-        "| versions | " + ", ".join(f"{k} {v}" for k, v in info["versions"].items()) + " |",
-        "",
-    ]
+    notes = {
+        study.name: (out / NOTES / f"{study.name}.md").read_text(encoding="utf-8")
+        for study in studies
+        if (out / NOTES / f"{study.name}.md").is_file()
+    }
+    lines = ["# impc_framework report" + (" (quick run)" if quick else ""), ""]
     if quick:
         lines += [
-            "**Quick run**: small parameter sets (a few states, two horizons), for CI. "
-            "Its numbers are not the paper's comparison; the full run is `impc report`.",
+            "> **Quick run**: a few states and two horizons, for CI. Its numbers are not the "
+            "paper's comparison; the full run is `impc report` on the full sweep.",
             "",
         ]
-    lines += ["| study | status | time (s) |", "| --- | --- | --- |"]
+    intro = _studies_intro()
+    if intro:
+        lines += [intro.strip(), ""]
+    findings = [
+        f"- **{study.title.split(' — ')[0]}**: {finding}"
+        for study in studies
+        for finding in _findings(notes.get(study.name, ""))
+    ]
+    if findings:
+        lines += ["## Findings", "", *findings, ""]
+    for study in studies:
+        lines += [f"## {study.title}", ""]
+        run = by_name.get(study.name)
+        if run and run.status != "ok":
+            lines += [f"> **This study failed**: {run.error or 'missing files'}", ""]
+        if study.name in notes:
+            lines += [_without_findings(notes[study.name]).strip(), ""]
+        for fig in study.figures:
+            if (out / FIGURES / f"{fig}.png").is_file():
+                lines += [f"![{fig}](figures/{fig}.png)", ""]
+        links = _table_links(out, study.tables)
+        if links:
+            lines += [links, ""]
+    mach = info["machine"]
+    lines += [
+        "## How this report was made",
+        "",
+        f"`{command}` (from the repository root) on the benchmark store `{info['store']}`, "
+        f"created {info['created_at']}, seed {seed}; machine: {mach['cpu']}, "
+        f"{mach['cores']} cores, {mach['memory_gib']} GiB, {mach['system']} "
+        f"({mach['machine']}). Versions: "
+        + ", ".join(f"{k} {v}" for k, v in info["versions"].items())
+        + ". Everything is also in [provenance.json](provenance.json); a single-page HTML "
+        "version of this README is [report.html](report.html).",
+        "",
+        "| study | status | time (s) |",
+        "| --- | --- | --- |",
+    ]
     lines += [
         f"| [{r.study}](notebooks/{r.study}.ipynb) | {r.status}"
         + (f": {r.error}" if r.error else "")
@@ -431,43 +503,62 @@ def write_readme(
         + f" | {r.seconds:.0f} |"
         for r in runs
     ]
-    lines.append("")
-    paper_notes = []
-    for study in studies:
-        lines += [f"## {study.title}", ""]
-        if by_name.get(study.name) and by_name[study.name].status != "ok":
-            lines += [
-                f"> **This study failed**: {by_name[study.name].error or 'missing files'}",
-                "",
-            ]
-        note = out / NOTES / f"{study.name}.md"
-        if note.is_file():
-            text = note.read_text(encoding="utf-8")
-            lines += [text.strip(), ""]
-            short = study.title.split(" — ")[0]
-            paper_notes += [f"*{short}*: {p}" for p in _paper_paragraphs(text)]
-        for fig in study.figures:
-            if (out / FIGURES / f"{fig}.png").is_file():
-                lines += [f"![{fig}](figures/{fig}.png)", "", f"[SVG](figures/{fig}.svg)", ""]
-        for table in study.tables:
-            md = out / TABLES / f"{table}.md"
-            if md.is_file():
-                lines += [
-                    f"**{table}** ([CSV](tables/{table}.csv))",
-                    "",
-                    md.read_text(encoding="utf-8").strip(),
-                    "",
-                ]
-    lines += [
-        "## Reproduction: where our numbers differ from the paper's, and why",
-        "",
-        REPRODUCTION_PREAMBLE.strip(),
-        "",
-    ]
-    if paper_notes:
-        lines += ["Measured in this run:", ""]
-        lines += [f"- {p}" for p in paper_notes]
-        lines.append("")
-    path = out / "README.md"
-    path.write_text("\n".join(lines), encoding="utf-8")
-    return path
+    return _write_text(out / "README.md", "\n".join(lines) + "\n")
+
+
+def _studies_intro() -> str:
+    try:
+        path = studies_dir() / INTRO_FILE
+    except SpecError:
+        return ""
+    return path.read_text(encoding="utf-8") if path.is_file() else ""
+
+
+# --------------------------------------------------------------------------- HTML
+
+
+_HTML_STYLE = """
+body { font: 15px/1.5 system-ui, sans-serif; max-width: 72rem; margin: 2rem auto;
+       padding: 0 1rem; color: #222; }
+img { max-width: 100%; height: auto; }
+table { border-collapse: collapse; margin: 0.5rem 0 1rem; font-size: 13px; }
+th, td { border: 1px solid #ccc; padding: 0.2rem 0.5rem; text-align: left; }
+th { background: #f2f2f2; }
+code, pre { background: #f6f6f6; font-size: 13px; }
+pre { padding: 0.6rem; overflow-x: auto; }
+blockquote { border-left: 4px solid #d33; margin: 0; padding: 0.2rem 1rem; background: #fdf2f2; }
+"""
+
+
+def _inline_images(page: str, base: Path) -> str:
+    """Replace ``<img src="relative.png">`` by a ``data:`` URI of the file's bytes."""
+
+    def embed(match: re.Match) -> str:
+        source = match.group(2)
+        path = base / source
+        if source.startswith(("data:", "http:", "https:")) or not path.is_file():
+            return match.group(0)
+        kind = "image/svg+xml" if path.suffix == ".svg" else f"image/{path.suffix[1:]}"
+        data = base64.b64encode(path.read_bytes()).decode("ascii")
+        return f'{match.group(1)}"data:{kind};base64,{data}"'
+
+    return re.sub(r'(<img\s[^>]*?src=)"([^"]+)"', embed, page)
+
+
+def write_html(out_dir: str | Path) -> Path:
+    """``report.html``: the README as one self-contained page, every figure inline (data URIs).
+
+    Links to tables, notebooks and provenance stay relative links into the report folder.
+    """
+    from markdown_it import MarkdownIt
+
+    out = Path(out_dir)
+    text = (out / "README.md").read_text(encoding="utf-8")
+    body = MarkdownIt("commonmark", {"html": False}).enable("table").render(text)
+    title = next((line[2:] for line in text.splitlines() if line.startswith("# ")), "report")
+    page = (
+        '<!DOCTYPE html>\n<html lang="en">\n<head>\n<meta charset="utf-8">\n'
+        f"<title>{html.escape(title)}</title>\n<style>{_HTML_STYLE}</style>\n</head>\n<body>\n"
+        f"{_inline_images(body, out)}</body>\n</html>\n"
+    )
+    return _write_text(out / "report.html", page)
