@@ -232,20 +232,21 @@ def expected_files(out_dir: str | Path, studies: Iterable[Study] = STUDIES) -> l
     return files
 
 
-QUICK_GRID = {
-    "methods": ("impc", "nmpc"),
-    "solvers": ("osqp",),
-    "horizons": (8, 24),
-    "mcbfs": (1, 2),
-    "gammas": (0.4, 0.6),
-    "policy": "reference",
-}
+# Tables I and II three ways (studies/tables_benchmark.ipynb): the authors' protocol, the
+# defaults with the NMPC baseline. ``impc report`` full runs read the same sweeps, documented in
+# studies/report_intro.md; --quick runs them on two horizons and a few states.
+QUICK_GRIDS = (
+    {"methods": ("impc",), "solvers": ("osqp",), "accuracy": "paper-osqp", "policy": "reference"},
+    {"methods": ("impc", "nmpc")},
+)
+QUICK_HORIZONS = (8, 24)
 QUICK_STATES = 12
 
 
 def quick_store(path: str | Path, seed: int = 0, *, progress: bool = False) -> Path:
     """A small benchmark store for ``--quick``: :data:`QUICK_STATES` of the paper's 1000
-    states (chosen with ``seed``), two horizons, both methods, both orders and decay rates.
+    states (chosen with ``seed``), :data:`QUICK_HORIZONS`, both orders and decay rates, every
+    grid of :data:`QUICK_GRIDS` (solver and tier default to the spec's).
 
     Resumes: trials already in ``path`` are not run again.
     """
@@ -253,13 +254,15 @@ def quick_store(path: str | Path, seed: int = 0, *, progress: bool = False) -> P
     from impc_framework.data import data_path
     from impc_framework.model.spec import load_spec
 
-    model = load_spec("unicycle").model
-    paper = StateSet.from_csv(data_path("initial_states_1000.csv"), model)
+    spec = load_spec("unicycle")
+    paper = StateSet.from_csv(data_path("initial_states_1000.csv"), spec.model)
     rows = np.sort(
         np.random.default_rng(seed).choice(len(paper.states), QUICK_STATES, replace=False)
     )
     states = StateSet(paper.states[rows], f"{paper.source} rows {rows.tolist()}", seed)
-    run_sweep("unicycle", Grid(**QUICK_GRID), states, store=path, progress=progress)
+    for grid in QUICK_GRIDS:
+        options = {"solvers": (spec.solver,), "horizons": QUICK_HORIZONS, **grid}
+        run_sweep("unicycle", Grid(**options), states, store=path, progress=progress)
     return Path(path)
 
 
