@@ -77,19 +77,22 @@ def draw_closed_loops(
     extent = float(np.abs(states[:, [i, j]]).max()) + 1.0
     for barrier in spec.model.barriers:
         draw_barrier(ax, barrier, (i, j), extent)
+    stops = 0
     for label, traj, *style in runs:
         line_style = {"lw": 1.6, **(style[0] if style else {})}
         (line,) = ax.plot(traj.states[:, i], traj.states[:, j], label=label, zorder=3, **line_style)
         if traj.status != "completed":
             ax.plot(*traj.states[-1, [i, j]], "X", color=line.get_color(), ms=10, mec="k", zorder=5)
+            # Runs often stop a step apart at nearly the same point: stack their labels.
             ax.annotate(
                 f"t = {len(traj.results) - 1}",
                 traj.states[-1, [i, j]],
                 textcoords="offset points",
-                xytext=(4, 6),
+                xytext=(6, 6 + 11 * stops),
                 fontsize=8,
                 color=line.get_color(),
             )
+            stops += 1
     ax.plot(*spec.initial_state[[i, j]], "D", color="tab:blue", ms=7, zorder=4, label="start")
     ax.plot(*spec.mpc.target[[i, j]], "D", color="tab:red", ms=7, zorder=4, label="target")
     names = spec.model.system.states
