@@ -359,13 +359,38 @@ def run_report(
             + (f": {error}" if error else "")
             + (f"; missing {', '.join(missing)}" if missing else "")
         )
-    command = "impc report" + (" --quick" if quick else "") + f" --out {out_dir}"
+    command = (
+        "impc report"
+        + (" --quick" if quick else "")
+        + f" --out {out_dir}"
+        + "".join(f" --study {name}" for name in only or [])
+    )
+    # A partial run (--study) keeps the other studies' sections and their recorded runs.
+    recorded = {**(_previous_runs(out) if only else {}), **{r.study: r for r in runs}}
     readme = write_readme(
-        out, runs, studies=studies, quick=quick, seed=seed, store=store, command=command
+        out,
+        [recorded[s.name] for s in STUDIES if s.name in recorded],
+        studies=[s for s in STUDIES if s.name in recorded],
+        quick=quick,
+        seed=seed,
+        store=store,
+        command=command,
     )
     write_html(out)
     _remove_idle_lock(store)
     return ReportResult(out, readme, tuple(runs))
+
+
+def _previous_runs(out: Path) -> dict[str, StudyRun]:
+    """The study runs recorded in ``out/provenance.json`` by an earlier report, if any."""
+    path = out / "provenance.json"
+    if not path.is_file():
+        return {}
+    entries = json.loads(path.read_text(encoding="utf-8")).get("studies", [])
+    return {
+        e["study"]: StudyRun(e["study"], e["status"], e["seconds"], e["error"], tuple(e["missing"]))
+        for e in entries
+    }
 
 
 def _remove_idle_lock(store: Path) -> None:
