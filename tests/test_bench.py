@@ -117,7 +117,7 @@ def test_grid_crosses_solvers_with_impc_only(unicycle):
     configs = grid.configs(unicycle)
     assert len(configs) == 2 * 4 + 4
     assert {c.solver for c in configs if c.method == "nmpc"} == {NMPC_SOLVER}
-    assert {(c.policy, c.accuracy) for c in configs if c.method == "impc"} == {("paper", "low")}
+    assert {(c.policy, c.accuracy) for c in configs if c.method == "impc"} == {("paper", "mid")}
     # Algorithm 1's stopping test and the QP tier do not apply to NMPC: one cell, not one each.
     assert {(c.policy, c.accuracy) for c in configs if c.method == "nmpc"} == {("-", "-")}
     both = Grid(policy="reference").configs(unicycle) + Grid(policy="paper").configs(unicycle)

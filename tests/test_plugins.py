@@ -18,7 +18,7 @@ from typer.testing import CliRunner
 
 from impc_framework.cftoc import CFTOC
 from impc_framework.cli import app
-from impc_framework.config import ACCURACY_TIERS
+from impc_framework.config import ACCURACY_TIERS, MPCConfig
 from impc_framework.controller import IterativeMPC, StepStatus
 from impc_framework.errors import SolverNotFound
 from impc_framework.simulate import simulate
@@ -289,7 +289,7 @@ def test_step_records_settings_and_solver_time(name, unicycle):
 @pytest.mark.slow
 @pytest.mark.parametrize("name", PLUGINS)
 def test_closed_loop_fast_path_matches_cvxpy_path(name, unicycle):
-    """The paper's case (N = 24, m_cbf = 2) at its tier (low): the reference path agrees.
+    """The paper's case (N = 24, m_cbf = 2) at the default tier: the reference path agrees.
 
     OSQP's warm start differs between the paths (CVXPY warm-starts only after an optimal
     solve and re-applies the settings), so its iterates differ within OSQP's 1e-3 tolerance.
@@ -304,14 +304,11 @@ def test_closed_loop_fast_path_matches_cvxpy_path(name, unicycle):
 
 @pytest.fixture(scope="module")
 def cli_runs(tmp_path_factory):
-    """``impc simulate unicycle --solver NAME --accuracy mid --json``, per plugin."""
+    """``impc simulate unicycle --solver NAME --json`` at the default tier, per plugin."""
     runner, out = CliRunner(), {}
     for name in PLUGINS:
         path = tmp_path_factory.mktemp(name) / "run.json"
-        result = runner.invoke(
-            app,
-            ["simulate", "unicycle", "--solver", name, "--accuracy", "mid", "--json", str(path)],
-        )
+        result = runner.invoke(app, ["simulate", "unicycle", "--solver", name, "--json", str(path)])
         assert result.exit_code == 0, result.output
         out[name] = json.loads(path.read_text())
     return out
@@ -320,15 +317,19 @@ def cli_runs(tmp_path_factory):
 @pytest.mark.slow
 @pytest.mark.parametrize(("first", "second"), PAIRS)
 def test_closed_loop_is_the_same_whichever_solver(first, second, cli_runs):
-    """At the mid tier every solver gives the paper's closed loop (at low, 1e-3 tolerances
-    mean different things to ADMM and interior point methods: final states differ by ≈ 0.04)."""
+    """At the default tier every plugin ends the paper's closed loop within 1e-3 of every other
+    (at ``low``, 1e-3 tolerances mean different things to ADMM and interior point methods: the
+    final states differ by ≈ 0.04). Along the way the states differ by up to 1.2e-3, within
+    Algorithm 1's own stopping tolerance (ε_rel = 1e-2)."""
     a, b = cli_runs[first], cli_runs[second]
+    assert a["config"]["accuracy"] == b["config"]["accuracy"] == MPCConfig.default("accuracy")
     assert a["status"] == b["status"] == "completed"
     assert a["min_h"] >= 0 and b["min_h"] >= 0
-    np.testing.assert_allclose(a["final_state"], b["final_state"], atol=1e-2)
+    np.testing.assert_allclose(a["final_state"], b["final_state"], atol=1e-3)
+    assert abs(a["min_h"] - b["min_h"]) <= 1e-3
     states_a = np.array([s["x"] for s in a["steps"]])
     states_b = np.array([s["x"] for s in b["steps"]])
-    assert np.abs(states_a - states_b).max() <= 1e-2
+    assert np.abs(states_a - states_b).max() <= 2e-3
 
 
 @pytest.mark.slow

@@ -44,4 +44,4 @@ def test_an_infeasible_step_ends_the_run_and_applies_nothing(unicycle):
 def test_trajectory_shapes(unicycle):
     traj = simulate(IterativeMPC(unicycle), steps=3)
     assert traj.states.shape == (4, 4) and traj.inputs.shape == (3, 2) and traj.h.shape == (4, 1)
-    assert len(traj.results) == 3 and traj.method == "impc" and traj.solver == "osqp"
+    assert len(traj.results) == 3 and traj.method == "impc" and traj.solver == "piqp"
