@@ -83,7 +83,9 @@ def simulate(
     gamma: list[float] = typer.Option(None, help="Decay rates, one per order: --gamma 0.4 0.4"),
     steps: int = typer.Option(None, help="Closed-loop time steps."),
     policy: str = typer.Option(None, help="Convergence policy: paper or reference."),
-    accuracy: str = typer.Option(None, help="Solver accuracy tier: low, mid or high."),
+    accuracy: str = typer.Option(
+        None, help="Solver accuracy tier low, mid or high, or the profile paper-osqp."
+    ),
     path: str = typer.Option(None, help="fast (persistent solver) or cvxpy (problem.solve)."),
     linearization: str = typer.Option(None, help="previous-iterate (Eq. 16b) or sqp."),
     variant: str = typer.Option(None, help="NMPC formulation: clean or paper (nmpc only)."),
@@ -272,7 +274,9 @@ def bench_run(
     policy: str = typer.Option(
         None, help="Convergence policy paper or reference (default the spec's)."
     ),
-    accuracy: str = typer.Option(None, help="Solver accuracy tier low, mid or high."),
+    accuracy: str = typer.Option(
+        None, help="Solver accuracy tier low, mid or high, or the profile paper-osqp."
+    ),
     states: int = typer.Option(
         None,
         help="Sample this many states (uniform in the state box, "

@@ -87,8 +87,6 @@ STUDIES: tuple[Study, ...] = (
 INTRO_FILE = "report_intro.md"
 # A note's paragraphs that start with this word are collected at the top of the README.
 FINDING = "Finding:"
-# Tables longer than this are linked as CSV, never pasted into the README.
-MAX_INLINE_ROWS = 25
 
 
 # --------------------------------------------------------------------------- helpers for notebooks

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import base64
 import json
+import re
 
 import matplotlib
 
@@ -27,6 +29,7 @@ from impc_framework.report import (
     save_note,
     save_table,
     studies_dir,
+    write_html,
     write_readme,
 )
 
@@ -76,33 +79,61 @@ def test_every_study_has_a_notebook_with_a_parameters_cell_and_no_outputs():
             assert f'"{name}"' in text, (study.name, name)
 
 
-def test_readme_embeds_figures_tables_and_collects_paper_notes(tmp_path):
-    study = STUDIES[2]
+def _readme(tmp_path, study, note):
     fig, _ = plt.subplots()
     for name in study.figures:
         save_figure(fig, tmp_path, name)
     plt.close(fig)
     for name in study.tables:
-        save_table(pd.DataFrame({"a": [1]}), tmp_path, name)
-    save_note(tmp_path, study.name, "Ours: 3 steps.\n\nPaper: reports 52\nat t = 0.")
-    runs = [StudyRun(study.name, "ok", 1.0)]
-    readme = write_readme(
+        save_table(pd.DataFrame({"a": range(30)}), tmp_path, name)
+    save_note(tmp_path, study.name, note)
+    return write_readme(
         tmp_path,
-        runs,
+        [StudyRun(study.name, "ok", 1.0)],
         studies=[study],
         quick=True,
         seed=7,
         store=tmp_path / "s.sqlite",
         command="impc report --quick",
     ).read_text()
+
+
+def test_readme_shows_figures_links_tables_and_collects_findings(tmp_path):
+    study = STUDIES[2]
+    readme = _readme(tmp_path, study, "Ours: 3 steps.\n\nFinding: ours takes 52\nat t = 0.")
     for name in study.figures:
         assert f"![{name}](figures/{name}.png)" in readme
     for name in study.tables:
-        assert f"(tables/{name}.csv)" in readme
-    assert "| seed | 7 |" in readme
-    assert "- *Fig. 4*: reports 52 at t = 0." in readme
+        # Long tables are linked as CSV with their length, never pasted in.
+        assert f"[{name}.csv](tables/{name}.csv) (30 rows)" in readme
+    assert "| 29 |" not in readme
+    findings = readme.index("## Findings")
+    assert readme.index("- **Fig. 4**: ours takes 52 at t = 0.") > findings
+    section = readme[readme.index(f"## {study.title}") :]
+    assert "Ours: 3 steps." in section and "Finding:" not in section
+    assert "seed 7" in readme
     provenance = json.loads((tmp_path / "provenance.json").read_text())
     assert provenance["seed"] == 7 and provenance["versions"]["python"]
+
+
+def _assert_self_contained(page: str, figures) -> None:
+    sources = re.findall(r'<img[^>]*src="([^"]+)"', page)
+    assert len(sources) == len(figures)
+    for src in sources:
+        assert src.startswith("data:image/png;base64,")
+        assert base64.b64decode(src.split(",", 1)[1]).startswith(b"\x89PNG")
+    assert not re.search(r"<(script|link|iframe)\b", page)
+    assert not re.search(r'(src|href)="https?://', page)
+
+
+def test_html_report_is_one_self_contained_page(tmp_path):
+    study = STUDIES[0]
+    _readme(tmp_path, study, "Finding: a <b>bold</b> claim.\n\n| a | b |\n| --- | --- |\n| 1 | 2 |")
+    page = write_html(tmp_path).read_text()
+    assert page.startswith("<!DOCTYPE html>") and "<table>" in page
+    assert "&lt;b&gt;" in page  # raw HTML in a note is shown, not injected
+    _assert_self_contained(page, study.figures)
+    assert not list(tmp_path.rglob(".*.png")) and not list(tmp_path.rglob(".*.md"))
 
 
 def test_full_report_without_a_store_names_the_field(tmp_path):
@@ -144,7 +175,11 @@ def test_quick_report_executes_every_notebook_and_writes_every_file(tmp_path):
             assert f"figures/{name}.png" in readme
         for name in study.tables:
             assert f"tables/{name}.csv" in readme
-    assert "## Reproduction" in readme and "(published)" in readme
+    assert "## Findings" in readme and "(published)" in readme
+    assert len(readme.encode()) <= 20_000
+    figures = [f for study in STUDIES for f in study.figures]
+    _assert_self_contained((tmp_path / "report.html").read_text(), figures)
+    assert not list(tmp_path.rglob("*.lock")), "the quick store's lock file is left behind"
     provenance = json.loads((tmp_path / "provenance.json").read_text())
     assert provenance["quick"] is True
     assert all(s["status"] == "ok" for s in provenance["studies"])
