@@ -23,7 +23,6 @@ import html
 import json
 import os
 import re
-import tempfile
 import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
@@ -120,9 +119,9 @@ def _atomic_write(path: Path, write: Callable[[Path], Any]) -> Path:
     shared ``impc_framework.fileio.atomic_write`` exists.
     """
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=path.suffix)
-    os.close(fd)
-    tmp = Path(name)
+    # Not mkstemp: its files are private (0600); this one gets the usual permissions. The
+    # suffix stays last, since matplotlib picks the format from it.
+    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp{path.suffix}")
     try:
         write(tmp)
         os.replace(tmp, path)
