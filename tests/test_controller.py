@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from impc_framework import ConvergenceConfig, IterativeMPC, StepStatus
+from impc_framework.config import ACCURACY_TIERS, MPCConfig
 from impc_framework.controller import shift_guess
 
 
@@ -41,7 +42,7 @@ def test_first_step_converges_with_timings_per_iteration(unicycle):
     assert np.all(result.timings.total >= result.timings.solve)
     assert len(result.iterates) == result.iterations
     np.testing.assert_array_equal(result.iterates[-1], result.X)
-    assert result.settings["eps_abs"] == 1e-3
+    assert result.settings["eps_abs"] == ACCURACY_TIERS[MPCConfig.default("accuracy")]
     with pytest.raises(dataclasses.FrozenInstanceError):
         result.iterations = 0  # type: ignore[misc]
 
@@ -82,7 +83,7 @@ def test_a_state_that_must_leave_the_box_is_infeasible(unicycle):
     assert result.status is StepStatus.INFEASIBLE
     assert not result.status.applied
     assert np.all(np.isnan(result.u))
-    assert "osqp" in result.message and "infeasible" in result.message
+    assert unicycle.solver in result.message and "infeasible" in result.message
 
 
 def test_iteration_limit_is_reported(unicycle):

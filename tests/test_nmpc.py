@@ -145,7 +145,7 @@ def test_agrees_with_dynamically_consistent_impc_far_from_the_obstacle(x0):
             "unicycle",
             linearization="sqp",
             damping=0.5,
-            accuracy="mid",
+            accuracy="high",  # interior point at mid stops 2e-4 inside an active bound
             convergence={"policy": "reference", "abs": 1e-7, "rel": 1e-5},
         )
     ).step(x0)
