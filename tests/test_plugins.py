@@ -289,13 +289,15 @@ def test_step_records_settings_and_solver_time(name, unicycle):
 @pytest.mark.slow
 @pytest.mark.parametrize("name", PLUGINS)
 def test_closed_loop_fast_path_matches_cvxpy_path(name, unicycle):
-    """The paper's case (N = 24, m_cbf = 2) at the default tier: the reference path agrees.
+    """The paper's case (N = 24, m_cbf = 2) at tier low: the reference path agrees (at mid,
+    CVXPY's own OSQP set-up ends some of these QPs inaccurate).
 
     OSQP's warm start differs between the paths (CVXPY warm-starts only after an optimal
     solve and re-applies the settings), so its iterates differ within OSQP's 1e-3 tolerance.
     """
-    fast = simulate(IterativeMPC(unicycle, name))
-    ref = simulate(IterativeMPC(unicycle.with_mpc(path="cvxpy"), name))
+    spec = unicycle.with_mpc(accuracy="low")
+    fast = simulate(IterativeMPC(spec, name))
+    ref = simulate(IterativeMPC(spec.with_mpc(path="cvxpy"), name))
     assert fast.status == ref.status == "completed"
     assert fast.min_h >= 0 and ref.min_h >= 0
     np.testing.assert_allclose(fast.states[-1], ref.states[-1], atol=1e-2)
