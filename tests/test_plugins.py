@@ -290,7 +290,7 @@ def test_step_records_settings_and_solver_time(name, unicycle):
 @pytest.mark.parametrize("name", PLUGINS)
 def test_closed_loop_fast_path_matches_cvxpy_path(name, unicycle):
     """The paper's case (N = 24, m_cbf = 2) at tier low: the reference path agrees (at mid,
-    CVXPY's own OSQP set-up ends some of these QPs inaccurate).
+    OSQP through CVXPY reaches its iteration limit at t = 13).
 
     OSQP's warm start differs between the paths (CVXPY warm-starts only after an optimal
     solve and re-applies the settings), so its iterates differ within OSQP's 1e-3 tolerance.
