@@ -91,6 +91,8 @@ def draw_closed_loops(
                 xytext=(6, 6 + 11 * stops),
                 fontsize=8,
                 color=line.get_color(),
+                bbox={"boxstyle": "round,pad=0.1", "fc": "white", "ec": "none", "alpha": 0.8},
+                zorder=6,
             )
             stops += 1
     ax.plot(*spec.initial_state[[i, j]], "D", color="tab:blue", ms=7, zorder=4, label="start")
