@@ -258,19 +258,24 @@ def draw_closed_loops(
             )
         else:
             draw_barrier(ax, barrier, (i, j), box, spec, _EDGES[k % len(_EDGES)])
+    stops = 0
     for label, traj, *style in runs:
         line_style = {"lw": 1.6, **(style[0] if style else {})}
         (line,) = ax.plot(traj.states[:, i], traj.states[:, j], label=label, zorder=3, **line_style)
         if traj.status != "completed":
             ax.plot(*traj.states[-1, [i, j]], "X", color=line.get_color(), ms=10, mec="k", zorder=5)
+            # Runs often stop a step apart at nearly the same point: stack their labels.
             ax.annotate(
                 f"t = {len(traj.results) - 1}",
                 traj.states[-1, [i, j]],
                 textcoords="offset points",
-                xytext=(4, 6),
+                xytext=(6, 6 + 11 * stops),
                 fontsize=8,
                 color=line.get_color(),
+                bbox={"boxstyle": "round,pad=0.1", "fc": "white", "ec": "none", "alpha": 0.8},
+                zorder=6,
             )
+            stops += 1
     for n, t in enumerate(shown):
         X = first.results[t].X
         ax.plot(
