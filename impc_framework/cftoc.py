@@ -193,7 +193,9 @@ class CFTOC:
     Parameters (all vectors, so that each maps to a contiguous block of ``theta``):
     ``x0 (n,)``; ``a (N·L_A,)`` and ``b (N·L_B,)`` the structural nonzeros of ``A_k``, ``B_k``;
     ``r (N·n,)`` the affine residual of the dynamics; per barrier ``G (N+1)·L_h``, ``e (N+1,)``
-    of ``ψ̃_0(x_k) = G_k · x_k[idx] + e_k`` and ``h0`` = ``ψ̃_0(x_0)``.
+    of ``ψ̃_0(x_k) = G_k · x_k[idx] + e_k`` and ``h0`` = ``ψ̃_0(x_0)``; ``u_lo``, ``u_hi`` the
+    input bounds (the box, or a trust region: :meth:`set_input_bounds`). With
+    ``config.elastic``, a second variable ``s ≥ 0`` relaxes the state box (:meth:`elastic_slack`).
     """
 
     def __init__(self, model: Model, config: MPCConfig) -> None:
@@ -266,24 +268,43 @@ class CFTOC:
                 w = z[ws + sl.start : ws + sl.stop]
                 cons.append(T @ psi - cp.multiply(h0 * w_coef, w) >= 0)
 
-        for lo, hi, idx in (
-            (system.x_lower, system.x_upper, xs[1:]),
-            (system.u_lower, system.u_upper, us),
-        ):
-            for bound, sign in ((lo, 1.0), (hi, -1.0)):
-                finite = np.isfinite(bound)
-                if finite.any():
-                    sel = idx[:, finite].ravel()
-                    rhs = np.tile(bound[finite], idx.shape[0])
-                    cons.append(sign * (z[sel] - rhs) >= 0)
+        # Elastic mode: one slack per boxed state and step, shared by its two sides (only one
+        # side can be violated), priced linearly: an exact penalty.
+        boxed = np.isfinite(system.x_lower) | np.isfinite(system.x_upper)
+        self.elastic_weight = config.elastic.weight if config.elastic is not None else 0.0
+        n_elastic = N * int(boxed.sum()) if config.elastic is not None else 0
+        self.elastic = cp.Variable(n_elastic, name="s") if n_elastic else None
+        slot = np.cumsum(boxed) - 1
+        for bound, sign in ((system.x_lower, 1.0), (system.x_upper, -1.0)):
+            finite = np.isfinite(bound)
+            if finite.any():
+                row = sign * (z[xs[1:, finite].ravel()] - np.tile(bound[finite], N))
+                if self.elastic is not None:
+                    pick = (np.arange(N)[:, None] * boxed.sum() + slot[finite][None, :]).ravel()
+                    row = row + self.elastic[pick]
+                cons.append(row >= 0)
+        if self.elastic is not None:
+            cons.append(self.elastic >= 0)
+        # The input box is a parameter, so that a trust region tightens it without a new
+        # canonicalization; with one, every input has both rows (``ū ± Δ`` is always finite).
+        self.trust_region = config.scheme == "trust-region"
+        self._input_rows = []
+        for key, bound, sign in (("u_lo", system.u_lower, 1.0), ("u_hi", system.u_upper, -1.0)):
+            rows = np.ones(q, dtype=bool) if self.trust_region else np.isfinite(bound)
+            self._input_rows.append(rows)
+            if rows.any():
+                self.params[key] = cp.Parameter(N * int(rows.sum()), name=key)
+                cons.append(sign * (z[us[:, rows].ravel()] - self.params[key]) >= 0)
 
         weights, reference = self._cost(config, lay)
-        self.weights = weights
+        self.weights, self.reference = weights, reference
         objective = (
             cp.quad_form(z, weights, assume_PSD=True)
             - 2 * (weights @ reference) @ z
             + float(reference @ (weights @ reference))
         )
+        if self.elastic is not None:
+            objective = objective + self.elastic_weight * cp.sum(self.elastic)
         self.problem = cp.Problem(cp.Minimize(objective), cons)
         self.qp = ParametricQP(self.problem)
         self.theta = self.qp.theta_template()
@@ -292,6 +313,8 @@ class CFTOC:
             col = self.qp.param_cols[param.id]
             self._views[name] = self.theta[col : col + param.size]
         self._z_col = self.qp.var_cols[z.id]
+        self._e_col = self.qp.var_cols[self.elastic.id] if self.elastic is not None else 0
+        self.set_input_bounds(None)
 
         # The whole horizon's Jacobians and residuals in one CasADi call that reads the nominal
         # trajectory from, and writes into theta through, fixed buffers: no per-call
@@ -354,6 +377,45 @@ class CFTOC:
             views[f"e{b}"][:] = e
             views[f"h0_{b}"][:] = G[0] @ x0[barrier.index] + e[0]
 
+    def set_input_bounds(self, lower: np.ndarray | None, upper: np.ndarray | None = None) -> None:
+        """Bound the inputs by ``lower, upper: (N, q)`` (a trust region), or by the box (None).
+
+        Only entries with a row are read: every entry under a trust region, else those whose
+        box bound is finite.
+        """
+        system, N = self.model.system, self.config.horizon
+        if lower is None:
+            lower, upper = np.tile(system.u_lower, (N, 1)), np.tile(system.u_upper, (N, 1))
+        for key, values, rows in zip(("u_lo", "u_hi"), (lower, upper), self._input_rows):
+            if rows.any():
+                self._views[key][:] = values[:, rows].ravel()
+
+    def cost(self, z: np.ndarray) -> float:
+        """The tracking and slack cost of Eq. (16a), ``(z − z_r)ᵀ W (z − z_r)``, at ``z: (size,)``
+        laid out as :class:`Layout` (no elastic term)."""
+        d = z - self.reference
+        return float(d @ (self.weights @ d))
+
+    def objective_value(self, solution: np.ndarray) -> float:
+        """The QP's objective at a solver's solution: :meth:`cost` plus the elastic penalty."""
+        z = solution[self._z_col : self._z_col + self.layout.size]
+        return self.cost(z) + self.elastic_weight * float(self.elastic_slack(solution).sum())
+
+    def elastic_slack(self, solution: np.ndarray) -> np.ndarray:
+        """The elastic slacks ``s: (N, boxed states)`` in a solver's solution (empty if off)."""
+        if self.elastic is None:
+            return np.zeros((self.config.horizon, 0))
+        s = solution[self._e_col : self._e_col + self.elastic.size]
+        return s.reshape(self.config.horizon, -1)
+
+    def cvxpy_solution(self) -> np.ndarray:
+        """The solver-vector layout of the CVXPY variables' values (NaN where none)."""
+        full = np.full(self.qp.n_var, np.nan)
+        for var, col in ((self.z, self._z_col), (self.elastic, self._e_col)):
+            if var is not None and var.value is not None:
+                full[col : col + var.size] = var.value
+        return full
+
     def qp_data(self) -> QPData:
         """The QP for the current parameters (for set-up and for the reference checks)."""
         return self.qp.data(self.theta)
@@ -382,8 +444,17 @@ class CFTOC:
         finite = (np.isfinite(system.x_lower).sum() + np.isfinite(system.x_upper).sum()) * N + (
             np.isfinite(system.u_lower).sum() + np.isfinite(system.u_upper).sum()
         ) * N
+        if self.trust_region:
+            finite += 2 * system.q * N - (
+                np.isfinite(system.u_lower).sum() + np.isfinite(system.u_upper).sum()
+            ) * N
         n_eq = system.n * (N + 1)
-        return self.layout.size, n_eq, int(self.layout.n_slack + finite)
+        n_elastic = self.elastic.size if self.elastic is not None else 0
+        return (
+            self.layout.size + n_elastic,
+            n_eq,
+            int(self.layout.n_slack + finite + n_elastic),
+        )
 
 
 def _order_rows(gamma: tuple[float, ...], i: int, N: int) -> tuple[np.ndarray, np.ndarray]:

@@ -12,6 +12,8 @@ from impc_framework.errors import SpecError
 
 CONVERGENCE_POLICIES = ("paper", "reference")
 DYNAMICS_LINEARIZATIONS = ("previous-iterate", "sqp")
+# ``auto``: the trust region for the consistent (``sqp``) linearization, none for Eq. (16b).
+GLOBALIZATIONS = ("auto", "none", "trust-region")
 ACCURACY_TIERS = {"low": 1e-3, "mid": 1e-6, "high": 1e-9}
 SOLVE_PATHS = ("fast", "cvxpy")
 
@@ -51,12 +53,17 @@ class ConvergenceConfig:
 
     ``paper``: ``e_abs = ‖X* − X̄‖ < abs`` OR ``e_abs / ‖X̄‖ < rel`` (the paper's text).
     ``reference``: ``‖X* − X̄‖/‖X̄‖ ≤ rel`` AND ``RMS(X* − X̄) ≤ abs`` (the authors' code).
+
+    ``qps_per_step``: real-time iteration (RTI, as acados' ``SQP_RTI``) when set: the first
+    step after a reset iterates to the test above, every later step solves at most this many
+    QPs, warm-started from the shifted previous solution. ``None`` iterates every step.
     """
 
     policy: str = "paper"
     abs: float = 1e-4
     rel: float = 1e-2
     max_iterations: int = 1000
+    qps_per_step: int | None = None
 
     def __post_init__(self) -> None:
         if self.policy not in CONVERGENCE_POLICIES:
@@ -73,6 +80,17 @@ class ConvergenceConfig:
             raise SpecError(
                 "mpc.convergence.max_iterations", self.max_iterations, "must be an integer ≥ 1"
             )
+        k = self.qps_per_step
+        if k is not None and (isinstance(k, bool) or not isinstance(k, int) or k < 1):
+            raise SpecError(
+                "mpc.convergence.qps_per_step", k, "must be an integer ≥ 1, or null to iterate"
+            )
+
+    def budget(self, first_step: bool) -> int:
+        """QPs allowed in a time step: ``max_iterations``, or ``qps_per_step`` under RTI."""
+        if first_step or self.qps_per_step is None:
+            return self.max_iterations
+        return min(self.qps_per_step, self.max_iterations)
 
     def converged(self, delta: float, nominal: float, size: int) -> bool:
         """Apply the policy to ``‖X* − X̄‖`` (``delta``), ``‖X̄‖`` and the entry count."""
@@ -80,6 +98,71 @@ class ConvergenceConfig:
         if self.policy == "paper":
             return delta < self.abs or rel < self.rel
         return rel <= self.rel and delta / np.sqrt(size) <= self.abs
+
+
+@dataclass(frozen=True)
+class GlobalizationConfig:
+    """How the iteration accepts a QP's step (see :mod:`impc_framework.iteration`).
+
+    ``method``: ``none`` takes every QP solution (Algorithm 1, optionally damped);
+    ``trust-region`` bounds the inputs by ``|u_k − ū_k|∞ ≤ Δ`` and accepts a step when the
+    ratio of the actual to the predicted decrease of the merit is at least ``accept``;
+    ``auto`` is ``trust-region`` for ``linearization: sqp`` (undamped) and ``none`` for
+    ``previous-iterate`` or a damped ``sqp``. ``radius`` is the first Δ of every time step, ``max_radius`` the
+    largest (also the Δ of a retry after an infeasible QP); a ratio below ``expand`` shrinks
+    Δ to ``shrink`` times the step, above it Δ grows to ``grow`` times the step.
+    """
+
+    method: str = "auto"
+    radius: float = 1.0
+    max_radius: float = 1e3
+    accept: float = 0.1
+    expand: float = 0.75
+    shrink: float = 0.25
+    grow: float = 2.0
+
+    def __post_init__(self) -> None:
+        if self.method not in GLOBALIZATIONS:
+            raise SpecError(
+                "mpc.globalization.method",
+                self.method,
+                f"must be one of {', '.join(GLOBALIZATIONS)}",
+            )
+        for name in ("radius", "max_radius", "accept", "expand", "shrink", "grow"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int | float):
+                raise SpecError(f"mpc.globalization.{name}", value, "must be a number")
+            if not (np.isfinite(value) and value > 0):
+                raise SpecError(f"mpc.globalization.{name}", value, "must be finite and > 0")
+        if self.radius > self.max_radius:
+            raise SpecError("mpc.globalization.radius", self.radius, "must not exceed max_radius")
+        if not (self.accept < self.expand < 1.0):
+            raise SpecError(
+                "mpc.globalization.accept",
+                (self.accept, self.expand),
+                "needs 0 < accept < expand < 1",
+            )
+        if not (self.shrink < 1.0 < self.grow):
+            raise SpecError(
+                "mpc.globalization.shrink", (self.shrink, self.grow), "needs shrink < 1 < grow"
+            )
+
+
+@dataclass(frozen=True)
+class ElasticConfig:
+    """Elastic state box: ``x_lower − s ≤ x_k ≤ x_upper + s``, ``s ≥ 0``, cost ``weight · Σ s``.
+
+    An exact (L1) penalty: a QP that is infeasible only because of the linearization becomes
+    feasible, and a large enough ``weight`` keeps ``s = 0`` whenever the box can be met. The
+    same weight prices a box violation in the trust region's merit.
+    """
+
+    weight: float = 1e4
+
+    def __post_init__(self) -> None:
+        w = self.weight
+        if isinstance(w, bool) or not isinstance(w, int | float) or not (np.isfinite(w) and w > 0):
+            raise SpecError("mpc.elastic.weight", w, "must be a finite number > 0")
 
 
 @dataclass(frozen=True)
@@ -103,6 +186,8 @@ class MPCConfig:
     convergence: ConvergenceConfig = field(default_factory=ConvergenceConfig)
     linearization: str = "previous-iterate"
     damping: float = 1.0
+    globalization: GlobalizationConfig = field(default_factory=GlobalizationConfig)
+    elastic: ElasticConfig | None = None
     distance_states: tuple[int, ...] = ()
     # The paper ran OSQP at eps 1e-3; at 1e-6 OSQP hits its iteration limit on these
     # ill-conditioned QPs (S = 1000), so the tier that reproduces the paper is the default.
@@ -131,10 +216,28 @@ class MPCConfig:
             )
         if not (0.0 < self.damping <= 1.0):
             raise SpecError("mpc.damping", self.damping, "must lie in (0, 1]; 1 means no damping")
+        if self.globalization.method == "trust-region" and self.linearization != "sqp":
+            raise SpecError(
+                "mpc.globalization.method",
+                "trust-region",
+                "needs linearization: sqp (its merit is the rolled-out cost, which Eq. (16b)'s "
+                "iterates do not model)",
+            )
+        if self.globalization.method == "trust-region" and self.damping != 1.0:
+            raise SpecError("mpc.damping", self.damping, "applies only to globalization: none")
         if self.accuracy not in ACCURACY_TIERS:
             raise SpecError("mpc.accuracy", self.accuracy, f"must be one of {list(ACCURACY_TIERS)}")
         if self.path not in SOLVE_PATHS:
             raise SpecError("mpc.path", self.path, f"must be one of {', '.join(SOLVE_PATHS)}")
+
+    @property
+    def scheme(self) -> str:
+        """The globalization in effect: ``none`` or ``trust-region`` (``auto`` resolved)."""
+        method = self.globalization.method
+        if method == "auto":
+            damped = self.damping != 1.0
+            return "trust-region" if self.linearization == "sqp" and not damped else "none"
+        return method
 
     @classmethod
     def default(cls, name: str) -> Any:

@@ -2,75 +2,22 @@
 
 from __future__ import annotations
 
-import enum
 import time
 from collections.abc import Mapping
-from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from impc_framework.cftoc import CFTOC
 from impc_framework.errors import SpecError
+from impc_framework.iteration import IterationScheme, QPOutcome, scheme_for
 from impc_framework.model.spec import Spec
+
+# Re-exported: the result types live in results.py, below every controller.
+from impc_framework.results import StepResult, StepStatus, Timings
 from impc_framework.solvers import QPSolver, QPStatus, SolverPlugin, get_solver
 
-
-class StepStatus(enum.Enum):
-    """Outcome of one time step (all iterations)."""
-
-    CONVERGED = "converged"
-    MAX_ITERATIONS = "max_iterations"
-    INFEASIBLE = "infeasible"
-    SOLVER_ERROR = "solver_error"
-
-    @property
-    def applied(self) -> bool:
-        """Whether the step yields an input to apply (j_max reached still does, as in the paper)."""
-        return self in (StepStatus.CONVERGED, StepStatus.MAX_ITERATIONS)
-
-
-@dataclass(frozen=True)
-class Timings:
-    """Per-iteration times (s), each of shape ``(iterations,)``, measured with ``perf_counter``.
-
-    ``linearize``: Jacobians, residuals and barrier half-planes into the parameters;
-    ``update``: parameters → solver data; ``solve``: wall time of the solve call;
-    ``solver``: the solver's own reported solve time (NaN where it reports none);
-    ``total``: the whole iteration.
-    """
-
-    linearize: np.ndarray
-    update: np.ndarray
-    solve: np.ndarray
-    solver: np.ndarray
-    total: np.ndarray
-
-
-@dataclass(frozen=True)
-class StepResult:
-    """One time step of a controller.
-
-    ``u: (q,)`` the input to apply (NaN unless ``status.applied``); ``X: (N+1, n)``,
-    ``U: (N, q)`` the last nominal trajectory; ``omega: (n_barriers, m_cbf, N)`` slacks
-    (NaN where absent); ``time_s`` the wall time of the whole step.
-    """
-
-    u: np.ndarray
-    X: np.ndarray
-    U: np.ndarray
-    omega: np.ndarray
-    iterations: int
-    status: StepStatus
-    qp_status: str
-    solver: str
-    timings: Timings
-    time_s: float
-    qp_iterations: np.ndarray
-    errors: np.ndarray
-    message: str = ""
-    settings: Mapping[str, Any] = field(default_factory=dict)
-    iterates: tuple[np.ndarray, ...] = ()
+__all__ = ["IterativeMPC", "StepResult", "StepStatus", "Timings", "shift_guess"]
 
 
 _CVXPY_STATUS = {
@@ -102,6 +49,9 @@ class IterativeMPC:
         Overrides of the plugin's options for the configured accuracy tier.
     record_iterates
         Keep ``X`` of every iteration in :attr:`StepResult.iterates` (for convergence plots).
+    iteration
+        The iteration scheme (:mod:`impc_framework.iteration`); defaults to the one the spec's
+        ``mpc.globalization`` and ``mpc.damping`` ask for.
     """
 
     method = "impc"
@@ -113,6 +63,7 @@ class IterativeMPC:
         *,
         solver_options: Mapping[str, Any] | None = None,
         record_iterates: bool = False,
+        iteration: IterationScheme | None = None,
     ) -> None:
         self.spec = spec
         self.model = spec.model
@@ -120,6 +71,7 @@ class IterativeMPC:
         self.plugin = get_solver(solver or spec.solver) if not hasattr(solver, "setup") else solver
         self.settings = self.plugin.settings(self.config.accuracy, solver_options)
         self.record_iterates = record_iterates
+        self.scheme = iteration if iteration is not None else scheme_for(self.config)
         start = time.perf_counter()
         self.cftoc = CFTOC(self.model, self.config)
         self.compile_time_s = time.perf_counter() - start
@@ -140,6 +92,49 @@ class IterativeMPC:
         N, q = self.config.horizon, self.model.system.q
         U = np.zeros((N, q)) if self._U_prev is None else shift_guess(self._U_prev)
         return self.model.system.rollout(x, U), U
+
+    def solve_qp(
+        self,
+        x: np.ndarray,
+        Xbar: np.ndarray,
+        Ubar: np.ndarray,
+        lower: np.ndarray | None = None,
+        upper: np.ndarray | None = None,
+    ) -> QPOutcome:
+        """Linearize Eq. (16) at ``Xbar: (N+1, n)``, ``Ubar: (N, q)`` from state ``x``, bound the
+        inputs by ``lower, upper: (N, q)`` (the box when None), solve; see :class:`QPOutcome`.
+
+        A QP that is not solved drops the persistent solver: its warm start is not to be
+        trusted.
+        """
+        t0 = time.perf_counter()
+        self.cftoc.set_parameters(x, Xbar, Ubar)
+        self.cftoc.set_input_bounds(lower, upper)
+        t1 = time.perf_counter()
+        solve = self._solve_fast if self.config.path == "fast" else self._solve_cvxpy
+        try:
+            sol, qp_status, raw, solver_time, n_iter, t_update = solve()
+        except ValueError as exc:
+            sol, qp_status, raw, solver_time, n_iter, t_update = (
+                None,
+                QPStatus.SOLVER_ERROR,
+                str(exc),
+                float("nan"),
+                0,
+                0.0,
+            )
+        t2 = time.perf_counter()
+        times = (t1 - t0, t_update, t2 - t1 - t_update, solver_time, t2 - t0)
+        if qp_status is not QPStatus.SOLVED or sol is None:
+            self._solver = None
+            nan = np.full(self.cftoc.layout.size, np.nan)
+            X, U, omega = self.cftoc.layout.unpack(nan)
+            return QPOutcome(X, U, omega, nan[:0], float("nan"), qp_status, raw, n_iter, times)
+        X, U, omega = self.cftoc.unpack(sol)
+        value = self.cftoc.objective_value(sol)
+        return QPOutcome(
+            X, U, omega, self.cftoc.elastic_slack(sol), value, qp_status, raw, n_iter, times
+        )
 
     def _solve_fast(self) -> tuple[np.ndarray, QPStatus, str, float, int, float]:
         start = time.perf_counter()
@@ -164,7 +159,7 @@ class IterativeMPC:
             )
         except Exception as exc:  # noqa: BLE001 - CVXPY raises SolverError and others alike
             return (
-                np.full(self.cftoc.z.size, np.nan),
+                np.full(self.cftoc.qp.n_var, np.nan),
                 QPStatus.SOLVER_ERROR,
                 str(exc),
                 float("nan"),
@@ -173,12 +168,8 @@ class IterativeMPC:
             )
         status = _CVXPY_STATUS.get(problem.status, QPStatus.SOLVER_ERROR)
         iters = problem.solver_stats.num_iters or 0
-        z = (
-            self.cftoc.z.value
-            if self.cftoc.z.value is not None
-            else np.full(self.cftoc.z.size, np.nan)
-        )
-        return np.asarray(z), status, str(problem.status), float("nan"), int(iters), t_update
+        sol = self.cftoc.cvxpy_solution()
+        return sol, status, str(problem.status), float("nan"), int(iters), t_update
 
     def step(self, x: np.ndarray) -> StepResult:
         """Run Algorithm 1 from state ``x: (n,)`` and return the input to apply."""
@@ -187,70 +178,31 @@ class IterativeMPC:
             raise SpecError("state", x.tolist(), f"must be {self.model.system.n} finite numbers")
         t_start = time.perf_counter()
         conv = self.config.convergence
-        damping = self.config.damping
+        first = self._U_prev is None
         Xbar, Ubar = self.initial_guess(x)
-        solve = self._solve_fast if self.config.path == "fast" else self._solve_cvxpy
-        rows: list[tuple[float, float, float, float, float]] = []
-        qp_iters, errors, iterates = [], [], []
-        omega = np.full((len(self.cftoc.barriers), self.config.mcbf, self.config.horizon), np.nan)
-        status, raw, message = StepStatus.MAX_ITERATIONS, "", ""
-        for _ in range(conv.max_iterations):
-            t0 = time.perf_counter()
-            self.cftoc.set_parameters(x, Xbar, Ubar)
-            t1 = time.perf_counter()
-            try:
-                z, qp_status, raw, solver_time, n_iter, t_update = solve()
-            except ValueError as exc:
-                z, qp_status, raw, solver_time, n_iter, t_update = (
-                    None,
-                    QPStatus.SOLVER_ERROR,
-                    str(exc),
-                    float("nan"),
-                    0,
-                    0.0,
-                )
-            t2 = time.perf_counter()
-            rows.append((t1 - t0, t_update, t2 - t1 - t_update, solver_time, t2 - t0))
-            qp_iters.append(n_iter)
-            if qp_status is not QPStatus.SOLVED:
-                status = (
-                    StepStatus.INFEASIBLE
-                    if qp_status is QPStatus.INFEASIBLE
-                    else StepStatus.SOLVER_ERROR
-                )
-                message = f"{self.plugin.name} reported {qp_status.value} ({raw})"
-                self._solver = None  # a failed solver's warm start is not to be trusted
-                break
-            X, U, omega = self.cftoc.unpack(z)
-            delta = float(np.linalg.norm(X - Xbar))
-            errors.append(delta)
-            done = conv.converged(delta, float(np.linalg.norm(Xbar)), Xbar.size)
-            if damping < 1.0:
-                X, U = Xbar + damping * (X - Xbar), Ubar + damping * (U - Ubar)
-            Xbar, Ubar = X, U
-            if self.record_iterates:
-                iterates.append(X.copy())
-            if done:
-                status = StepStatus.CONVERGED
-                break
+        run = self.scheme.run(self, x, Xbar, Ubar, conv.budget(first), self.record_iterates)
+        status, Ubar = run.status, run.U
+        message = run.message
+        if status is StepStatus.MAX_ITERATIONS and conv.budget(first) < conv.max_iterations:
+            message = message or f"real-time iteration: {conv.qps_per_step} QP(s) per step"
         applied = status.applied
         u = Ubar[0].copy() if applied else np.full(self.model.system.q, np.nan)
         self._U_prev = Ubar if applied else None
-        timings = Timings(*(np.array(col) for col in zip(*rows, strict=True)))
+        timings = Timings(*(np.array(col) for col in zip(*run.rows, strict=True)))
         return StepResult(
             u=u,
-            X=Xbar,
+            X=run.X,
             U=Ubar,
-            omega=omega,
-            iterations=len(rows),
+            omega=run.omega,
+            iterations=len(run.rows),
             status=status,
-            qp_status=raw,
+            qp_status=run.raw,
             solver=self.plugin.name,
             timings=timings,
             time_s=time.perf_counter() - t_start,
-            qp_iterations=np.array(qp_iters),
-            errors=np.array(errors),
+            qp_iterations=np.array(run.qp_iterations),
+            errors=np.array(run.errors),
             message=message,
             settings=dict(self.settings.options),
-            iterates=tuple(iterates),
+            iterates=tuple(run.iterates),
         )

@@ -16,7 +16,14 @@ import casadi as ca
 import numpy as np
 import yaml
 
-from impc_framework.config import ConvergenceConfig, MPCConfig, gamma_tuple, weight_matrix
+from impc_framework.config import (
+    ConvergenceConfig,
+    ElasticConfig,
+    GlobalizationConfig,
+    MPCConfig,
+    gamma_tuple,
+    weight_matrix,
+)
 from impc_framework.errors import SpecError
 from impc_framework.model.barriers import Barrier, Circle, Ellipse, Halfspace, Model
 from impc_framework.model.expressions import parse_expression
@@ -47,6 +54,8 @@ _MPC_KEYS = {
     "convergence",
     "linearization",
     "damping",
+    "globalization",
+    "elastic",
     "distance_states",
     "accuracy",
     "path",
@@ -110,9 +119,12 @@ class Spec:
                 "abs": cfg.convergence.abs,
                 "rel": cfg.convergence.rel,
                 "max_iterations": cfg.convergence.max_iterations,
+                "qps_per_step": cfg.convergence.qps_per_step,
             },
             "linearization": cfg.linearization,
             "damping": cfg.damping,
+            "globalization": {**vars(cfg.globalization), "in_effect": cfg.scheme},
+            "elastic": None if cfg.elastic is None else vars(cfg.elastic),
             "accuracy": cfg.accuracy,
             "path": cfg.path,
             "distance_states": [self.model.system.states[i] for i in cfg.distance_states],
@@ -321,7 +333,9 @@ def _mpc(data: Any, system: System, model: Model, overrides: Mapping[str, Any]) 
     target = _vector(d.get("target", [0.0] * n), n, "mpc.target")
     input_ref = _vector(d.get("input_ref", [0.0] * q), q, "mpc.input_ref")
     conv = _check_keys(
-        d.get("convergence") or {}, {"policy", "abs", "rel", "max_iterations"}, "mpc.convergence"
+        d.get("convergence") or {},
+        {"policy", "abs", "rel", "max_iterations", "qps_per_step"},
+        "mpc.convergence",
     )
     distance = d.get("distance_states", list(system.states))
     distance = _names(distance, "mpc.distance_states")
@@ -344,10 +358,33 @@ def _mpc(data: Any, system: System, model: Model, overrides: Mapping[str, Any]) 
         convergence=ConvergenceConfig(**conv),
         linearization=d.get("linearization", MPCConfig.default("linearization")),
         damping=_number(d.get("damping", MPCConfig.default("damping")), "mpc.damping"),
+        globalization=_globalization(d.get("globalization")),
+        elastic=_elastic(d.get("elastic", MPCConfig.default("elastic"))),
         distance_states=tuple(system.states.index(s) for s in distance),
         accuracy=d.get("accuracy", MPCConfig.default("accuracy")),
         path=d.get("path", MPCConfig.default("path")),
     )
+
+
+def _globalization(value: Any) -> GlobalizationConfig:
+    """``mpc.globalization``: a method name or a mapping of :class:`GlobalizationConfig` keys."""
+    if value is None:
+        return GlobalizationConfig()
+    if isinstance(value, str):
+        return GlobalizationConfig(method=value)
+    allowed = set(GlobalizationConfig.__dataclass_fields__)
+    return GlobalizationConfig(**_check_keys(value, allowed, "mpc.globalization"))
+
+
+def _elastic(value: Any) -> ElasticConfig | None:
+    """``mpc.elastic``: ``true``/``false``/``null`` or a mapping ``{weight: …}``."""
+    if value is None or value is False:
+        return None
+    if value is True:
+        return ElasticConfig()
+    if isinstance(value, ElasticConfig):
+        return value
+    return ElasticConfig(**_check_keys(value, {"weight"}, "mpc.elastic"))
 
 
 def load_spec(

@@ -1,0 +1,341 @@
+"""Iteration schemes of Algorithm 1: how one time step turns QP solutions into a plan.
+
+A scheme is a strategy the controller is given (as it is given a convergence policy), not a
+branch inside :meth:`IterativeMPC.step`. It sees the controller only through
+:class:`QPOracle` — "linearize at ``(X̄, Ū)`` with these input bounds and solve Eq. (16)" — so
+a new scheme is a new class here.
+
+``FullStep``
+    Algorithm 1 as published: take every QP solution, optionally damped
+    (``(X̄, Ū) ← (X̄, Ū) + α (X* − X̄, U* − Ū)``). With ``linearization: previous-iterate`` this is
+    the paper's scheme exactly.
+``TrustRegion``
+    The consistent (``sqp``) linearization globalized by an input trust region
+    ``|u_k − ū_k|∞ ≤ Δ`` and a ratio test on the merit of :class:`Merit`.
+
+Real-time iteration (``convergence.qps_per_step``) is a budget the controller passes to either
+scheme: after the first step, a fixed small number of QPs per step.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from impc_framework.cftoc import CFTOC, _order_rows
+from impc_framework.config import ACCURACY_TIERS, ElasticConfig, GlobalizationConfig, MPCConfig
+from impc_framework.results import StepStatus
+from impc_framework.solvers import QPStatus
+
+
+@dataclass(frozen=True)
+class QPOutcome:
+    """One linearize-and-solve of Eq. (16).
+
+    ``X: (N+1, n)``, ``U: (N, q)``, ``omega: (n_barriers, m_cbf, N)``, ``elastic: (N, boxed
+    states)`` (NaN unless solved); ``model_value`` the QP's objective at its solution (Eq. (16a)
+    plus the elastic penalty); ``times`` ``(linearize, update, solve, solver, total)`` in s.
+    """
+
+    X: np.ndarray
+    U: np.ndarray
+    omega: np.ndarray
+    elastic: np.ndarray
+    model_value: float
+    status: QPStatus
+    raw: str
+    qp_iterations: int
+    times: tuple[float, float, float, float, float]
+
+    @property
+    def solved(self) -> bool:
+        return self.status is QPStatus.SOLVED
+
+
+class QPOracle(Protocol):
+    """What a scheme needs from the controller (:class:`IterativeMPC` implements it)."""
+
+    cftoc: CFTOC
+    config: MPCConfig
+
+    @property
+    def solver_name(self) -> str: ...
+
+    def solve_qp(
+        self,
+        x: np.ndarray,
+        Xbar: np.ndarray,
+        Ubar: np.ndarray,
+        lower: np.ndarray | None = None,
+        upper: np.ndarray | None = None,
+    ) -> QPOutcome:
+        """Linearize at ``(Xbar, Ubar)``, bound the inputs by ``lower, upper: (N, q)`` (the box
+        when None) and solve."""
+        ...
+
+
+@dataclass
+class IterationRun:
+    """What a scheme hands back: the plan, its status and one row per QP solved."""
+
+    X: np.ndarray
+    U: np.ndarray
+    omega: np.ndarray
+    status: StepStatus = StepStatus.MAX_ITERATIONS
+    raw: str = ""
+    message: str = ""
+    rows: list[tuple[float, float, float, float, float]] = field(default_factory=list)
+    qp_iterations: list[int] = field(default_factory=list)
+    errors: list[float] = field(default_factory=list)
+    iterates: list[np.ndarray] = field(default_factory=list)
+
+    def record(self, outcome: QPOutcome, extra_s: float = 0.0) -> None:
+        """Keep one QP's times (``extra_s``, the scheme's own work, counts in its total)."""
+        times = outcome.times
+        self.rows.append((*times[:4], times[4] + extra_s))
+        self.qp_iterations.append(outcome.qp_iterations)
+        self.raw = outcome.raw
+
+    def fail(self, outcome: QPOutcome, solver: str) -> None:
+        """End the step on a QP that was not solved: infeasible or a solver error."""
+        infeasible = outcome.status is QPStatus.INFEASIBLE
+        self.status = StepStatus.INFEASIBLE if infeasible else StepStatus.SOLVER_ERROR
+        self.message = f"{solver} reported {outcome.status.value} ({outcome.raw})"
+
+
+class IterationScheme(Protocol):
+    """A way to iterate one time step from the guess ``(X̄, Ū)`` with at most ``budget`` QPs."""
+
+    name: str
+
+    def run(
+        self,
+        oracle: QPOracle,
+        x: np.ndarray,
+        Xbar: np.ndarray,
+        Ubar: np.ndarray,
+        budget: int,
+        record_iterates: bool,
+    ) -> IterationRun: ...
+
+
+def _no_slacks(cftoc: CFTOC) -> np.ndarray:
+    return np.full((len(cftoc.barriers), cftoc.config.mcbf, cftoc.config.horizon), np.nan)
+
+
+class FullStep:
+    """Algorithm 1: every QP solution becomes the next nominal trajectory (optionally damped).
+
+    Stops when the convergence policy holds for ``‖X* − X̄‖`` (before damping) or after
+    ``budget`` QPs; the first QP that is not solved ends the step.
+    """
+
+    name = "none"
+
+    def __init__(self, damping: float = 1.0) -> None:
+        self.damping = damping
+
+    def run(
+        self,
+        oracle: QPOracle,
+        x: np.ndarray,
+        Xbar: np.ndarray,
+        Ubar: np.ndarray,
+        budget: int,
+        record_iterates: bool,
+    ) -> IterationRun:
+        conv = oracle.config.convergence
+        run = IterationRun(Xbar, Ubar, _no_slacks(oracle.cftoc))
+        for _ in range(budget):
+            out = oracle.solve_qp(x, Xbar, Ubar)
+            run.record(out)
+            if not out.solved:
+                run.fail(out, oracle.solver_name)
+                break
+            X, U, run.omega = out.X, out.U, out.omega
+            delta = float(np.linalg.norm(X - Xbar))
+            run.errors.append(delta)
+            done = conv.converged(delta, float(np.linalg.norm(Xbar)), Xbar.size)
+            if self.damping < 1.0:
+                X, U = Xbar + self.damping * (X - Xbar), Ubar + self.damping * (U - Ubar)
+            Xbar, Ubar = X, U
+            if record_iterates:
+                run.iterates.append(X.copy())
+            if done:
+                run.status = StepStatus.CONVERGED
+                break
+        run.X, run.U = Xbar, Ubar
+        return run
+
+
+class Merit:
+    """The merit of a plan ``U``, evaluated on the nonlinear model, without linearization.
+
+    ``φ(U) = J(X(U), U, ω*(U)) + μ ‖box violation of X(U)‖₁``, with ``X(U)`` the rollout of
+    ``U`` from ``x(t)`` on the true dynamics, ``J`` the cost of Eq. (16a), ``μ`` the elastic
+    weight, and ``ω*`` the slacks of least cost that satisfy the relaxed DHOCBF rows of
+    Eq. (14) with ``ψ_0(x_k) = ψ̃_0(x_k | x_k)`` — the barrier's linearization taken at the
+    point itself (``h`` for a Taylor expansion; for Eq. (19), ``r (‖p − c‖ − r)``, whose Taylor
+    expansion Eq. (19) is). Each slack sits in one row ``t − a ω ≥ 0``, so ``ω*`` is ``ω_r``
+    projected onto that half-line, and a row with ``a = 0`` that fails adds ``μ · (−t)``.
+
+    At the nominal point of a consistent linearization (``X̄`` the rollout of ``Ū``), the QP of
+    Eq. (16) is feasible at ``(X̄, Ū, ω*, s = violation)`` with objective exactly ``φ(Ū)``, so
+    the QP's optimum predicts a decrease ``φ(Ū) − m* ≥ 0``.
+    """
+
+    def __init__(self, cftoc: CFTOC, penalty: float) -> None:
+        self.cftoc, self.penalty = cftoc, penalty
+        cfg, lay = cftoc.config, cftoc.layout
+        self.rows = [_order_rows(cfg.gamma, i, cfg.horizon) for i in range(1, cfg.mcbf + 1)]
+        self._z = np.zeros(lay.size)
+        self._nx, self._nu = lay.n_state_vars, lay.n_input_vars
+
+    def __call__(self, x: np.ndarray, U: np.ndarray) -> tuple[float, np.ndarray]:
+        """``(φ(U), X(U): (N+1, n))`` from the state ``x: (n,)``."""
+        cftoc = self.cftoc
+        system, cfg, lay = cftoc.model.system, cftoc.config, cftoc.layout
+        X = system.rollout(x, U)
+        z = self._z
+        z[: self._nx] = X.ravel()
+        z[self._nx : self._nx + self._nu] = U.ravel()
+        violation = float(
+            np.maximum(system.x_lower - X[1:], 0.0).sum()
+            + np.maximum(X[1:] - system.x_upper, 0.0).sum()
+        )
+        base = self._nx + self._nu
+        for b, barrier in enumerate(cftoc.barriers):
+            G, e = barrier.linearize(X)
+            psi = np.einsum("kl,kl->k", G, X[:, barrier.index]) + e
+            for (T, w_coef), sl in zip(self.rows, lay.slack[b], strict=True):
+                t, a = T @ psi, psi[0] * w_coef
+                bound = np.divide(t, a, out=np.zeros_like(t), where=a != 0)
+                omega = np.where(
+                    a > 0,
+                    np.minimum(cfg.omega_ref, bound),
+                    np.where(a < 0, np.maximum(cfg.omega_ref, bound), cfg.omega_ref),
+                )
+                violation += float(np.maximum(-t[a == 0], 0.0).sum())
+                z[base + sl.start : base + sl.stop] = omega
+        return cftoc.cost(z) + self.penalty * violation, X
+
+
+# Below this Δ no QP step is measurable against the solvers' tolerances (≥ 1e-9).
+_MIN_RADIUS = 1e-9
+
+
+class TrustRegion:
+    """The consistent iteration with an input trust region and a ratio test on :class:`Merit`.
+
+    Each QP is Eq. (16) linearized as ``sqp`` at ``(X̄, Ū)`` (``X̄`` the rollout of ``Ū``) with
+    the input box tightened to ``max(u_lower, ū_k − Δ) ≤ u_k ≤ min(u_upper, ū_k + Δ)``. With
+    ``m*`` its optimum and ``U*`` its inputs, the ratio ``ρ = (φ(Ū) − φ(U*)) / (φ(Ū) − m*)``
+    of actual to predicted decrease decides: ``ρ ≥ accept`` takes ``U*`` (and its rollout);
+    otherwise Δ shrinks to ``shrink · ‖U* − Ū‖∞``; ``ρ > expand`` grows Δ to at least
+    ``grow · ‖U* − Ū‖∞`` (at most ``max_radius``). An infeasible QP is solved again with
+    ``Δ = max_radius``, i.e. the plain box; infeasible then, the step is. The step has converged
+    when the QP predicts no decrease, or when the convergence policy holds for ``‖X* − X̄‖``
+    with the step strictly inside the trust region (a step cut short by Δ says nothing about
+    convergence). With an elastic box, a plan whose rollout still leaves the state box (by more
+    than the accuracy tier's tolerance) makes the step infeasible.
+    """
+
+    name = "trust-region"
+
+    def __init__(self, config: GlobalizationConfig, elastic: ElasticConfig | None) -> None:
+        self.config = config
+        self.elastic = elastic
+        self.penalty = (elastic or ElasticConfig()).weight
+        self._merits: dict[int, Merit] = {}
+
+    def merit(self, cftoc: CFTOC) -> Merit:
+        """The merit of the CFTOC's plans (built once per CFTOC)."""
+        if id(cftoc) not in self._merits:
+            self._merits[id(cftoc)] = Merit(cftoc, self.penalty)
+        return self._merits[id(cftoc)]
+
+    def run(
+        self,
+        oracle: QPOracle,
+        x: np.ndarray,
+        Xbar: np.ndarray,
+        Ubar: np.ndarray,
+        budget: int,
+        record_iterates: bool,
+    ) -> IterationRun:
+        cfg, conv = self.config, oracle.config.convergence
+        cftoc = oracle.cftoc
+        system, N = cftoc.model.system, cftoc.config.horizon
+        merit = self.merit(cftoc)
+        lo_box, hi_box = np.tile(system.u_lower, (N, 1)), np.tile(system.u_upper, (N, 1))
+        start = time.perf_counter()
+        Ubar = np.clip(Ubar, lo_box, hi_box)
+        phi, Xbar = merit(x, Ubar)
+        extra = time.perf_counter() - start
+        run = IterationRun(Xbar, Ubar, _no_slacks(cftoc))
+        radius = cfg.radius
+        for _ in range(budget):
+            lower = np.maximum(lo_box, Ubar - radius)
+            upper = np.minimum(hi_box, Ubar + radius)
+            out = oracle.solve_qp(x, Xbar, Ubar, lower, upper)
+            if not out.solved:
+                run.record(out, extra)
+                if out.status is QPStatus.INFEASIBLE and radius < cfg.max_radius:
+                    radius = cfg.max_radius
+                    extra = 0.0
+                    continue
+                run.fail(out, oracle.solver_name)
+                break
+            start = time.perf_counter()
+            trial, X_trial = merit(x, out.U)
+            predicted, actual = phi - out.model_value, phi - trial
+            step = float(np.max(np.abs(out.U - Ubar), initial=0.0))
+            delta = float(np.linalg.norm(out.X - Xbar))
+            inside = step < 0.99 * radius
+            done = predicted <= 1e-12 * max(1.0, abs(phi)) or (
+                inside and conv.converged(delta, float(np.linalg.norm(Xbar)), Xbar.size)
+            )
+            ratio = actual / predicted if predicted > 0 else 0.0
+            if predicted > 0 and ratio >= cfg.accept:
+                Ubar, Xbar, phi, run.omega = out.U, X_trial, trial, out.omega
+                if record_iterates:
+                    run.iterates.append(Xbar.copy())
+            if ratio < cfg.accept:
+                radius = cfg.shrink * step
+            elif ratio > cfg.expand:
+                radius = min(cfg.max_radius, max(radius, cfg.grow * step))
+            run.errors.append(delta)
+            run.record(out, extra + time.perf_counter() - start)
+            extra = 0.0
+            if done:
+                run.status = StepStatus.CONVERGED
+                break
+            if radius < _MIN_RADIUS:
+                run.message = f"trust region collapsed (Δ < {_MIN_RADIUS:g}) before convergence"
+                break
+        run.X, run.U = Xbar, Ubar
+        if self.elastic is not None and run.status.applied:
+            worst = float(
+                max(
+                    np.max(system.x_lower - Xbar[1:], initial=0.0),
+                    np.max(Xbar[1:] - system.x_upper, initial=0.0),
+                )
+            )
+            tol = ACCURACY_TIERS[oracle.config.accuracy]
+            if worst > tol:
+                run.status = StepStatus.INFEASIBLE
+                run.message = (
+                    f"the plan's rollout leaves the state box by {worst:.3g} > {tol:g} "
+                    "(elastic slack at the optimum): no input keeps the box"
+                )
+        return run
+
+
+def scheme_for(config: MPCConfig) -> IterationScheme:
+    """The scheme a configuration asks for (``mpc.globalization``, ``mpc.damping``)."""
+    if config.scheme == "trust-region":
+        return TrustRegion(config.globalization, config.elastic)
+    return FullStep(config.damping)

@@ -1,0 +1,71 @@
+"""What every controller returns: the outcome of one time step, its status and its timings.
+
+Below both the iterative MPC (:mod:`impc_framework.controller`) and the NMPC baseline, so that
+neither imports the other to share a result type.
+"""
+
+from __future__ import annotations
+
+import enum
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+
+class StepStatus(enum.Enum):
+    """Outcome of one time step (all iterations)."""
+
+    CONVERGED = "converged"
+    MAX_ITERATIONS = "max_iterations"
+    INFEASIBLE = "infeasible"
+    SOLVER_ERROR = "solver_error"
+
+    @property
+    def applied(self) -> bool:
+        """Whether the step yields an input to apply (j_max reached still does, as in the paper)."""
+        return self in (StepStatus.CONVERGED, StepStatus.MAX_ITERATIONS)
+
+
+@dataclass(frozen=True)
+class Timings:
+    """Per-iteration times (s), each of shape ``(iterations,)``, measured with ``perf_counter``.
+
+    ``linearize``: Jacobians, residuals and barrier half-planes into the parameters;
+    ``update``: parameters → solver data; ``solve``: wall time of the solve call;
+    ``solver``: the solver's own reported solve time (NaN where it reports none);
+    ``total``: the whole iteration (for a globalized iteration, its merit evaluation too).
+    """
+
+    linearize: np.ndarray
+    update: np.ndarray
+    solve: np.ndarray
+    solver: np.ndarray
+    total: np.ndarray
+
+
+@dataclass(frozen=True)
+class StepResult:
+    """One time step of a controller.
+
+    ``u: (q,)`` the input to apply (NaN unless ``status.applied``); ``X: (N+1, n)``,
+    ``U: (N, q)`` the last nominal trajectory; ``omega: (n_barriers, m_cbf, N)`` slacks
+    (NaN where absent); ``time_s`` the wall time of the whole step.
+    """
+
+    u: np.ndarray
+    X: np.ndarray
+    U: np.ndarray
+    omega: np.ndarray
+    iterations: int
+    status: StepStatus
+    qp_status: str
+    solver: str
+    timings: Timings
+    time_s: float
+    qp_iterations: np.ndarray
+    errors: np.ndarray
+    message: str = ""
+    settings: Mapping[str, Any] = field(default_factory=dict)
+    iterates: tuple[np.ndarray, ...] = ()
