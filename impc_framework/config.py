@@ -114,7 +114,7 @@ class GlobalizationConfig:
     """
 
     method: str = "auto"
-    radius: float = 1.0
+    radius: float = 2.0
     max_radius: float = 1e3
     accept: float = 0.1
     expand: float = 0.75
