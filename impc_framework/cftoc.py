@@ -195,7 +195,8 @@ class CFTOC:
     ``r (N·n,)`` the affine residual of the dynamics; per barrier ``G (N+1)·L_h``, ``e (N+1,)``
     of ``ψ̃_0(x_k) = G_k · x_k[idx] + e_k`` and ``h0`` = ``ψ̃_0(x_0)``; ``u_lo``, ``u_hi`` the
     input bounds (the box, or a trust region: :meth:`set_input_bounds`). With
-    ``config.elastic``, a second variable ``s ≥ 0`` relaxes the state box (:meth:`elastic_slack`).
+    ``config.elastic_box``, a second variable ``s ≥ 0`` relaxes the state box
+    (:meth:`elastic_slack`).
     """
 
     def __init__(self, model: Model, config: MPCConfig) -> None:
@@ -271,8 +272,9 @@ class CFTOC:
         # Elastic mode: one slack per boxed state and step, shared by its two sides (only one
         # side can be violated), priced linearly: an exact penalty.
         boxed = np.isfinite(system.x_lower) | np.isfinite(system.x_upper)
-        self.elastic_weight = config.elastic.weight if config.elastic is not None else 0.0
-        n_elastic = N * int(boxed.sum()) if config.elastic is not None else 0
+        elastic = config.elastic_box
+        self.elastic_weight = elastic.weight if elastic is not None else 0.0
+        n_elastic = N * int(boxed.sum()) if elastic is not None else 0
         self.elastic = cp.Variable(n_elastic, name="s") if n_elastic else None
         slot = np.cumsum(boxed) - 1
         for bound, sign in ((system.x_lower, 1.0), (system.x_upper, -1.0)):
@@ -386,7 +388,9 @@ class CFTOC:
         system, N = self.model.system, self.config.horizon
         if lower is None:
             lower, upper = np.tile(system.u_lower, (N, 1)), np.tile(system.u_upper, (N, 1))
-        for key, values, rows in zip(("u_lo", "u_hi"), (lower, upper), self._input_rows):
+        for key, values, rows in zip(
+            ("u_lo", "u_hi"), (lower, upper), self._input_rows, strict=True
+        ):
             if rows.any():
                 self._views[key][:] = values[:, rows].ravel()
 
@@ -445,9 +449,10 @@ class CFTOC:
             np.isfinite(system.u_lower).sum() + np.isfinite(system.u_upper).sum()
         ) * N
         if self.trust_region:
-            finite += 2 * system.q * N - (
-                np.isfinite(system.u_lower).sum() + np.isfinite(system.u_upper).sum()
-            ) * N
+            finite += (
+                2 * system.q * N
+                - (np.isfinite(system.u_lower).sum() + np.isfinite(system.u_upper).sum()) * N
+            )
         n_eq = system.n * (N + 1)
         n_elastic = self.elastic.size if self.elastic is not None else 0
         return (

@@ -108,9 +108,10 @@ class GlobalizationConfig:
     ``trust-region`` bounds the inputs by ``|u_k − ū_k|∞ ≤ Δ`` and accepts a step when the
     ratio of the actual to the predicted decrease of the merit is at least ``accept``;
     ``auto`` is ``trust-region`` for ``linearization: sqp`` (undamped) and ``none`` for
-    ``previous-iterate`` or a damped ``sqp``. ``radius`` is the first Δ of every time step, ``max_radius`` the
-    largest (also the Δ of a retry after an infeasible QP); a ratio below ``expand`` shrinks
-    Δ to ``shrink`` times the step, above it Δ grows to ``grow`` times the step.
+    ``previous-iterate`` or a damped ``sqp``. ``radius`` is the first Δ of every time step,
+    ``max_radius`` the largest (also the Δ of a retry after an infeasible QP). A rejected step
+    (ratio below ``accept``) shrinks Δ to ``shrink`` times the step; a ratio above ``expand``
+    grows Δ to ``grow`` times the step.
     """
 
     method: str = "auto"
@@ -187,7 +188,9 @@ class MPCConfig:
     linearization: str = "previous-iterate"
     damping: float = 1.0
     globalization: GlobalizationConfig = field(default_factory=GlobalizationConfig)
-    elastic: ElasticConfig | None = None
+    # ``auto``: elastic under the trust region (whose merit prices box violations alike), a
+    # hard box for the paper's scheme.
+    elastic: ElasticConfig | str | None = "auto"
     distance_states: tuple[int, ...] = ()
     # The paper ran OSQP at eps 1e-3; at 1e-6 OSQP hits its iteration limit on these
     # ill-conditioned QPs (S = 1000), so the tier that reproduces the paper is the default.
@@ -223,6 +226,12 @@ class MPCConfig:
                 "needs linearization: sqp (its merit is the rolled-out cost, which Eq. (16b)'s "
                 "iterates do not model)",
             )
+        if not (
+            self.elastic is None
+            or self.elastic == "auto"
+            or isinstance(self.elastic, ElasticConfig)
+        ):
+            raise SpecError("mpc.elastic", self.elastic, "must be auto, off or {weight: …}")
         if self.globalization.method == "trust-region" and self.damping != 1.0:
             raise SpecError("mpc.damping", self.damping, "applies only to globalization: none")
         if self.accuracy not in ACCURACY_TIERS:
@@ -238,6 +247,13 @@ class MPCConfig:
             damped = self.damping != 1.0
             return "trust-region" if self.linearization == "sqp" and not damped else "none"
         return method
+
+    @property
+    def elastic_box(self) -> ElasticConfig | None:
+        """The elastic state box in effect (``auto`` resolved), or None for a hard box."""
+        if isinstance(self.elastic, str):
+            return ElasticConfig() if self.scheme == "trust-region" else None
+        return self.elastic
 
     @classmethod
     def default(cls, name: str) -> Any:

@@ -236,9 +236,10 @@ class TrustRegion:
     of actual to predicted decrease decides: ``ρ ≥ accept`` takes ``U*`` (and its rollout);
     otherwise Δ shrinks to ``shrink · ‖U* − Ū‖∞``; ``ρ > expand`` grows Δ to at least
     ``grow · ‖U* − Ū‖∞`` (at most ``max_radius``). An infeasible QP is solved again with
-    ``Δ = max_radius``, i.e. the plain box; infeasible then, the step is. The step has converged
-    when the QP predicts no decrease, or when the convergence policy holds for ``‖X* − X̄‖``. With an elastic box, a plan whose rollout still leaves the state box (by more
-    than the accuracy tier's tolerance) makes the step infeasible.
+    ``Δ = max_radius``, i.e. the plain box; infeasible then, the step is. The step has
+    converged when the QP predicts no decrease, or when the convergence policy holds for
+    ``‖X* − X̄‖``. With an elastic box, a plan whose rollout still leaves the state box (by
+    more than the accuracy tier's tolerance) makes the step infeasible.
     """
 
     name = "trust-region"
@@ -338,5 +339,5 @@ class TrustRegion:
 def scheme_for(config: MPCConfig) -> IterationScheme:
     """The scheme a configuration asks for (``mpc.globalization``, ``mpc.damping``)."""
     if config.scheme == "trust-region":
-        return TrustRegion(config.globalization, config.elastic)
+        return TrustRegion(config.globalization, config.elastic_box)
     return FullStep(config.damping)

@@ -124,7 +124,7 @@ class Spec:
             "linearization": cfg.linearization,
             "damping": cfg.damping,
             "globalization": {**vars(cfg.globalization), "in_effect": cfg.scheme},
-            "elastic": None if cfg.elastic is None else vars(cfg.elastic),
+            "elastic": None if cfg.elastic_box is None else vars(cfg.elastic_box),
             "accuracy": cfg.accuracy,
             "path": cfg.path,
             "distance_states": [self.model.system.states[i] for i in cfg.distance_states],
@@ -376,13 +376,13 @@ def _globalization(value: Any) -> GlobalizationConfig:
     return GlobalizationConfig(**_check_keys(value, allowed, "mpc.globalization"))
 
 
-def _elastic(value: Any) -> ElasticConfig | None:
-    """``mpc.elastic``: ``true``/``false``/``null`` or a mapping ``{weight: …}``."""
+def _elastic(value: Any) -> ElasticConfig | str | None:
+    """``mpc.elastic``: ``auto``, ``true``/``false``/``null`` or a mapping ``{weight: …}``."""
     if value is None or value is False:
         return None
     if value is True:
         return ElasticConfig()
-    if isinstance(value, ElasticConfig):
+    if value == "auto" or isinstance(value, ElasticConfig):
         return value
     return ElasticConfig(**_check_keys(value, {"weight"}, "mpc.elastic"))
 
