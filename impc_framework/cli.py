@@ -418,6 +418,46 @@ def bench_overhead(
         console.print(f"wrote {json_path}")
 
 
+@app.command("bench-speed")
+def bench_speed(
+    horizons: str = typer.Option("12,24,48,96", help="Horizons N, comma-separated."),
+    count: int = typer.Option(100, help="The first COUNT of the paper's 1000 states (cold step)."),
+    repeats: int = typer.Option(3, help="Closed loops per contender and horizon."),
+    protocols: str = typer.Option("cold,loop", help="cold (one step) and/or loop (closed loop)."),
+    seed: int = typer.Option(0, help="Seed of the interleaving order."),
+    spec: str = typer.Option("unicycle", help="Spec file or built-in name."),
+    accuracy: str = typer.Option(None, help="Solver accuracy tier of iMPC (default: the spec's)."),
+    quick: bool = typer.Option(False, "--quick", help="10 states, N = 24, one loop each."),
+    json_path: Path = typer.Option(None, "--json", help="Write the measurements as JSON here."),
+) -> None:
+    """iMPC schemes and solvers vs the NMPC: cold step and closed loop, interleaved."""
+    from impc_framework.bench.speed import run
+
+    try:
+        values = [int(h) for h in horizons.split(",") if h.strip()]
+    except ValueError:
+        _fail(f"horizons: must be integers separated by commas (got {horizons!r})")
+    if quick:
+        values, count, repeats = [24], min(count, 10), 1
+    try:
+        record = run(
+            spec,
+            values,
+            count=count,
+            repeats=repeats,
+            seed=seed,
+            protocols=[p.strip() for p in protocols.split(",") if p.strip()],
+            accuracy=accuracy,
+            log=lambda line: console.print(line, markup=False, highlight=False, soft_wrap=True),
+        )
+    except (SpecError, SolverNotFound) as exc:
+        _fail(str(exc))
+    if json_path is not None:
+        json_path.parent.mkdir(parents=True, exist_ok=True)
+        json_path.write_text(json.dumps(record, indent=1, default=float))
+        console.print(f"wrote {json_path}")
+
+
 @app.command()
 def report(
     quick: bool = typer.Option(False, "--quick", help="Small parameter sets (minutes), for CI."),

@@ -1,0 +1,298 @@
+"""The speed benchmark: iMPC schemes and solvers against the NMPC, side by side in one run.
+
+Two protocols, per horizon N, every contender interleaved (the order of contenders is
+shuffled per state with the seed, so that machine load falls on all alike):
+
+``cold``
+    One time step from a fresh controller (``reset()`` untimed, then a timed ``step(x0)``) on
+    each of the paper's benchmark states (the first ``count`` of
+    ``impc_framework/data/initial_states_1000.csv``); each controller runs one untimed step
+    first. The plan's quality is measured on the true dynamics: its inputs ``U`` rolled out
+    from ``x0`` give the tracking cost of Eq. (16a) (``Q``, ``R``, ``P``; no slack term, so
+    every method's plan is priced by the same function) and ``min h`` along the rollout.
+``loop``
+    The paper's closed loop (the spec's initial state and steps), ``repeats`` times; per-step
+    wall times pooled over the repeats, and the closed-loop cost of the applied trajectory.
+
+Per iMPC contender, the time of one QP iteration is split into ``linearize`` (Jacobians and
+barrier planes into the parameters), ``map`` (parameters → solver data and the solver's
+update call), ``solver`` (the solver's own reported time) and ``glue`` (the rest of the
+iteration: the solve call's Python side, unpacking, the merit of a trust region).
+
+Contenders are rows of :data:`CONTENDERS`: ``(label, method, solver, mpc overrides,
+controller options, protocols)``; a baseline such as FATROP is one more row.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from impc_framework.data import data_path
+from impc_framework.errors import SpecError
+from impc_framework.methods import make_controller
+from impc_framework.model.spec import Spec, load_spec
+from impc_framework.provenance import machine, now, versions
+from impc_framework.simulate import simulate
+
+HORIZONS = (12, 24, 48, 96)
+PROTOCOLS = ("cold", "loop")
+
+
+@dataclass(frozen=True)
+class Contender:
+    """One column of the benchmark: a method with its solver and configuration."""
+
+    label: str
+    method: str
+    solver: str | None = None
+    mpc: Mapping[str, Any] = field(default_factory=dict)
+    options: Mapping[str, Any] = field(default_factory=dict)
+    protocols: tuple[str, ...] = PROTOCOLS
+
+
+PAPER = {"linearization": "previous-iterate"}
+TRUST_REGION = {"linearization": "sqp", "globalization": "trust-region"}
+RTI = {**TRUST_REGION, "convergence": {"qps_per_step": 1}}
+
+# The first NMPC row is the reference of every ratio. Add a baseline in one line, e.g.
+# ``Contender("nmpc fatrop", "nmpc", options={"nlp_solver": "fatrop"})``.
+CONTENDERS: tuple[Contender, ...] = (
+    Contender("nmpc ipopt", "nmpc"),
+    Contender("impc paper osqp", "impc", "osqp", PAPER),
+    Contender("impc paper piqp", "impc", "piqp", PAPER),
+    Contender("impc tr osqp", "impc", "osqp", TRUST_REGION),
+    Contender("impc tr piqp", "impc", "piqp", TRUST_REGION),
+    Contender("impc tr-rti piqp", "impc", "piqp", RTI, protocols=("loop",)),
+)
+
+
+def plan_quality(spec: Spec, x0: np.ndarray, U: np.ndarray) -> tuple[float, float]:
+    """``(cost, min h)`` of inputs ``U: (N, q)`` rolled out from ``x0`` on the true dynamics."""
+    cfg, model = spec.mpc, spec.model
+    X = model.system.rollout(x0, U)
+    dx, du = X - cfg.target, U - cfg.input_ref
+    cost = (
+        np.einsum("ki,ij,kj->", dx[:-1], cfg.Q, dx[:-1])
+        + dx[-1] @ cfg.P @ dx[-1]
+        + np.einsum("ki,ij,kj->", du, cfg.R, du)
+    )
+    h = model.barrier_values(X)
+    return float(cost), float(h.min()) if h.size else float("inf")
+
+
+def _split(results: Sequence[Any]) -> dict[str, float]:
+    """Mean per-QP ms of linearize / map / solver / glue over the results' iterations."""
+    parts = {"linearize": [], "map": [], "solver": [], "glue": []}
+    for r in results:
+        t = r.timings
+        solver = np.nan_to_num(t.solver, nan=0.0)
+        parts["linearize"].append(t.linearize)
+        parts["map"].append(t.update)
+        parts["solver"].append(solver)
+        parts["glue"].append(t.total - t.linearize - t.update - solver)
+    return {
+        k: 1e3 * float(np.concatenate(v).mean()) if v else float("nan") for k, v in parts.items()
+    }
+
+
+def _stats(times_s: Sequence[float]) -> dict[str, float]:
+    t = 1e3 * np.asarray(times_s, dtype=float)
+    if t.size == 0:
+        return {"mean_ms": float("nan"), "median_ms": float("nan"), "p90_ms": float("nan")}
+    return {
+        "mean_ms": float(t.mean()),
+        "median_ms": float(np.median(t)),
+        "p90_ms": float(np.percentile(t, 90)),
+    }
+
+
+def _build(spec: Spec, contender: Contender, horizon: int) -> Any:
+    overrides = dict(contender.mpc)
+    if contender.method == "impc":
+        overrides.setdefault("accuracy", spec.mpc.accuracy)
+    tuned = load_spec(spec.source, horizon=horizon, **overrides)
+    return make_controller(tuned, contender.method, contender.solver, **contender.options)
+
+
+def _cold_summary(rows: list[dict[str, Any]], ref: list[dict[str, Any]]) -> dict[str, Any]:
+    applied = np.array([r["applied"] for r in rows])
+    cost = np.array([r["cost"] for r in rows])
+    ref_cost = np.array([r["cost"] for r in ref])
+    both = applied & np.array([r["applied"] for r in ref])
+    ratio = cost[both] / ref_cost[both]
+    du0 = [np.max(np.abs(np.subtract(a["u0"], b["u0"]))) for a, b in zip(rows, ref, strict=True)]
+    du0 = np.array(du0)[both]
+    n = len(rows)
+    return {
+        **_stats([r["wall_s"] for r in rows]),
+        "qps_per_step": float(np.mean([r["iterations"] for r in rows])),
+        "infeasible_pct": 100.0 * float(np.mean(~applied)),
+        "jmax_pct": 100.0 * sum(r["status"] == "max_iterations" for r in rows) / n,
+        "into_obstacle": int(sum(r["applied"] and r["min_h"] < 0 for r in rows)),
+        "cost_ratio_median": float(np.median(ratio)) if ratio.size else float("nan"),
+        "cost_ratio_p90": float(np.percentile(ratio, 90)) if ratio.size else float("nan"),
+        "du0_median": float(np.median(du0)) if du0.size else float("nan"),
+    }
+
+
+def run(
+    spec: str = "unicycle",
+    horizons: Sequence[int] = HORIZONS,
+    count: int = 100,
+    repeats: int = 3,
+    seed: int = 0,
+    contenders: Sequence[Contender] = CONTENDERS,
+    protocols: Sequence[str] = PROTOCOLS,
+    accuracy: str | None = None,
+    log: Any = print,
+) -> dict[str, Any]:
+    """Run both protocols for every horizon; returns the JSON-ready record (and prints it).
+
+    Raises :class:`SpecError` for an unknown protocol, an empty contender list or a count
+    outside ``1..1000``.
+    """
+    unknown = sorted(set(protocols) - set(PROTOCOLS))
+    if unknown:
+        raise SpecError("protocols", unknown, f"must be among {', '.join(PROTOCOLS)}")
+    if not (1 <= count <= 1000):
+        raise SpecError("count", count, "must lie in 1..1000 (the paper's states)")
+    nmpcs = [c for c in contenders if c.method == "nmpc"]
+    if not nmpcs:
+        raise SpecError("contenders", [c.label for c in contenders], "need an NMPC reference")
+    reference = nmpcs[0].label
+    base = load_spec(spec) if accuracy is None else load_spec(spec, accuracy=accuracy)
+    states_file = data_path("initial_states_1000.csv")
+    states = np.loadtxt(states_file, delimiter=",", skiprows=1)[:count]
+    rng = np.random.default_rng(seed)
+    record: dict[str, Any] = {
+        "spec": base.source,
+        "states": str(states_file),
+        "count": len(states),
+        "repeats": repeats,
+        "seed": seed,
+        "accuracy": base.mpc.accuracy,
+        "contenders": [
+            {"label": c.label, "method": c.method, "solver": c.solver, "mpc": dict(c.mpc)}
+            for c in contenders
+        ],
+        "versions": versions(),
+        "machine": machine(),
+        "created_at": now(),
+        "horizons": {},
+    }
+    log(
+        f"speed benchmark: {base.source}, accuracy {base.mpc.accuracy}, seed {seed}; "
+        f"{machine()['cpu']}, {machine()['cores']} cores; {now()}"
+    )
+    log("versions: " + ", ".join(f"{k} {v}" for k, v in record["versions"].items()))
+    for N in horizons:
+        ctrls = {c.label: _build(base, c, N) for c in contenders}
+        out: dict[str, Any] = {}
+        if "cold" in protocols:
+            cold = [c for c in contenders if "cold" in c.protocols]
+            rows: dict[str, list] = {c.label: [] for c in cold}
+            splits: dict[str, list] = {c.label: [] for c in cold}
+            for c in cold:
+                ctrls[c.label].step(states[0])
+            for x0 in states:
+                for i in rng.permutation(len(cold)):
+                    c = cold[i]
+                    ctrl = ctrls[c.label]
+                    ctrl.reset()
+                    start = time.perf_counter()
+                    result = ctrl.step(x0)
+                    wall = time.perf_counter() - start
+                    applied = result.status.applied
+                    cost, min_h = plan_quality(base, x0, result.U) if applied else (np.nan, np.nan)
+                    rows[c.label].append(
+                        {
+                            "wall_s": wall,
+                            "iterations": result.iterations,
+                            "status": result.status.value,
+                            "applied": applied,
+                            "cost": cost,
+                            "min_h": min_h,
+                            "u0": result.u.tolist(),
+                        }
+                    )
+                    if c.method == "impc":
+                        splits[c.label].append(result)
+            out["cold"] = {
+                label: {**_cold_summary(r, rows[reference]), **_split(splits[label])}
+                for label, r in rows.items()
+            }
+            _print_table(log, N, "cold one step", out["cold"], reference, cold=True)
+        if "loop" in protocols:
+            loop = [c for c in contenders if "loop" in c.protocols]
+            steps: dict[str, list] = {c.label: [] for c in loop}
+            results: dict[str, list] = {c.label: [] for c in loop}
+            trajs: dict[str, Any] = {}
+            for _ in range(repeats):
+                for i in rng.permutation(len(loop)):
+                    c = loop[i]
+                    traj = simulate(ctrls[c.label])
+                    trajs[c.label] = traj
+                    steps[c.label].extend(r.time_s for r in traj.results)
+                    results[c.label].extend(traj.results)
+            ref_cost = _loop_cost(base, trajs[reference])
+            out["loop"] = {}
+            for c in loop:
+                traj = trajs[c.label]
+                out["loop"][c.label] = {
+                    **_stats(steps[c.label]),
+                    "qps_per_step": float(np.mean([r.iterations for r in results[c.label]])),
+                    "status": traj.status,
+                    "min_h": traj.min_h,
+                    "final_distance": traj.distance(base.mpc.target, base.mpc.distance_states),
+                    "cost_ratio": _loop_cost(base, traj) / ref_cost,
+                    **(_split(results[c.label]) if c.method == "impc" else {}),
+                }
+            _print_table(log, N, "closed loop, per step", out["loop"], reference, cold=False)
+        record["horizons"][str(N)] = out
+    return record
+
+
+def _loop_cost(spec: Spec, traj: Any) -> float:
+    """Tracking cost of a closed loop's states and applied inputs (Eq. (16a)'s weights)."""
+    cfg = spec.mpc
+    dx, du = traj.states - cfg.target, traj.inputs - cfg.input_ref
+    return float(np.einsum("ki,ij,kj->", dx, cfg.Q, dx) + np.einsum("ki,ij,kj->", du, cfg.R, du))
+
+
+def _print_table(
+    log: Any, N: int, title: str, summary: dict[str, dict], reference: str, *, cold: bool
+) -> None:
+    ref = summary[reference]
+    log(f"\nN = {N}: {title} (speed-up = {reference} time / time)")
+    quality = (
+        "  infeas%  jmax%  obst  cost×(med/p90)  |Δu0|" if cold else "  status     min h  cost×"
+    )
+    log(
+        f"{'contender':<18}{'mean':>8}{'median':>8}{'p90':>8}{'×mean':>7}{'×med':>7}"
+        f"{'QPs':>7}  lin/map/solver/glue ms per QP" + quality
+    )
+    for label, s in summary.items():
+        split = (
+            f"{s['linearize']:.3f}/{s['map']:.3f}/{s['solver']:.3f}/{s['glue']:.3f}"
+            if "linearize" in s
+            else "-"
+        )
+        head = (
+            f"{label:<18}{s['mean_ms']:>8.2f}{s['median_ms']:>8.2f}{s['p90_ms']:>8.2f}"
+            f"{ref['mean_ms'] / s['mean_ms']:>7.2f}{ref['median_ms'] / s['median_ms']:>7.2f}"
+            f"{s['qps_per_step']:>7.1f}  {split:<29}"
+        )
+        if cold:
+            tail = (
+                f"{s['infeasible_pct']:>7.1f}{s['jmax_pct']:>7.1f}{s['into_obstacle']:>6d}"
+                f"  {s['cost_ratio_median']:.4f}/{s['cost_ratio_p90']:.4f}"
+                f"  {s['du0_median']:.3g}"
+            )
+        else:
+            tail = f"  {s['status']:<10}{s['min_h']:>6.3f}  {s['cost_ratio']:.4f}"
+        log(head + tail)
