@@ -189,16 +189,28 @@ class Merit:
 
     def __init__(self, cftoc: CFTOC, penalty: float) -> None:
         self.cftoc, self.penalty = cftoc, penalty
-        cfg, lay = cftoc.config, cftoc.layout
-        self.rows = [_order_rows(cfg.gamma, i, cfg.horizon) for i in range(1, cfg.mcbf + 1)]
+        cfg, lay, system = cftoc.config, cftoc.layout, cftoc.model.system
+        N, n = cfg.horizon, system.n
+        self.rows = [_order_rows(cfg.gamma, i, N) for i in range(1, cfg.mcbf + 1)]
         self._z = np.zeros(lay.size)
         self._nx, self._nu = lay.n_state_vars, lay.n_input_vars
+        # The rollout through fixed CasADi buffers (C-order (N, q) is CasADi's (q, N)):
+        # a third of the merit's time with a plain call.
+        self._x0, self._U = np.zeros(n), np.zeros((N, system.q))
+        self._buffer, self._rollout = system.f.mapaccum(N).buffer()
+        self._buffer.set_arg(0, memoryview(self._x0))
+        self._buffer.set_arg(1, memoryview(self._U))
+        self._tail = np.zeros((N, n))
+        self._buffer.set_res(0, memoryview(self._tail))
 
     def __call__(self, x: np.ndarray, U: np.ndarray) -> tuple[float, np.ndarray]:
         """``(φ(U), X(U): (N+1, n))`` from the state ``x: (n,)``."""
         cftoc = self.cftoc
         system, cfg, lay = cftoc.model.system, cftoc.config, cftoc.layout
-        X = system.rollout(x, U)
+        self._x0[:] = x
+        self._U[:] = U
+        self._rollout()
+        X = np.vstack([x, self._tail])
         z = self._z
         z[: self._nx] = X.ravel()
         z[self._nx : self._nx + self._nu] = U.ravel()
