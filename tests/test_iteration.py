@@ -1,0 +1,201 @@
+"""Iteration schemes: the trust region's merit and rows, elastic slacks, RTI, NMPC agreement."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from impc_framework import NMPC, IterativeMPC, SpecError, StepStatus, load_spec, simulate
+from impc_framework.controller import StepResult as ControllerStepResult
+from impc_framework.data import data_path
+from impc_framework.iteration import FullStep, TrustRegion, scheme_for
+from impc_framework.results import StepResult
+
+STATES = np.loadtxt(data_path("initial_states_1000.csv"), delimiter=",", skiprows=1)
+
+
+def _trust_region(spec, **mpc):
+    return spec.with_mpc(linearization="sqp", **mpc)
+
+
+class _RecordingTrustRegion(TrustRegion):
+    """The trust region, keeping every merit evaluation ``(X, φ)``."""
+
+    def __init__(self, config, elastic):
+        super().__init__(config, elastic)
+        self.calls: list[tuple[np.ndarray, float]] = []
+
+    def merit(self, cftoc):
+        inner = super().merit(cftoc)
+
+        def call(x, U):
+            value, X = inner(x, U)
+            self.calls.append((X.copy(), value))
+            return value, X
+
+        return call
+
+
+def test_result_types_live_in_results_and_stay_importable_from_the_controller():
+    assert ControllerStepResult is StepResult
+
+
+def test_the_paper_scheme_is_the_full_step_with_a_hard_box(unicycle):
+    cfg = unicycle.mpc.with_(linearization="previous-iterate")
+    assert cfg.scheme == "none" and cfg.elastic_box is None
+    assert isinstance(scheme_for(cfg), FullStep)
+    sqp = cfg.with_(linearization="sqp")
+    assert sqp.scheme == "trust-region" and sqp.elastic_box is not None
+    assert sqp.with_(damping=0.5).scheme == "none"  # a damped sqp is Algorithm 1 damped
+
+
+@pytest.mark.parametrize("index", [0, 3, 6])
+def test_the_merit_decreases_on_every_accepted_step(unicycle, index):
+    spec = _trust_region(unicycle, accuracy="mid")
+    scheme = _RecordingTrustRegion(spec.mpc.globalization, spec.mpc.elastic_box)
+    mpc = IterativeMPC(spec, "piqp", iteration=scheme, record_iterates=True)
+    result = mpc.step(STATES[index])
+    assert result.status is StepStatus.CONVERGED
+    assert len(result.iterates) >= 2
+    values = [scheme.calls[0][1]]  # the guess's merit, then each accepted iterate's
+    for X in result.iterates:
+        values.append(next(v for Xc, v in scheme.calls if np.array_equal(Xc, X)))
+    assert np.all(np.diff(values) < 0)
+    # The accepted plan is the rollout of its inputs: dynamically consistent.
+    np.testing.assert_allclose(result.X, spec.model.system.rollout(STATES[index], result.U))
+
+
+def test_u0_matches_the_nmpc_where_both_pose_the_same_problem(unicycle):
+    """Tight tolerances, N = 12. Where the NMPC's relaxed rows bind (some ω ≠ ω_r) the two
+    slack forms (Eq. (14) unrolled vs Eq. (8)) are different problems and are left out."""
+    tight = {"policy": "reference", "abs": 1e-7, "rel": 1e-7, "max_iterations": 400}
+    spec = load_spec(
+        "unicycle", horizon=12, accuracy="high", linearization="sqp", convergence=tight
+    )
+    impc, nmpc = IterativeMPC(spec, "piqp"), NMPC(spec)
+    compared = 0
+    for x in STATES[:16]:
+        impc.reset()
+        nmpc.reset()
+        ours, theirs = impc.step(x), nmpc.step(x)
+        if ours.status is not StepStatus.CONVERGED or theirs.status is not StepStatus.CONVERGED:
+            continue
+        omega = theirs.omega[~np.isnan(theirs.omega)]
+        if np.max(np.abs(omega - spec.mpc.omega_ref)) > 1e-6:
+            continue
+        compared += 1
+        np.testing.assert_allclose(ours.u, theirs.u, atol=1e-3)
+    assert compared >= 10
+
+
+def test_trust_region_rows_are_what_the_parameters_say(unicycle):
+    spec = _trust_region(unicycle, horizon=6, accuracy="high")
+    mpc = IterativeMPC(spec, "piqp")
+    system, N = spec.model.system, 6
+    x = spec.initial_state
+    Ubar = np.tile([0.5, -0.5], (N, 1))
+    Xbar = system.rollout(x, Ubar)
+    lower, upper = Ubar - 0.1, Ubar + np.array([0.2, 0.05])
+    out = mpc.solve_qp(x, Xbar, Ubar, lower, upper)
+    qp = mpc.cftoc.qp_data()
+    # Rows with one entry in an input column are the input bounds, in the parameters' order.
+    A = qp.A.tocsr()
+    start = mpc.cftoc.layout.n_state_vars
+    single = np.flatnonzero(np.diff(A.indptr) == 1)
+    cols = A.indices[A.indptr[single]]
+    is_input = (cols >= start) & (cols < start + N * system.q)
+    rows, cols = single[is_input], cols[is_input] - start
+    signs = A.data[A.indptr[rows]]
+    lo_rows, hi_rows = rows[signs > 0], rows[signs < 0]
+    np.testing.assert_allclose(qp.l[lo_rows], lower.ravel()[cols[signs > 0]])
+    np.testing.assert_allclose(-qp.l[hi_rows], upper.ravel()[cols[signs < 0]])
+    assert lo_rows.size == hi_rows.size == N * system.q
+    assert out.solved
+    assert np.all(out.U >= lower - 1e-7) and np.all(out.U <= upper + 1e-7)
+    assert np.any(np.isclose(out.U, lower, atol=1e-6) | np.isclose(out.U, upper, atol=1e-6))
+    # None restores the box.
+    mpc.cftoc.set_input_bounds(None)
+    qp = mpc.cftoc.qp_data()
+    np.testing.assert_allclose(qp.l[lo_rows], np.tile(system.u_lower, N)[cols[signs > 0]])
+
+
+def test_elastic_slacks_are_zero_when_the_qp_is_feasible_without_them(unicycle):
+    spec = _trust_region(unicycle, accuracy="high")
+    mpc = IterativeMPC(spec, "piqp")
+    x = STATES[0]
+    U = np.zeros((spec.mpc.horizon, 2))
+    out = mpc.solve_qp(x, spec.model.system.rollout(x, U), U)
+    assert out.solved and out.elastic.shape == (spec.mpc.horizon, 4)
+    assert np.max(out.elastic) < 1e-7
+    hard = IterativeMPC(_trust_region(unicycle, accuracy="high", elastic=None), "piqp")
+    same = hard.solve_qp(x, spec.model.system.rollout(x, U), U)
+    np.testing.assert_allclose(out.U, same.U, atol=1e-5)
+
+
+def test_a_state_that_must_leave_the_box_is_infeasible_with_the_elastic_box(unicycle):
+    spec = _trust_region(unicycle, accuracy="high")
+    mpc = IterativeMPC(spec, "piqp")
+    x = np.array([9.99, 0.0, 0.0, 9.9])
+    U = np.zeros((spec.mpc.horizon, 2))
+    out = mpc.solve_qp(x, spec.model.system.rollout(x, U), U)
+    assert out.solved and np.max(out.elastic) > 1e-3  # the QP is feasible, by leaving the box
+    result = mpc.step(x)
+    assert result.status is StepStatus.INFEASIBLE and not result.status.applied
+    assert "leaves the state box" in result.message
+
+
+def test_rti_closed_loop_is_safe_and_reaches_the_target():
+    """The unicycle cannot move sideways: the converged loop itself settles ≈ 0.23 from the
+    target (y ≈ 0.23), so RTI is held to where the converged loop gets."""
+    rti = load_spec("unicycle", linearization="sqp", convergence={"qps_per_step": 1})
+    full = load_spec("unicycle", linearization="sqp")
+    traj = simulate(IterativeMPC(rti, "piqp"), steps=80)
+    converged = simulate(IterativeMPC(full, "piqp"), steps=80)
+    assert traj.status == converged.status == "completed"
+    assert traj.min_h >= 0.0  # the true h on the plant
+    target, states = rti.mpc.target, rti.mpc.distance_states
+    assert traj.distance(target, states) < converged.distance(target, states) + 0.05
+    assert traj.distance(target, states) < 0.3
+    assert traj.results[0].iterations > 1
+    assert all(r.iterations == 1 for r in traj.results[1:])
+
+
+def test_rti_budget_applies_to_the_paper_scheme_too(unicycle):
+    spec = load_spec("unicycle", convergence={"policy": "reference", "qps_per_step": 2})
+    traj = simulate(IterativeMPC(spec), steps=5)
+    assert all(r.iterations <= 2 for r in traj.results[1:])
+    assert traj.results[0].iterations > 2
+
+
+@pytest.mark.parametrize(
+    ("overrides", "field"),
+    [
+        ({"globalization": "trust-region"}, "mpc.globalization.method"),
+        ({"linearization": "sqp", "globalization": {"radius": -1}}, "mpc.globalization.radius"),
+        ({"globalization": {"method": "filter"}}, "mpc.globalization.method"),
+        ({"globalization": {"step": 1}}, "mpc.globalization"),
+        ({"globalization": {"accept": 0.9, "expand": 0.5}}, "mpc.globalization.accept"),
+        ({"elastic": {"weight": 0}}, "mpc.elastic.weight"),
+        ({"elastic": {"weights": 1}}, "mpc.elastic"),
+        ({"convergence": {"qps_per_step": 0}}, "mpc.convergence.qps_per_step"),
+        (
+            {"linearization": "sqp", "globalization": "trust-region", "damping": 0.5},
+            "mpc.damping",
+        ),
+    ],
+)
+def test_bad_iteration_settings_name_the_field(overrides, field):
+    with pytest.raises(SpecError) as err:
+        load_spec("unicycle", **overrides)
+    assert err.value.field == field
+
+
+@pytest.mark.slow
+def test_no_oscillation_to_jmax_on_the_papers_first_100_states(unicycle):
+    mpc = IterativeMPC(_trust_region(unicycle))
+    statuses = []
+    for x in STATES[:100]:
+        mpc.reset()
+        statuses.append(mpc.step(x).status)
+    assert StepStatus.MAX_ITERATIONS not in statuses
+    assert statuses.count(StepStatus.CONVERGED) >= 85
