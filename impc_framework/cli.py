@@ -424,6 +424,7 @@ def bench_speed(
     count: int = typer.Option(100, help="The first COUNT of the paper's 1000 states (cold step)."),
     repeats: int = typer.Option(3, help="Closed loops per contender and horizon."),
     protocols: str = typer.Option("cold,loop", help="cold (one step) and/or loop (closed loop)."),
+    contenders: str = typer.Option(None, help="Contender labels, comma-separated (default: all)."),
     seed: int = typer.Option(0, help="Seed of the interleaving order."),
     spec: str = typer.Option("unicycle", help="Spec file or built-in name."),
     accuracy: str = typer.Option(None, help="Solver accuracy tier of iMPC (default: the spec's)."),
@@ -431,8 +432,16 @@ def bench_speed(
     json_path: Path = typer.Option(None, "--json", help="Write the measurements as JSON here."),
 ) -> None:
     """iMPC schemes and solvers vs the NMPC: cold step and closed loop, interleaved."""
-    from impc_framework.bench.speed import run
+    from impc_framework.bench.speed import CONTENDERS, run
 
+    chosen = CONTENDERS
+    if contenders:
+        labels = [c.strip() for c in contenders.split(",") if c.strip()]
+        known = {c.label: c for c in CONTENDERS}
+        unknown = [label for label in labels if label not in known]
+        if unknown:
+            _fail(f"contenders: unknown {unknown}; known: {', '.join(known)}")
+        chosen = tuple(known[label] for label in labels)
     try:
         values = [int(h) for h in horizons.split(",") if h.strip()]
     except ValueError:
@@ -446,6 +455,7 @@ def bench_speed(
             count=count,
             repeats=repeats,
             seed=seed,
+            contenders=chosen,
             protocols=[p.strip() for p in protocols.split(",") if p.strip()],
             accuracy=accuracy,
             log=lambda line: console.print(line, markup=False, highlight=False, soft_wrap=True),
