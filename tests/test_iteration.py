@@ -5,11 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from impc_framework import NMPC, IterativeMPC, SpecError, StepStatus, load_spec, simulate
+from impc_framework import CFTOC, NMPC, IterativeMPC, SpecError, StepStatus, load_spec, simulate
 from impc_framework.controller import StepResult as ControllerStepResult
 from impc_framework.data import data_path
 from impc_framework.iteration import FullStep, TrustRegion, scheme_for
+from impc_framework.model.spec import read_spec
 from impc_framework.results import StepResult
+from tests.conftest import SPECS
 
 STATES = np.loadtxt(data_path("initial_states_1000.csv"), delimiter=",", skiprows=1)
 
@@ -199,3 +201,31 @@ def test_no_oscillation_to_jmax_on_the_papers_first_100_states(unicycle):
         statuses.append(mpc.step(x).status)
     assert StepStatus.MAX_ITERATIONS not in statuses
     assert statuses.count(StepStatus.CONVERGED) >= 85
+
+
+@pytest.mark.parametrize(
+    ("spec", "horizon"),
+    [("unicycle", 8), (SPECS / "double_integrator.yaml", 6), (SPECS / "bicycle.yaml", 6)],
+)
+def test_trust_region_cftoc_is_dpp_with_the_analytic_size(spec, horizon):
+    import cvxpy as cp
+
+    loaded = load_spec(spec, horizon=horizon, linearization="sqp")
+    cftoc = CFTOC(loaded.model, loaded.mpc)
+    assert cftoc.problem.is_dpp() and cftoc.elastic is not None
+    data, _, _ = cftoc.problem.get_problem_data(cp.OSQP)
+    assert (data["n_var"], data["n_eq"], data["n_ineq"]) == cftoc.analytic_size()
+
+
+def test_trust_region_steps_on_a_model_with_unbounded_inputs():
+    """Every input gets trust-region rows, finite at ``ū ± Δ`` even with no box."""
+    data, _ = read_spec(SPECS / "double_integrator.yaml")
+    del data["system"]["input_bounds"]
+    spec = load_spec(data, horizon=8, linearization="sqp")
+    mpc = IterativeMPC(spec, "piqp")
+    assert (
+        mpc.cftoc.analytic_size()[2]
+        > CFTOC(spec.model, spec.mpc.with_(linearization="previous-iterate")).analytic_size()[2]
+    )
+    traj = simulate(mpc, steps=5)
+    assert traj.status == "completed" and traj.min_h >= 0
