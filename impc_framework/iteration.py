@@ -191,47 +191,53 @@ class Merit:
         self.cftoc, self.penalty = cftoc, penalty
         cfg, lay, system = cftoc.config, cftoc.layout, cftoc.model.system
         N, n = cfg.horizon, system.n
-        self.rows = [_order_rows(cfg.gamma, i, N) for i in range(1, cfg.mcbf + 1)]
+        # Every order's rows of one barrier stacked, in the layout's order of its slacks.
+        rows = [_order_rows(cfg.gamma, i, N) for i in range(1, cfg.mcbf + 1)]
+        self._T = np.vstack([T for T, _ in rows]) if rows else np.zeros((0, N + 1))
+        self._w = np.concatenate([w for _, w in rows]) if rows else np.zeros(0)
         self._z = np.zeros(lay.size)
         self._nx, self._nu = lay.n_state_vars, lay.n_input_vars
+        self._lower, self._upper = system.x_lower, system.x_upper
         # The rollout through fixed CasADi buffers (C-order (N, q) is CasADi's (q, N)):
         # a third of the merit's time with a plain call.
         self._x0, self._U = np.zeros(n), np.zeros((N, system.q))
+        self._X = np.zeros((N + 1, n))
         self._buffer, self._rollout = system.f.mapaccum(N).buffer()
         self._buffer.set_arg(0, memoryview(self._x0))
         self._buffer.set_arg(1, memoryview(self._U))
-        self._tail = np.zeros((N, n))
-        self._buffer.set_res(0, memoryview(self._tail))
+        self._buffer.set_res(0, memoryview(self._X[1:]))
 
     def __call__(self, x: np.ndarray, U: np.ndarray) -> tuple[float, np.ndarray]:
         """``(φ(U), X(U): (N+1, n))`` from the state ``x: (n,)``."""
-        cftoc = self.cftoc
-        system, cfg, lay = cftoc.model.system, cftoc.config, cftoc.layout
+        cftoc, omega_ref = self.cftoc, self.cftoc.config.omega_ref
         self._x0[:] = x
         self._U[:] = U
         self._rollout()
-        X = np.vstack([x, self._tail])
+        self._X[0] = x
+        X = self._X.copy()
         z = self._z
         z[: self._nx] = X.ravel()
         z[self._nx : self._nx + self._nu] = U.ravel()
+        tail = X[1:]
         violation = float(
-            np.maximum(system.x_lower - X[1:], 0.0).sum()
-            + np.maximum(X[1:] - system.x_upper, 0.0).sum()
+            np.maximum(self._lower - tail, 0.0).sum() + np.maximum(tail - self._upper, 0.0).sum()
         )
         base = self._nx + self._nu
         for b, barrier in enumerate(cftoc.barriers):
             G, e = barrier.linearize(X)
             psi = np.einsum("kl,kl->k", G, X[:, barrier.index]) + e
-            for (T, w_coef), sl in zip(self.rows, lay.slack[b], strict=True):
-                t, a = T @ psi, psi[0] * w_coef
-                bound = np.divide(t, a, out=np.zeros_like(t), where=a != 0)
-                omega = np.where(
-                    a > 0,
-                    np.minimum(cfg.omega_ref, bound),
-                    np.where(a < 0, np.maximum(cfg.omega_ref, bound), cfg.omega_ref),
-                )
-                violation += float(np.maximum(-t[a == 0], 0.0).sum())
-                z[base + sl.start : base + sl.stop] = omega
+            t, a = self._T @ psi, psi[0] * self._w
+            # ω_r projected onto {ω : a ω ≤ t}; a row with a = 0 cannot be relaxed.
+            with np.errstate(divide="ignore", invalid="ignore"):
+                bound = t / a
+            omega = np.where(
+                a > 0,
+                np.minimum(omega_ref, bound),
+                np.where(a < 0, np.maximum(omega_ref, bound), omega_ref),
+            )
+            violation += float(np.maximum(-t[a == 0], 0.0).sum())
+            start = base + cftoc.layout.slack[b][0].start
+            z[start : start + omega.size] = omega
         return cftoc.cost(z) + self.penalty * violation, X
 
 
