@@ -243,6 +243,7 @@ class Merit:
 
 # Below this Δ no QP step is measurable against the solvers' tolerances (≥ 1e-9).
 _MIN_RADIUS = 1e-9
+_PRED_TOL = 1e-12
 
 
 class TrustRegion:
@@ -315,7 +316,7 @@ class TrustRegion:
             # the paper's states for a median cost change of 1e-4 (measured): the policy
             # decides on every step.
             delta = float(np.linalg.norm(out.X - Xbar))
-            done = predicted <= 1e-12 * max(1.0, abs(phi)) or conv.converged(
+            done = predicted <= _PRED_TOL * max(1.0, abs(phi)) or conv.converged(
                 delta, float(np.linalg.norm(Xbar)), Xbar.size
             )
             ratio = actual / predicted if predicted > 0 else 0.0

@@ -226,6 +226,7 @@ def run(
                 label: {**_cold_summary(r, rows[reference]), **_split(splits[label])}
                 for label, r in rows.items()
             }
+            out["cold_trials"] = rows
             _print_table(log, N, "cold one step", out["cold"], reference, cold=True)
         if "loop" in protocols:
             loop = [c for c in contenders if "loop" in c.protocols]
