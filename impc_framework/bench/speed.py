@@ -68,6 +68,13 @@ CONTENDERS: tuple[Contender, ...] = (
     Contender("impc tr osqp", "impc", "osqp", TRUST_REGION),
     Contender("impc tr piqp", "impc", "piqp", TRUST_REGION),
     Contender("impc tr-rti piqp", "impc", "piqp", RTI, protocols=("loop",)),
+    Contender(
+        "impc paper-rti piqp",
+        "impc",
+        "piqp",
+        {**PAPER, "convergence": {"qps_per_step": 1}},
+        protocols=("loop",),
+    ),
 )
 
 
