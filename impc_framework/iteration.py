@@ -243,6 +243,7 @@ class Merit:
 
 # Below this Δ no QP step is measurable against the solvers' tolerances (≥ 1e-9).
 _MIN_RADIUS = 1e-9
+# A predicted decrease below this fraction of the merit is rounding: the QP found no descent.
 _PRED_TOL = 1e-12
 
 
