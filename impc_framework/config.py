@@ -111,7 +111,8 @@ class GlobalizationConfig:
     ``previous-iterate`` or a damped ``sqp``. ``radius`` is the first Δ of every time step,
     ``max_radius`` the largest (also the Δ of a retry after an infeasible QP). A rejected step
     (ratio below ``accept``) shrinks Δ to ``shrink`` times the step; a ratio above ``expand``
-    grows Δ to ``grow`` times the step.
+    grows Δ to ``grow`` times the step. Before a rejected step costs a new QP, up to
+    ``backtracks`` halvings of it are tried against the merit; the one accepted sets Δ.
     """
 
     method: str = "auto"
@@ -121,6 +122,7 @@ class GlobalizationConfig:
     expand: float = 0.75
     shrink: float = 0.25
     grow: float = 2.0
+    backtracks: int = 2
 
     def __post_init__(self) -> None:
         if self.method not in GLOBALIZATIONS:
@@ -135,6 +137,9 @@ class GlobalizationConfig:
                 raise SpecError(f"mpc.globalization.{name}", value, "must be a number")
             if not (np.isfinite(value) and value > 0):
                 raise SpecError(f"mpc.globalization.{name}", value, "must be finite and > 0")
+        b = self.backtracks
+        if isinstance(b, bool) or not isinstance(b, int) or b < 0:
+            raise SpecError("mpc.globalization.backtracks", b, "must be an integer ≥ 0")
         if self.radius > self.max_radius:
             raise SpecError("mpc.globalization.radius", self.radius, "must not exceed max_radius")
         if not (self.accept < self.expand < 1.0):

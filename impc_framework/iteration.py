@@ -321,12 +321,25 @@ class TrustRegion:
                 delta, float(np.linalg.norm(Xbar)), Xbar.size
             )
             ratio = actual / predicted if predicted > 0 else 0.0
-            if predicted > 0 and ratio >= cfg.accept:
-                Ubar, Xbar, phi, run.omega = out.U, X_trial, trial, out.omega
+            fraction = 1.0 if ratio >= cfg.accept else 0.0
+            # Before a new QP, try shorter steps along this one: the QP's model is convex, so
+            # it predicts at least ``α · predicted`` at ``α``; a rollout costs a fraction of a
+            # QP.
+            alpha = 1.0
+            for _ in range(cfg.backtracks if predicted > 0 and fraction == 0.0 else 0):
+                alpha *= 0.5
+                U_alpha = Ubar + alpha * (out.U - Ubar)
+                trial_alpha, X_alpha = merit(x, U_alpha)
+                if phi - trial_alpha >= cfg.accept * alpha * predicted:
+                    fraction, trial, X_trial = alpha, trial_alpha, X_alpha
+                    break
+            if predicted > 0 and fraction > 0.0:
+                Ubar = out.U if fraction == 1.0 else Ubar + fraction * (out.U - Ubar)
+                Xbar, phi, run.omega = X_trial, trial, out.omega
                 if record_iterates:
                     run.iterates.append(Xbar.copy())
-            if ratio < cfg.accept:
-                radius = cfg.shrink * step
+            if fraction < 1.0:
+                radius = cfg.shrink * step if fraction == 0.0 else fraction * step
             elif ratio > cfg.expand:
                 radius = min(cfg.max_radius, max(radius, cfg.grow * step))
             run.errors.append(delta)
