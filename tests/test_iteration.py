@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -51,9 +53,12 @@ def test_the_paper_scheme_is_the_full_step_with_a_hard_box(unicycle):
     assert sqp.with_(damping=0.5).scheme == "none"  # a damped sqp is Algorithm 1 damped
 
 
-@pytest.mark.parametrize("index", [0, 3, 6])
-def test_the_merit_decreases_on_every_accepted_step(unicycle, index):
+@pytest.mark.parametrize(("index", "backtracks"), [(0, 2), (3, 2), (6, 2), (0, 0), (6, 0)])
+def test_the_merit_decreases_on_every_accepted_step(unicycle, index, backtracks):
     spec = _trust_region(unicycle, accuracy="mid")
+    spec = spec.with_mpc(
+        globalization=dataclasses.replace(spec.mpc.globalization, backtracks=backtracks)
+    )
     scheme = _RecordingTrustRegion(spec.mpc.globalization, spec.mpc.elastic_box)
     mpc = IterativeMPC(spec, "piqp", iteration=scheme, record_iterates=True)
     result = mpc.step(STATES[index])
@@ -177,6 +182,7 @@ def test_rti_budget_applies_to_the_paper_scheme_too(unicycle):
         ({"globalization": {"method": "filter"}}, "mpc.globalization.method"),
         ({"globalization": {"step": 1}}, "mpc.globalization"),
         ({"globalization": {"accept": 0.9, "expand": 0.5}}, "mpc.globalization.accept"),
+        ({"globalization": {"backtracks": -1}}, "mpc.globalization.backtracks"),
         ({"elastic": {"weight": 0}}, "mpc.elastic.weight"),
         ({"elastic": {"weights": 1}}, "mpc.elastic"),
         ({"convergence": {"qps_per_step": 0}}, "mpc.convergence.qps_per_step"),
