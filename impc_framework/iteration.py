@@ -258,8 +258,9 @@ class TrustRegion:
     ``grow · ‖U* − Ū‖∞`` (at most ``max_radius``). An infeasible QP is solved again with
     ``Δ = max_radius``, i.e. the plain box; infeasible then, the step is. The step has
     converged when the QP predicts no decrease, or when the convergence policy holds for
-    ``‖X* − X̄‖``. With an elastic box, a plan whose rollout still leaves the state box (by
-    more than the accuracy tier's tolerance) makes the step infeasible.
+    ``‖X* − X̄‖``. With an elastic box, a plan whose rollout still leaves the state box by
+    more than the accuracy tier's tolerance ``ε (1 + max |bound|)`` (the solvers' own test of
+    a row) makes the step infeasible.
     """
 
     name = "trust-region"
@@ -359,7 +360,10 @@ class TrustRegion:
                     np.max(Xbar[1:] - system.x_upper, initial=0.0),
                 )
             )
-            tol = ACCURACY_TIERS[oracle.config.accuracy]
+            # The solvers' own feasibility test: residual ≤ eps_abs + eps_rel · |row|.
+            bounds = np.abs(np.r_[system.x_lower, system.x_upper])
+            scale = 1.0 + float(np.max(bounds[np.isfinite(bounds)], initial=0.0))
+            tol = ACCURACY_TIERS[oracle.config.accuracy] * scale
             if worst > tol:
                 run.status = StepStatus.INFEASIBLE
                 run.message = (
