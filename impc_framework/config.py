@@ -190,7 +190,7 @@ class MPCConfig:
     input_ref: np.ndarray
     omega_ref: float = 1.0
     convergence: ConvergenceConfig = field(default_factory=ConvergenceConfig)
-    linearization: str = "sqp"
+    linearization: str = "previous-iterate"
     damping: float = 1.0
     globalization: GlobalizationConfig = field(default_factory=GlobalizationConfig)
     # ``auto``: elastic under the trust region (whose merit prices box violations alike), a

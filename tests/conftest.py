@@ -13,5 +13,5 @@ SPECS = Path(__file__).parent / "specs"
 
 @pytest.fixture(scope="session")
 def unicycle():
-    """The paper's case study (Sec. IV), as shipped, iterated by the paper's scheme."""
-    return load_spec("unicycle", linearization="previous-iterate")
+    """The paper's case study (Sec. IV), as shipped."""
+    return load_spec("unicycle")

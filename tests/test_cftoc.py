@@ -81,7 +81,7 @@ def _cvxpy_sizes(problem: cp.Problem) -> tuple[int, int, int]:
     ],
 )
 def test_compiled_cftoc_is_dpp_with_the_analytic_size(spec, horizon, mcbf):
-    loaded = load_spec(spec, horizon=horizon, mcbf=mcbf, linearization="previous-iterate")
+    loaded = load_spec(spec, horizon=horizon, mcbf=mcbf)
     cftoc = CFTOC(loaded.model, loaded.mpc)
     assert cftoc.problem.is_dpp()
     n_var, n_eq, n_ineq = cftoc.analytic_size()

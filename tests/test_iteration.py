@@ -177,10 +177,7 @@ def test_rti_budget_applies_to_the_paper_scheme_too(unicycle):
 @pytest.mark.parametrize(
     ("overrides", "field"),
     [
-        (
-            {"linearization": "previous-iterate", "globalization": "trust-region"},
-            "mpc.globalization.method",
-        ),
+        ({"globalization": "trust-region"}, "mpc.globalization.method"),
         ({"linearization": "sqp", "globalization": {"radius": -1}}, "mpc.globalization.radius"),
         ({"globalization": {"method": "filter"}}, "mpc.globalization.method"),
         ({"globalization": {"step": 1}}, "mpc.globalization"),

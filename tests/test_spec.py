@@ -49,10 +49,9 @@ def test_builtin_unicycle_is_the_papers_case_study(unicycle):
     np.testing.assert_array_equal(unicycle.model.system.u_lower, [-7, -5])
 
 
-def test_toml_has_the_same_keys_as_yaml(tmp_path, raw):
+def test_toml_has_the_same_keys_as_yaml(tmp_path, raw, unicycle):
     from_toml = _load(tmp_path, raw, ".toml")
-    shipped = load_spec("unicycle")
-    assert from_toml.resolved() | {"source": ""} == shipped.resolved() | {"source": ""}
+    assert from_toml.resolved() | {"source": ""} == unicycle.resolved() | {"source": ""}
 
 
 def test_overrides_refine_the_spec(raw, tmp_path):

@@ -1,5 +1,4 @@
-# The case study of Liu, Zeng, Sreenath, Belta (ACC 2023), Sec. IV: model, costs and bounds
-# exactly; the paper's own iteration is `linearization: previous-iterate`.
+# The case study of Liu, Zeng, Sreenath, Belta (ACC 2023), Sec. IV, exactly.
 name: unicycle
 system:
   states: [x, y, theta, v]
@@ -24,9 +23,6 @@ mpc:
   omega_ref: 1
   distance_states: [x, y]
   convergence: {policy: paper, abs: 1.0e-4, rel: 1.0e-2, max_iterations: 1000}
-  # The consistent iteration with a trust region (the default); the paper's Eq. (16b) as
-  # printed is `linearization: previous-iterate`.
-  linearization: sqp
 simulation:
   initial_state: [-3, 0, 0, 0]
   steps: 45
