@@ -235,3 +235,13 @@ def test_trust_region_steps_on_a_model_with_unbounded_inputs():
     )
     traj = simulate(mpc, steps=5)
     assert traj.status == "completed" and traj.min_h >= 0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["bicycle.yaml", "double_integrator.yaml"])
+def test_trust_region_closed_loops_of_other_systems_stay_safe(name):
+    """Their plans ride the state box at the `low` tier: a rollout outside it by less than
+    the solvers' own row tolerance is not an infeasible step."""
+    spec = load_spec(SPECS / name, linearization="sqp")
+    traj = simulate(IterativeMPC(spec))
+    assert traj.status == "completed" and traj.min_h >= 0
