@@ -73,9 +73,15 @@ class IterativeMPC:
         self.record_iterates = record_iterates
         self.scheme = iteration if iteration is not None else scheme_for(self.config)
         start = time.perf_counter()
-        self.cftoc = CFTOC(self.model, self.config)
+        # The hard state box, and (when configured) the elastic mode a scheme may switch to on
+        # an infeasible QP: two compiled problems, each with its own persistent solver, so
+        # that the elastic rows cost nothing while the hard box is feasible.
+        self.cftoc = CFTOC(self.model, self.config.with_(elastic=None))
+        self._cftocs = {False: self.cftoc}
+        if self.config.elastic_box is not None:
+            self._cftocs[True] = CFTOC(self.model, self.config)
         self.compile_time_s = time.perf_counter() - start
-        self._solver: QPSolver | None = None
+        self._solvers: dict[bool, QPSolver] = {}
         self._U_prev: np.ndarray | None = None
 
     @property
@@ -85,7 +91,7 @@ class IterativeMPC:
     def reset(self) -> None:
         """Forget the previous solution (and the solver's warm start)."""
         self._U_prev = None
-        self._solver = None
+        self._solvers = {}
 
     def initial_guess(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(X̄, Ū)``: ``Ū = 0`` at the first step, else the shifted previous inputs, rolled out."""
@@ -100,20 +106,25 @@ class IterativeMPC:
         Ubar: np.ndarray,
         lower: np.ndarray | None = None,
         upper: np.ndarray | None = None,
+        elastic: bool = False,
     ) -> QPOutcome:
         """Linearize Eq. (16) at ``Xbar: (N+1, n)``, ``Ubar: (N, q)`` from state ``x``, bound the
-        inputs by ``lower, upper: (N, q)`` (the box when None), solve; see :class:`QPOutcome`.
+        inputs by ``lower, upper: (N, q)`` (the box when None), solve with the hard or the
+        elastic state box; see :class:`QPOutcome`.
 
-        A QP that is not solved drops the persistent solver: its warm start is not to be
+        A QP that is not solved drops its persistent solver: its warm start is not to be
         trusted.
         """
+        if elastic not in self._cftocs:
+            raise SpecError("mpc.elastic", None, "the elastic mode needs mpc.elastic")
+        cftoc = self._cftocs[elastic]
         t0 = time.perf_counter()
-        self.cftoc.set_parameters(x, Xbar, Ubar)
-        self.cftoc.set_input_bounds(lower, upper)
+        cftoc.set_parameters(x, Xbar, Ubar)
+        cftoc.set_input_bounds(lower, upper)
         t1 = time.perf_counter()
         solve = self._solve_fast if self.config.path == "fast" else self._solve_cvxpy
         try:
-            sol, qp_status, raw, solver_time, n_iter, t_update = solve()
+            sol, qp_status, raw, solver_time, n_iter, t_update = solve(elastic)
         except ValueError as exc:
             sol, qp_status, raw, solver_time, n_iter, t_update = (
                 None,
@@ -126,31 +137,34 @@ class IterativeMPC:
         t2 = time.perf_counter()
         times = (t1 - t0, t_update, t2 - t1 - t_update, solver_time, t2 - t0)
         if qp_status is not QPStatus.SOLVED or sol is None:
-            self._solver = None
-            nan = np.full(self.cftoc.layout.size, np.nan)
-            X, U, omega = self.cftoc.layout.unpack(nan)
+            self._solvers.pop(elastic, None)
+            nan = np.full(cftoc.layout.size, np.nan)
+            X, U, omega = cftoc.layout.unpack(nan)
             return QPOutcome(X, U, omega, nan[:0], float("nan"), qp_status, raw, n_iter, times)
-        X, U, omega = self.cftoc.unpack(sol)
-        value = self.cftoc.objective_value(sol)
+        X, U, omega = cftoc.unpack(sol)
+        value = cftoc.objective_value(sol)
         return QPOutcome(
-            X, U, omega, self.cftoc.elastic_slack(sol), value, qp_status, raw, n_iter, times
+            X, U, omega, cftoc.elastic_slack(sol), value, qp_status, raw, n_iter, times
         )
 
-    def _solve_fast(self) -> tuple[np.ndarray, QPStatus, str, float, int, float]:
+    def _solve_fast(self, elastic: bool) -> tuple[np.ndarray, QPStatus, str, float, int, float]:
+        cftoc = self._cftocs[elastic]
         start = time.perf_counter()
-        if self._solver is None:
-            self._solver = self.plugin.setup(self.cftoc.qp_data(), self.settings)
+        solver = self._solvers.get(elastic)
+        if solver is None:
+            solver = self._solvers[elastic] = self.plugin.setup(cftoc.qp_data(), self.settings)
         else:
-            self._solver.update(**self.cftoc.qp_updates())
+            solver.update(**cftoc.qp_updates())
         t_update = time.perf_counter() - start
-        sol = self._solver.solve()
+        sol = solver.solve()
         return sol.x, sol.status, sol.raw_status, sol.solve_time_s, sol.iterations, t_update
 
-    def _solve_cvxpy(self) -> tuple[np.ndarray, QPStatus, str, float, int, float]:
+    def _solve_cvxpy(self, elastic: bool) -> tuple[np.ndarray, QPStatus, str, float, int, float]:
+        cftoc = self._cftocs[elastic]
         start = time.perf_counter()
-        self.cftoc.push_to_cvxpy()
+        cftoc.push_to_cvxpy()
         t_update = time.perf_counter() - start
-        problem = self.cftoc.problem
+        problem = cftoc.problem
         try:
             problem.solve(
                 solver=self.plugin.cvxpy_name,
@@ -159,7 +173,7 @@ class IterativeMPC:
             )
         except Exception as exc:  # noqa: BLE001 - CVXPY raises SolverError and others alike
             return (
-                np.full(self.cftoc.qp.n_var, np.nan),
+                np.full(cftoc.qp.n_var, np.nan),
                 QPStatus.SOLVER_ERROR,
                 str(exc),
                 float("nan"),
@@ -168,7 +182,7 @@ class IterativeMPC:
             )
         status = _CVXPY_STATUS.get(problem.status, QPStatus.SOLVER_ERROR)
         iters = problem.solver_stats.num_iters or 0
-        sol = self.cftoc.cvxpy_solution()
+        sol = cftoc.cvxpy_solution()
         return sol, status, str(problem.status), float("nan"), int(iters), t_update
 
     def step(self, x: np.ndarray) -> StepResult:

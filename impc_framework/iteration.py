@@ -71,9 +71,10 @@ class QPOracle(Protocol):
         Ubar: np.ndarray,
         lower: np.ndarray | None = None,
         upper: np.ndarray | None = None,
+        elastic: bool = False,
     ) -> QPOutcome:
         """Linearize at ``(Xbar, Ubar)``, bound the inputs by ``lower, upper: (N, q)`` (the box
-        when None) and solve."""
+        when None) and solve, with the hard or (``elastic``) the elastic state box."""
         ...
 
 
@@ -255,8 +256,9 @@ class TrustRegion:
     ``m*`` its optimum and ``U*`` its inputs, the ratio ``ρ = (φ(Ū) − φ(U*)) / (φ(Ū) − m*)``
     of actual to predicted decrease decides: ``ρ ≥ accept`` takes ``U*`` (and its rollout);
     otherwise Δ shrinks to ``shrink · ‖U* − Ū‖∞``; ``ρ > expand`` grows Δ to at least
-    ``grow · ‖U* − Ū‖∞`` (at most ``max_radius``). An infeasible QP is solved again with
-    ``Δ = max_radius``, i.e. the plain box; infeasible then, the step is. The step has
+    ``grow · ‖U* − Ū‖∞`` (at most ``max_radius``). An infeasible QP is solved again in the elastic
+    mode (with ``mpc.elastic``, for the rest of the step), then with ``Δ = max_radius``, i.e.
+    the plain input box; infeasible then, the step is. The step has
     converged when the QP predicts no decrease, or when the convergence policy holds for
     ``‖X* − X̄‖``. With an elastic box, a plan whose rollout still leaves the state box by
     more than the accuracy tier's tolerance ``ε (1 + max |bound|)`` (the solvers' own test of
@@ -296,16 +298,19 @@ class TrustRegion:
         phi, Xbar = merit(x, Ubar)
         extra = time.perf_counter() - start
         run = IterationRun(Xbar, Ubar, _no_slacks(cftoc))
-        radius = cfg.radius
+        radius, elastic = cfg.radius, False
         for _ in range(budget):
             lower = np.maximum(lo_box, Ubar - radius)
             upper = np.minimum(hi_box, Ubar + radius)
-            out = oracle.solve_qp(x, Xbar, Ubar, lower, upper)
+            out = oracle.solve_qp(x, Xbar, Ubar, lower, upper, elastic)
             if not out.solved:
                 run.record(out, extra)
+                extra = 0.0
+                if out.status is QPStatus.INFEASIBLE and self.elastic is not None and not elastic:
+                    elastic = True
+                    continue
                 if out.status is QPStatus.INFEASIBLE and radius < cfg.max_radius:
                     radius = cfg.max_radius
-                    extra = 0.0
                     continue
                 run.fail(out, oracle.solver_name)
                 break

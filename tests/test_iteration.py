@@ -13,6 +13,7 @@ from impc_framework.data import data_path
 from impc_framework.iteration import FullStep, TrustRegion, scheme_for
 from impc_framework.model.spec import read_spec
 from impc_framework.results import StepResult
+from impc_framework.solvers import QPStatus
 from tests.conftest import SPECS
 
 STATES = np.loadtxt(data_path("initial_states_1000.csv"), delimiter=",", skiprows=1)
@@ -131,12 +132,16 @@ def test_elastic_slacks_are_zero_when_the_qp_is_feasible_without_them(unicycle):
     mpc = IterativeMPC(spec, "piqp")
     x = STATES[0]
     U = np.zeros((spec.mpc.horizon, 2))
-    out = mpc.solve_qp(x, spec.model.system.rollout(x, U), U)
+    X = spec.model.system.rollout(x, U)
+    out = mpc.solve_qp(x, X, U, elastic=True)
     assert out.solved and out.elastic.shape == (spec.mpc.horizon, 4)
     assert np.max(out.elastic) < 1e-7
-    hard = IterativeMPC(_trust_region(unicycle, accuracy="high", elastic=None), "piqp")
-    same = hard.solve_qp(x, spec.model.system.rollout(x, U), U)
-    np.testing.assert_allclose(out.U, same.U, atol=1e-5)
+    hard = mpc.solve_qp(x, X, U)
+    assert hard.elastic.shape == (spec.mpc.horizon, 0)
+    np.testing.assert_allclose(out.U, hard.U, atol=1e-5)
+    no_elastic = IterativeMPC(_trust_region(unicycle, elastic=None), "piqp")
+    with pytest.raises(SpecError):
+        no_elastic.solve_qp(x, X, U, elastic=True)
 
 
 def test_a_state_that_must_leave_the_box_is_infeasible_with_the_elastic_box(unicycle):
@@ -144,7 +149,9 @@ def test_a_state_that_must_leave_the_box_is_infeasible_with_the_elastic_box(unic
     mpc = IterativeMPC(spec, "piqp")
     x = np.array([9.99, 0.0, 0.0, 9.9])
     U = np.zeros((spec.mpc.horizon, 2))
-    out = mpc.solve_qp(x, spec.model.system.rollout(x, U), U)
+    X = spec.model.system.rollout(x, U)
+    assert mpc.solve_qp(x, X, U).status is QPStatus.INFEASIBLE
+    out = mpc.solve_qp(x, X, U, elastic=True)
     assert out.solved and np.max(out.elastic) > 1e-3  # the QP is feasible, by leaving the box
     result = mpc.step(x)
     assert result.status is StepStatus.INFEASIBLE and not result.status.applied
