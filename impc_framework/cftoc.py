@@ -222,10 +222,13 @@ class CFTOC:
     Parameters (all vectors, so that each maps to a contiguous block of ``theta``):
     ``x0 (n,)``; ``a (N·L_A,)`` and ``b (N·L_B,)`` the structural nonzeros of ``A_k``, ``B_k``;
     ``r (N·n,)`` the affine residual of the dynamics; per barrier ``G (N+1)·L_h``, ``e (N+1,)``
-    of ``ψ̃_0(x_k) = G_k · x_k[idx] + e_k`` and ``h0`` = ``ψ̃_0(x_0)``; with a varying
+    of ``ψ̃_0(x_k) = G_k · x_k[idx] + e_k`` and ``h0`` = ``ψ̃_0(x_0)``; ``u_lo``, ``u_hi`` the
+    input bounds (the box, or a trust region: :meth:`set_input_bounds`); with a varying
     reference ``zr ((N+1)·n + N·q,)``, the targets of ``x_0..x_N`` then the input references
     of ``u_0..u_{N−1}``. Time and the run-time parameters (:meth:`set_time`) enter only
-    through these values, so nothing is compiled again when they change.
+    through these values, so nothing is compiled again when they change. With
+    ``config.elastic_box``, a second variable ``s ≥ 0`` relaxes the state box
+    (:meth:`elastic_slack`).
     """
 
     def __init__(self, model: Model, config: MPCConfig, reference: Reference | None = None) -> None:
@@ -298,21 +301,41 @@ class CFTOC:
                 w = z[ws + sl.start : ws + sl.stop]
                 cons.append(T @ psi - cp.multiply(h0 * w_coef, w) >= 0)
 
-        for lo, hi, idx in (
-            (system.x_lower, system.x_upper, xs[1:]),
-            (system.u_lower, system.u_upper, us),
-        ):
-            for bound, sign in ((lo, 1.0), (hi, -1.0)):
-                finite = np.isfinite(bound)
-                if finite.any():
-                    sel = idx[:, finite].ravel()
-                    rhs = np.tile(bound[finite], idx.shape[0])
-                    cons.append(sign * (z[sel] - rhs) >= 0)
+        # Elastic mode: one slack per boxed state and step, shared by its two sides (only one
+        # side can be violated), priced linearly: an exact penalty.
+        boxed = np.isfinite(system.x_lower) | np.isfinite(system.x_upper)
+        elastic = config.elastic_box
+        self.elastic_weight = elastic.weight if elastic is not None else 0.0
+        n_elastic = N * int(boxed.sum()) if elastic is not None else 0
+        self.elastic = cp.Variable(n_elastic, name="s") if n_elastic else None
+        slot = np.cumsum(boxed) - 1
+        for bound, sign in ((system.x_lower, 1.0), (system.x_upper, -1.0)):
+            finite = np.isfinite(bound)
+            if finite.any():
+                row = sign * (z[xs[1:, finite].ravel()] - np.tile(bound[finite], N))
+                if self.elastic is not None:
+                    pick = (np.arange(N)[:, None] * boxed.sum() + slot[finite][None, :]).ravel()
+                    row = row + self.elastic[pick]
+                cons.append(row >= 0)
+        if self.elastic is not None:
+            cons.append(self.elastic >= 0)
+        # The input box is a parameter, so that a trust region tightens it without a new
+        # canonicalization; with one, every input has both rows (``ū ± Δ`` is always finite).
+        self.trust_region = config.scheme == "trust-region"
+        self._input_rows = []
+        for key, bound, sign in (("u_lo", system.u_lower, 1.0), ("u_hi", system.u_upper, -1.0)):
+            rows = np.ones(q, dtype=bool) if self.trust_region else np.isfinite(bound)
+            self._input_rows.append(rows)
+            if rows.any():
+                self.params[key] = cp.Parameter(N * int(rows.sum()), name=key)
+                cons.append(sign * (z[us[:, rows].ravel()] - self.params[key]) >= 0)
 
         weights, z_ref = self._cost(config, lay)
         self.weights = weights
-        self.reference = reference if reference is not None and reference.varies else None
-        if self.reference is None:
+        self._moving = reference if reference is not None and reference.varies else None
+        # The reference of every entry of z at the current time (:meth:`cost`).
+        self.z_ref = z_ref
+        if self._moving is None:
             objective = (
                 cp.quad_form(z, weights, assume_PSD=True)
                 - 2 * (weights @ z_ref) @ z
@@ -327,6 +350,8 @@ class CFTOC:
             slack_ref = np.concatenate([np.zeros(n_xu), z_ref[n_xu:]])
             linear = weights[:, :n_xu] @ zr + weights @ slack_ref
             objective = cp.quad_form(z, weights, assume_PSD=True) - 2 * linear @ z
+        if self.elastic is not None:
+            objective = objective + self.elastic_weight * cp.sum(self.elastic)
         self.problem = cp.Problem(cp.Minimize(objective), cons)
         self.qp = ParametricQP(self.problem)
         self.theta = self.qp.theta_template()
@@ -337,6 +362,8 @@ class CFTOC:
         self._z_col = self.qp.var_cols[z.id]
         self._times = system.dt * np.arange(N + 1)
         self._world_params = model.world.defaults.copy()
+        self._e_col = self.qp.var_cols[self.elastic.id] if self.elastic is not None else 0
+        self.set_input_bounds(None)
         self.set_time(0.0)
 
         # The whole horizon's Jacobians and residuals in one CasADi call that reads the nominal
@@ -388,19 +415,30 @@ class CFTOC:
         world = self.model.world
         self._times = float(t) + self.model.system.dt * np.arange(self.config.horizon + 1)
         self._world_params = world.defaults.copy() if params is None else world.resolve(params)
-        if self.reference is not None:
-            targets, input_refs = self.reference.evaluate(self._times, self._world_params)
+        if self._moving is not None:
+            targets, input_refs = self._moving.evaluate(self._times, self._world_params)
             view = self._views["zr"]
             split = self.layout.n_state_vars
             view[:split] = targets.ravel()
             view[split:] = input_refs[:-1].ravel()
+            self.z_ref[: view.size] = view
+
+    @property
+    def times(self) -> np.ndarray:
+        """Times ``(N+1,)`` (s) of the prediction steps of the current step (:meth:`set_time`)."""
+        return self._times
+
+    @property
+    def world_parameters(self) -> np.ndarray:
+        """The run-time parameters ``(n_p,)`` of the current step (:meth:`set_time`)."""
+        return self._world_params
 
     def step_references(self) -> tuple[np.ndarray, np.ndarray]:
         """Targets ``(N+1, n)`` of ``x_0..x_N`` and input references ``(N, q)`` of
         ``u_0..u_{N−1}`` for the current time (:meth:`set_time`), for costs evaluated
         outside the QP."""
         N, n, q = self.config.horizon, self.model.system.n, self.model.system.q
-        if self.reference is None:
+        if self._moving is None:
             return np.tile(self.config.target, (N + 1, 1)), np.tile(self.config.input_ref, (N, 1))
         view, split = self._views["zr"], self.layout.n_state_vars
         return view[:split].reshape(N + 1, n).copy(), view[split:].reshape(N, q).copy()
@@ -427,6 +465,47 @@ class CFTOC:
             views[f"G{b}"][:] = G.ravel()
             views[f"e{b}"][:] = e
             views[f"h0_{b}"][:] = G[0] @ x0[barrier.index] + e[0]
+
+    def set_input_bounds(self, lower: np.ndarray | None, upper: np.ndarray | None = None) -> None:
+        """Bound the inputs by ``lower, upper: (N, q)`` (a trust region), or by the box (None).
+
+        Only entries with a row are read: every entry under a trust region, else those whose
+        box bound is finite.
+        """
+        system, N = self.model.system, self.config.horizon
+        if lower is None:
+            lower, upper = np.tile(system.u_lower, (N, 1)), np.tile(system.u_upper, (N, 1))
+        for key, values, rows in zip(
+            ("u_lo", "u_hi"), (lower, upper), self._input_rows, strict=True
+        ):
+            if rows.any():
+                self._views[key][:] = values[:, rows].ravel()
+
+    def cost(self, z: np.ndarray) -> float:
+        """The tracking and slack cost of Eq. (16a), ``(z − z_r)ᵀ W (z − z_r)``, at ``z: (size,)``
+        laid out as :class:`Layout` (no elastic term)."""
+        d = z - self.z_ref
+        return float(d @ (self.weights @ d))
+
+    def objective_value(self, solution: np.ndarray) -> float:
+        """The QP's objective at a solver's solution: :meth:`cost` plus the elastic penalty."""
+        z = solution[self._z_col : self._z_col + self.layout.size]
+        return self.cost(z) + self.elastic_weight * float(self.elastic_slack(solution).sum())
+
+    def elastic_slack(self, solution: np.ndarray) -> np.ndarray:
+        """The elastic slacks ``s: (N, boxed states)`` in a solver's solution (empty if off)."""
+        if self.elastic is None:
+            return np.zeros((self.config.horizon, 0))
+        s = solution[self._e_col : self._e_col + self.elastic.size]
+        return s.reshape(self.config.horizon, -1)
+
+    def cvxpy_solution(self) -> np.ndarray:
+        """The solver-vector layout of the CVXPY variables' values (NaN where none)."""
+        full = np.full(self.qp.n_var, np.nan)
+        for var, col in ((self.z, self._z_col), (self.elastic, self._e_col)):
+            if var is not None and var.value is not None:
+                full[col : col + var.size] = var.value
+        return full
 
     def qp_data(self) -> QPData:
         """The QP for the current parameters (for set-up and for the reference checks)."""
@@ -456,8 +535,18 @@ class CFTOC:
         finite = (np.isfinite(system.x_lower).sum() + np.isfinite(system.x_upper).sum()) * N + (
             np.isfinite(system.u_lower).sum() + np.isfinite(system.u_upper).sum()
         ) * N
+        if self.trust_region:
+            finite += (
+                2 * system.q * N
+                - (np.isfinite(system.u_lower).sum() + np.isfinite(system.u_upper).sum()) * N
+            )
         n_eq = system.n * (N + 1)
-        return self.layout.size, n_eq, int(self.layout.n_slack + finite)
+        n_elastic = self.elastic.size if self.elastic is not None else 0
+        return (
+            self.layout.size + n_elastic,
+            n_eq,
+            int(self.layout.n_slack + finite + n_elastic),
+        )
 
 
 def _order_rows(gamma: tuple[float, ...], i: int, N: int) -> tuple[np.ndarray, np.ndarray]:

@@ -206,7 +206,7 @@ def _update_peak_bytes(spec, name: str) -> tuple[int, int]:
     """Peak bytes traced during one parameter map + solver update, and the bytes of Ax."""
     controller = IterativeMPC(spec, name)
     controller.step(np.asarray(spec.initial_state, dtype=float))
-    cftoc, solver = controller.cftoc, controller._solver
+    cftoc, solver = controller.cftoc, controller._solvers[False]
 
     def one_update():
         solver.update(**cftoc.qp_updates())

@@ -19,6 +19,8 @@ from impc_framework.config import (
     ACCURACY_PROFILES,
     DEFAULT_SOLVER,
     ConvergenceConfig,
+    ElasticConfig,
+    GlobalizationConfig,
     MPCConfig,
     gamma_tuple,
     weight_matrix,
@@ -55,6 +57,8 @@ _MPC_KEYS = {
     "convergence",
     "linearization",
     "damping",
+    "globalization",
+    "elastic",
     "distance_states",
     "accuracy",
     "path",
@@ -137,9 +141,12 @@ class Spec:
                 "abs": cfg.convergence.abs,
                 "rel": cfg.convergence.rel,
                 "max_iterations": cfg.convergence.max_iterations,
+                "qps_per_step": cfg.convergence.qps_per_step,
             },
             "linearization": cfg.linearization,
             "damping": cfg.damping,
+            "globalization": {**vars(cfg.globalization), "in_effect": cfg.scheme},
+            "elastic": None if cfg.elastic_box is None else vars(cfg.elastic_box),
             "accuracy": cfg.accuracy,
             "path": cfg.path,
             "distance_states": [self.model.system.states[i] for i in cfg.distance_states],
@@ -417,7 +424,9 @@ def _mpc(
         if not np.all(np.isfinite(values)):
             raise SpecError(key, values.tolist(), "must be finite at t = 0")
     conv = _check_keys(
-        d.get("convergence") or {}, {"policy", "abs", "rel", "max_iterations"}, "mpc.convergence"
+        d.get("convergence") or {},
+        {"policy", "abs", "rel", "max_iterations", "qps_per_step"},
+        "mpc.convergence",
     )
     distance = d.get("distance_states", list(system.states))
     distance = _names(distance, "mpc.distance_states")
@@ -440,6 +449,8 @@ def _mpc(
         convergence=ConvergenceConfig(**conv),
         linearization=d.get("linearization", MPCConfig.default("linearization")),
         damping=_number(d.get("damping", MPCConfig.default("damping")), "mpc.damping"),
+        globalization=_globalization(d.get("globalization")),
+        elastic=_elastic(d.get("elastic", MPCConfig.default("elastic"))),
         distance_states=tuple(system.states.index(s) for s in distance),
         accuracy=d.get("accuracy", MPCConfig.default("accuracy")),
         path=d.get("path", MPCConfig.default("path")),
@@ -459,6 +470,27 @@ def _profile_solver(accuracy: str, solver: str, *, explicit: bool) -> str:
     if explicit and solver != owner:
         raise SpecError("solver", solver, f"accuracy {accuracy!r} is a profile of {owner!r}")
     return owner
+
+
+def _globalization(value: Any) -> GlobalizationConfig:
+    """``mpc.globalization``: a method name or a mapping of :class:`GlobalizationConfig` keys."""
+    if value is None:
+        return GlobalizationConfig()
+    if isinstance(value, str):
+        return GlobalizationConfig(method=value)
+    allowed = set(GlobalizationConfig.__dataclass_fields__)
+    return GlobalizationConfig(**_check_keys(value, allowed, "mpc.globalization"))
+
+
+def _elastic(value: Any) -> ElasticConfig | str | None:
+    """``mpc.elastic``: ``auto``, ``true``/``false``/``null`` or a mapping ``{weight: …}``."""
+    if value is None or value is False:
+        return None
+    if value is True:
+        return ElasticConfig()
+    if value == "auto" or isinstance(value, ElasticConfig):
+        return value
+    return ElasticConfig(**_check_keys(value, {"weight"}, "mpc.elastic"))
 
 
 def load_spec(
