@@ -31,4 +31,3 @@ mpc:
 simulation:
   initial_state: [-4, 0, 0, 0, 0]
   steps: 80
-solver: osqp

@@ -26,4 +26,3 @@ mpc:
 simulation:
   initial_state: [-2, 0]
   steps: 60
-solver: osqp

@@ -35,4 +35,3 @@ mpc:
 simulation:
   initial_state: [-5, 0, 0, 0]
   steps: 120
-solver: osqp

@@ -44,4 +44,3 @@ mpc:
 simulation:
   initial_state: [-4, -1.5, 0, 0]
   steps: 90
-solver: osqp

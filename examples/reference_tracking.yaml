@@ -30,4 +30,3 @@ mpc:
 simulation:
   initial_state: [-3, 0, 0, 0]
   steps: 60
-solver: osqp

@@ -25,4 +25,3 @@ mpc:
 simulation:
   initial_state: [-3, 0, 0, 0, 0, 0]
   steps: 80
-solver: osqp

@@ -27,4 +27,3 @@ mpc:
 simulation:
   initial_state: [-3, 0, 0, 0]
   steps: 45
-solver: osqp
