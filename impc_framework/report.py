@@ -564,6 +564,8 @@ def write_html(out_dir: str | Path) -> Path:
     title = next((line[2:] for line in text.splitlines() if line.startswith("# ")), "report")
     page = (
         '<!DOCTYPE html>\n<html lang="en">\n<head>\n<meta charset="utf-8">\n'
+        # An empty inline icon: otherwise a browser asks the server for /favicon.ico.
+        '<link rel="icon" href="data:,">\n'
         f"<title>{html.escape(title)}</title>\n<style>{_HTML_STYLE}</style>\n</head>\n<body>\n"
         f"{_inline_images(body, out)}</body>\n</html>\n"
     )

@@ -33,11 +33,21 @@ CHROMIUM_FLAGS = (
 )
 # The gallery shows one plot per spec in examples/ (docs/hooks.py globs them).
 EXAMPLES = [p for p in (ROOT / "examples").glob("*") if p.suffix in (".yaml", ".yml", ".toml")]
+# The committed report: its HTML page shows every figure its README shows.
+REPORT = ROOT / "reports"
+REPORT_FIGURES = (REPORT / "README.md").read_text(encoding="utf-8").count("![")
 PAGES = [
     # (root, page, least number of images)
     pytest.param("docs", "index.html", 1, id="docs-landing"),
     pytest.param("docs", "gallery.html", len(EXAMPLES), id="docs-gallery"),
+    pytest.param("report", "report.html", REPORT_FIGURES, id="report"),
 ]
+
+
+@pytest.fixture(scope="session")
+def report_root() -> Path:
+    """The report on main (``impc report --out reports``), as a reader opens it."""
+    return REPORT
 
 
 def _chromium() -> str:

@@ -122,7 +122,10 @@ def _assert_self_contained(page: str, figures) -> None:
     for src in sources:
         assert src.startswith("data:image/png;base64,")
         assert base64.b64decode(src.split(",", 1)[1]).startswith(b"\x89PNG")
-    assert not re.search(r"<(script|link|iframe)\b", page)
+    assert not re.search(r"<(script|iframe)\b", page)
+    # A link may only carry its resource inline (the empty icon that stops a favicon request).
+    links = re.findall(r"<link\b[^>]*>", page)
+    assert all(re.search(r'href="data:', link) for link in links), links
     assert not re.search(r'(src|href)="https?://', page)
 
 
