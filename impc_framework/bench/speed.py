@@ -59,10 +59,12 @@ PAPER = {"linearization": "previous-iterate"}
 TRUST_REGION = {"linearization": "sqp", "globalization": "trust-region"}
 RTI = {**TRUST_REGION, "convergence": {"qps_per_step": 1}}
 
-# The first NMPC row is the reference of every ratio. Add a baseline in one line, e.g.
-# ``Contender("nmpc fatrop", "nmpc", options={"nlp_solver": "fatrop"})``.
+# The first NMPC row is the reference of every ratio; a baseline is one more row. FATROP runs
+# without JIT here (its C compile takes 10-50 s per horizon; benchmarks/nlp_baselines.py
+# measures JIT apart).
 CONTENDERS: tuple[Contender, ...] = (
     Contender("nmpc ipopt", "nmpc"),
+    Contender("nmpc fatrop", "nmpc", options={"nlp_solver": "fatrop"}),
     Contender("impc paper osqp", "impc", "osqp", PAPER),
     Contender("impc paper piqp", "impc", "piqp", PAPER),
     Contender("impc tr osqp", "impc", "osqp", TRUST_REGION),
