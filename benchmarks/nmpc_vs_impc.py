@@ -6,12 +6,13 @@ configuration, outside the timing, and the two methods run interleaved state by 
 process, so that the ratios printed at the end are measured side by side.
 
 A trial is one time step from a fresh controller state: ``.reset()`` (untimed), then a timed
-``.step(x0)``. For iMPC the step includes setting up OSQP, since ``reset`` drops the persistent
-solver; NMPC has nothing to set up. Each controller runs one untimed warm-up step first.
+``.step(x0)``. For iMPC the step includes setting up its QP solver, since ``reset`` drops the
+persistent solver; NMPC has nothing to set up. Each controller runs one untimed warm-up step first.
 
 Configurations (γ = 0.4, m_cbf = 2, the paper's Table I):
 
-- ``impc paper-test``: the spec's iMPC, OSQP fast path, the paper's text's stopping test;
+- ``impc paper-test``: the spec's iMPC with the default solver and tier (PIQP at ``mid``; OSQP
+  at ``mid`` runs into its iteration limit on some of these QPs), the paper's text's stopping test;
 - ``impc code-test``: the same with the authors' code's stopping test (``reference``);
 - ``nmpc clean/rollout``: Eq. (8) as this framework builds it, warm guess = ``Ū = 0`` rollout;
 - ``nmpc clean/zeros``: the same started from zeros;
@@ -54,8 +55,8 @@ def controllers(horizon: int) -> dict[str, object]:
         "unicycle", horizon=horizon, mcbf=2, gamma=0.4, convergence={"policy": "reference"}
     )
     return {
-        REFERENCE: IterativeMPC(spec, "osqp"),
-        "impc code-test": IterativeMPC(code_test, "osqp"),
+        REFERENCE: IterativeMPC(spec),
+        "impc code-test": IterativeMPC(code_test),
         IPOPT_BASELINE: NMPC(spec, variant="clean", initial_guess="rollout"),
         "nmpc clean/zeros": NMPC(spec, variant="clean", initial_guess="zeros"),
         "nmpc paper/zeros": NMPC(spec, variant="paper", initial_guess="zeros"),
