@@ -127,11 +127,17 @@ class IterativeMPC:
         solve = self._solve_fast if self.config.path == "fast" else self._solve_cvxpy
         try:
             sol, qp_status, raw, solver_time, n_iter, t_update = solve(elastic)
-        except ValueError as exc:
-            sol, qp_status, raw, solver_time, n_iter, t_update = (
+        except Exception as exc:  # noqa: BLE001 - a third-party plugin's exceptions are its own
+            # ValueError is the protocol's refused update; anything else a plugin raises (one
+            # not built on the shipped checks) is that solver's failure, never a traceback.
+            raw = (
+                str(exc)
+                if isinstance(exc, ValueError)
+                else (f"{self.plugin.name} raised {type(exc).__name__}: {exc}")
+            )
+            sol, qp_status, solver_time, n_iter, t_update = (
                 None,
                 QPStatus.SOLVER_ERROR,
-                str(exc),
                 float("nan"),
                 0,
                 0.0,

@@ -107,3 +107,44 @@ def test_state_of_wrong_shape_is_a_clear_error(unicycle):
 
     with pytest.raises(SpecError, match="4 finite numbers"):
         IterativeMPC(unicycle).step(np.array([1.0, np.nan, 0, 0]))
+
+
+class _ThirdPartySolver:
+    """A persistent solver of a plugin not built on the shipped checks: it raises its own error."""
+
+    def update(self, **_):
+        pass
+
+    def solve(self):
+        raise RuntimeError("license expired")
+
+
+class _ThirdPartyPlugin:
+    name, cvxpy_name, install_hint = "acme", "ACME", "pip install acme"
+    supports_warm_start = supports_update = True
+
+    def available(self):
+        return True
+
+    def version(self):
+        return "1.0"
+
+    def settings(self, accuracy, overrides=None):
+        from impc_framework.solvers import SolverSettings
+
+        return SolverSettings("acme", accuracy, dict(overrides or {}))
+
+    def cvxpy_options(self, settings):
+        return {}
+
+    def setup(self, qp, settings):
+        return _ThirdPartySolver()
+
+
+def test_a_plugin_that_raises_its_own_error_makes_a_solver_error_step(unicycle):
+    """Whatever a plugin raises ends the step as ``solver_error`` naming the solver and the
+    error; the input is never applied (issue: non-finite or failing QPs never escape step())."""
+    result = IterativeMPC(unicycle, _ThirdPartyPlugin()).step(unicycle.initial_state)
+    assert result.status is StepStatus.SOLVER_ERROR
+    assert np.isnan(result.u).all()
+    assert "acme raised RuntimeError: license expired" in result.message
