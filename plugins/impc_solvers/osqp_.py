@@ -12,6 +12,9 @@ import scipy.sparse as sp
 from impc_framework.solvers import QPData, QPSolution, QPStatus, SolverSettings, status_from_table
 from impc_solvers._base import PluginBase, finish
 
+# Options of the plugin's own scheme, never passed to OSQP.
+_PLUGIN_OPTIONS = ("setup_every_iteration", "polish_first")
+
 _STATUS = {
     "solved": QPStatus.SOLVED,
     "solved inaccurate": QPStatus.SOLVED_INACCURATE,
@@ -25,10 +28,19 @@ _STATUS = {
 
 
 class OSQPPlugin(PluginBase):
-    """OSQP ≥ 1.0. Defaults: polishing off, 50 000 iterations, adaptive-ρ every 25 iterations.
+    """OSQP ≥ 1.0. Defaults: polish first, 50 000 iterations, adaptive-ρ every 25 iterations.
 
     The slack weight S = 1000 makes these QPs ill-conditioned for ADMM: at the mid tier (1e-6)
-    a step of the paper's closed loop needs 10 425 iterations, so 10 000 ends it inaccurate.
+    a step of the paper's closed loop needs 10 425 iterations, so 10 000 ends it inaccurate,
+    and a warm-started trust-region QP of that loop ran out of 50 000.
+
+    ``polish_first`` (the plugin's own option, not OSQP's): solve first at this looser eps with
+    polishing, which solves the KKT system of the active set the ADMM iterate guesses; keep
+    that solution when polishing succeeded and its residuals (OSQP's, unscaled) meet the tier's
+    tolerance, otherwise continue warm from the iterate to the tier's eps. On the QP above,
+    eps 1e-4 + polishing took 475 iterations to a solution 8e-8 from PIQP's at 1e-9, where
+    eps 1e-6 alone took 6 425 to one 1.2e-4 away. ``None``, or a value not looser than the
+    tier's, solves at the tier's eps directly (with ``polishing`` as given).
 
     Tiers set ``eps_abs = eps_rel`` to the tier's tolerance. OSQP's own default adapts ρ on a
     wall-clock schedule, which makes iteration counts depend on the machine's load; a fixed
@@ -50,6 +62,7 @@ class OSQPPlugin(PluginBase):
     defaults: ClassVar[dict[str, Any]] = {
         "max_iter": 50_000,
         "polishing": False,
+        "polish_first": 1e-4,
         "adaptive_rho_interval": 25,
         "warm_starting": True,
         "verbose": False,
@@ -65,6 +78,7 @@ class OSQPPlugin(PluginBase):
             "warm_starting": False,
             "verbose": False,
             "setup_every_iteration": True,
+            "polish_first": None,
         }
     }
 
@@ -72,8 +86,8 @@ class OSQPPlugin(PluginBase):
         return {"eps_abs": tolerance, "eps_rel": tolerance}
 
     def cvxpy_options(self, settings: SolverSettings) -> dict[str, Any]:
-        # problem.solve builds its own OSQP per call: the plugin-level option is not OSQP's.
-        return {k: v for k, v in settings.options.items() if k != "setup_every_iteration"}
+        # problem.solve builds its own OSQP per call: the plugin-level options are not OSQP's.
+        return {k: v for k, v in settings.options.items() if k not in _PLUGIN_OPTIONS}
 
     def build(self, qp: QPData, settings: SolverSettings) -> _OSQPSolver:
         return _OSQPSolver(qp, settings)
@@ -85,6 +99,16 @@ class _OSQPSolver:
 
         self._options = dict(settings.options)
         self._anew = bool(self._options.pop("setup_every_iteration", False))
+        loose = self._options.pop("polish_first", None)
+        tier = max(self._options.get("eps_abs", 1e-3), self._options.get("eps_rel", 1e-3))
+        # (eps, polishing) of the first solve and of the tier's, when the ladder applies.
+        self._ladder = None
+        if loose is not None and float(loose) > tier:
+            self._tolerance = float(tier)
+            first = {"eps_abs": float(loose), "eps_rel": float(loose), "polishing": True}
+            final = {k: self._options[k] for k in ("eps_abs", "eps_rel")}
+            self._ladder = (first, {**final, "polishing": self._options.get("polishing", False)})
+            self._options.update(first)
         self._infinity = osqp.constant("OSQP_INFTY")
         self._l, self._u = np.empty(qp.n_con), np.empty(qp.n_con)
         self._setup(qp)
@@ -94,6 +118,7 @@ class _OSQPSolver:
         import osqp
 
         self._qp = qp
+        self._P, self._q = qp.P.copy(), qp.q.copy()
         self._solver = osqp.OSQP()
         try:
             self._solver.setup(
@@ -140,6 +165,10 @@ class _OSQPSolver:
         # osqp.OSQP.update drops the C return code, and a rejected update leaves the old
         # QP in place (cvxpy#2235): call the extension directly and check it.
         ext = self._solver._solver
+        if q is not None:
+            self._q[:] = q
+        if Px is not None:
+            self._P.data[:] = Px
         if q is not None or l is not None or u is not None:
             code = ext.update_data_vec(
                 q=q,
@@ -153,17 +182,41 @@ class _OSQPSolver:
             if code != 0:
                 raise ValueError(f"OSQP rejected the matrix update (code {code})")
 
+    def _polished(self, result: Any) -> bool:
+        """Whether a polished solve meets the tier: polishing succeeded, and residuals and
+        duality gap are within the tolerance.
+
+        The gap because polishing solves the active set as equalities, whose multipliers may
+        have the wrong sign (a row that should leave the set): residuals cannot see that, the
+        gap ``xᵀPx + qᵀx + Σ (u·y⁺ + l·y⁻)`` (zero exactly at an optimum) does.
+        """
+        info, tol = result.info, self._tolerance
+        if info.status_polish != 1 or info.prim_res > tol or info.dual_res > tol:
+            return False
+        x, y = result.x, result.y
+        # P is the upper triangle: xᵀPx counts each off-diagonal entry twice.
+        quad = float(2.0 * x @ (self._P @ x) - self._P.diagonal() @ (x * x))
+        linear = float(self._q @ x)
+        support = float(np.maximum(y, 0.0) @ self._u + np.minimum(y, 0.0) @ self._l)
+        gap = quad + linear + support
+        return abs(gap) <= tol * (1.0 + max(abs(quad), abs(linear), abs(support)))
+
     def solve(self) -> QPSolution:
         start = time.perf_counter()
         result = self._solver.solve(raise_error=False)
-        wall = time.perf_counter() - start
         info = result.info
-        reported = float(
-            info.update_time
-            + info.solve_time
-            + info.polish_time
-            + (info.setup_time if self._anew else 0.0)
-        )
+        reported = float(info.update_time + info.solve_time + info.polish_time)
+        iterations = int(info.iter)
+        if self._ladder is not None and not self._polished(result):
+            first, final = self._ladder
+            self._solver.update_settings(**final)
+            result = self._solver.solve(raise_error=False)
+            self._solver.update_settings(**first)
+            info = result.info
+            reported += float(info.solve_time + info.polish_time)
+            iterations += int(info.iter)
+        wall = time.perf_counter() - start
+        reported += float(info.setup_time) if self._anew else 0.0
         extra = {
             "wall_time_s": wall,
             "setup_time_s": float(info.setup_time),
@@ -177,7 +230,7 @@ class _OSQPSolver:
             result.x,
             result.y,
             info.obj_val,
-            int(info.iter),
+            iterations,
             reported,
             extra,
         )
