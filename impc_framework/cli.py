@@ -325,6 +325,9 @@ def bench_run(
     accuracy: str = typer.Option(
         None, help="Solver accuracy tier low, mid or high, or the profile paper-osqp."
     ),
+    linearization: str = typer.Option(
+        None, help="iMPC dynamics linearization previous-iterate or sqp (default the spec's)."
+    ),
     states: int = typer.Option(
         None,
         help="Sample this many states (uniform in the state box, "
@@ -362,6 +365,7 @@ def bench_run(
             gammas=_listed(gamma, float, "gamma") or (g.QUICK_GAMMA if quick else g.PAPER_GAMMA),
             policy=policy,
             accuracy=accuracy,
+            linearization=linearization,
         )
         state_set = (
             StateSet.from_csv(states_file, base.model)

@@ -192,7 +192,9 @@ class MPCConfig:
     input_ref: np.ndarray
     omega_ref: float = 1.0
     convergence: ConvergenceConfig = field(default_factory=ConvergenceConfig)
-    linearization: str = "previous-iterate"
+    # The consistent linearization under the trust region (``globalization: auto``): plans at
+    # the NMPC's cost; Eq. (16b) as printed stays one key away (README "Choices").
+    linearization: str = "sqp"
     damping: float = 1.0
     globalization: GlobalizationConfig = field(default_factory=GlobalizationConfig)
     # ``auto``: elastic under the trust region (whose merit prices box violations alike), a

@@ -10,6 +10,7 @@ import numpy as np
 
 from impc_framework import validate
 from impc_framework.cftoc import CFTOC
+from impc_framework.config import ACCURACY_TIERS
 from impc_framework.errors import SpecError
 from impc_framework.iteration import IterationScheme, QPOutcome, scheme_for
 from impc_framework.model.spec import Spec
@@ -89,6 +90,15 @@ class IterativeMPC:
     @property
     def solver_name(self) -> str:
         return self.plugin.name
+
+    @property
+    def tolerance(self) -> float:
+        """The QPs' feasibility tolerance: the accuracy tier's, or a profile's as its plugin
+        resolves it (profiles belong to shipped plugins)."""
+        accuracy = self.config.accuracy
+        if accuracy in ACCURACY_TIERS:
+            return ACCURACY_TIERS[accuracy]
+        return float(self.plugin.residual_tolerance(self.settings))
 
     def reset(self) -> None:
         """Forget the previous solution (and the solver's warm start)."""

@@ -26,7 +26,7 @@ from typing import Protocol
 import numpy as np
 
 from impc_framework.cftoc import CFTOC, _order_rows
-from impc_framework.config import ACCURACY_TIERS, ElasticConfig, GlobalizationConfig, MPCConfig
+from impc_framework.config import ElasticConfig, GlobalizationConfig, MPCConfig
 from impc_framework.results import StepStatus
 from impc_framework.solvers import QPStatus
 
@@ -63,6 +63,11 @@ class QPOracle(Protocol):
 
     @property
     def solver_name(self) -> str: ...
+
+    @property
+    def tolerance(self) -> float:
+        """The QPs' feasibility tolerance (the accuracy tier's or the solver profile's)."""
+        ...
 
     def solve_qp(
         self,
@@ -261,8 +266,8 @@ class TrustRegion:
     the plain input box; infeasible then, the step is. The step has
     converged when the QP predicts no decrease, or when the convergence policy holds for
     ``‖X* − X̄‖``. With an elastic box, a plan whose rollout still leaves the state box by
-    more than the accuracy tier's tolerance ``ε (1 + max |bound|)`` (the solvers' own test of
-    a row) makes the step infeasible.
+    more than the QPs' tolerance ``ε (1 + max |bound|)`` (the tier's or the profile's; the
+    solvers' own test of a row) makes the step infeasible.
     """
 
     name = "trust-region"
@@ -368,7 +373,7 @@ class TrustRegion:
             # The solvers' own feasibility test: residual ≤ eps_abs + eps_rel · |row|.
             bounds = np.abs(np.r_[system.x_lower, system.x_upper])
             scale = 1.0 + float(np.max(bounds[np.isfinite(bounds)], initial=0.0))
-            tol = ACCURACY_TIERS[oracle.config.accuracy] * scale
+            tol = oracle.tolerance * scale
             if worst > tol:
                 run.status = StepStatus.INFEASIBLE
                 run.message = (

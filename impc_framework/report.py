@@ -214,7 +214,13 @@ def expected_files(out_dir: str | Path, studies: Iterable[Study] = STUDIES) -> l
 # defaults with the NMPC baseline. ``impc report`` full runs read the same sweeps, documented in
 # studies/report_intro.md; --quick runs them on two horizons and a few states.
 QUICK_GRIDS = (
-    {"methods": ("impc",), "solvers": ("osqp",), "accuracy": "paper-osqp", "policy": "reference"},
+    {
+        "methods": ("impc",),
+        "solvers": ("osqp",),
+        "accuracy": "paper-osqp",
+        "policy": "reference",
+        "linearization": "previous-iterate",
+    },
     {"methods": ("impc", "nmpc")},
 )
 QUICK_HORIZONS = (8, 24)

@@ -18,6 +18,13 @@ def unicycle():
 
 
 @pytest.fixture(scope="session")
+def paper():
+    """The paper's scheme on its case study: Eq. (16b) as printed with the hard state box
+    (the shipped default is the consistent linearization under a trust region)."""
+    return load_spec("unicycle", linearization="previous-iterate")
+
+
+@pytest.fixture(scope="session")
 def docs_root(tmp_path_factory):
     """The documentation site built once per session with ``mkdocs build --strict``."""
     from tests.docsite import build_site

@@ -128,6 +128,24 @@ def test_grid_crosses_solvers_with_impc_only(unicycle):
         Grid(methods=("mpc",)).configs(unicycle)
 
 
+def test_impc_cells_carry_their_linearization(unicycle):
+    """The default (``sqp``) is recorded in the cell; Eq. (16b)'s cells keep the ids and the
+    NULL variant of stores written while it was the default."""
+    paper, tr = (
+        Grid(methods=("impc",), solvers=("piqp",), horizons=(8,), mcbfs=(2,), gammas=(0.4,),
+             linearization=lin).configs(unicycle)[0]
+        for lin in ("previous-iterate", None)
+    )
+    assert (paper.variant, paper.linearization) == (None, "previous-iterate")
+    assert (tr.variant, tr.linearization) == ("sqp", unicycle.mpc.linearization) == ("sqp", "sqp")
+    assert paper.config_id("h") == "impc-piqp/N8/m2/g0.4/paper/mid/h"
+    assert tr.config_id("h") == "impc-piqp/N8/m2/g0.4/paper/mid/sqp/h"
+    for cell in (paper, tr):
+        assert load_spec("unicycle", **cell.overrides()).mpc.linearization == cell.linearization
+    with pytest.raises(SpecError, match="linearization"):
+        Grid(linearization="exact").configs(unicycle)
+
+
 def test_config_ids_follow_the_spec_content():
     source = SpecSource.read("unicycle")
     doc = copy.deepcopy(dict(source.document))

@@ -81,7 +81,10 @@ def _cvxpy_sizes(problem: cp.Problem) -> tuple[int, int, int]:
     ],
 )
 def test_compiled_cftoc_is_dpp_with_the_analytic_size(spec, horizon, mcbf):
-    loaded = load_spec(spec, horizon=horizon, mcbf=mcbf, gamma=0.4)
+    # Eq. (16b)'s problem; the trust region's rows are counted in test_iteration.py.
+    loaded = load_spec(
+        spec, horizon=horizon, mcbf=mcbf, gamma=0.4, linearization="previous-iterate"
+    )
     cftoc = CFTOC(loaded.model, loaded.mpc)
     assert cftoc.problem.is_dpp()
     n_var, n_eq, n_ineq = cftoc.analytic_size()

@@ -78,12 +78,20 @@ def test_fast_path_agrees_with_the_cvxpy_path(unicycle, policy):
     assert abs(fast.iterations - slow.iterations) <= 3
 
 
-def test_a_state_that_must_leave_the_box_is_infeasible(unicycle):
-    result = IterativeMPC(unicycle).step(np.array([9.99, 0.0, 0.0, 9.9]))
+@pytest.mark.parametrize(
+    ("linearization", "says"),
+    [("previous-iterate", "infeasible"), ("sqp", "leaves the state box")],
+)
+def test_a_state_that_must_leave_the_box_is_infeasible(unicycle, linearization, says):
+    # The hard box: the solver's claim, named; the elastic box: the plan's rollout, measured.
+    spec = unicycle.with_mpc(linearization=linearization)
+    result = IterativeMPC(spec).step(np.array([9.99, 0.0, 0.0, 9.9]))
     assert result.status is StepStatus.INFEASIBLE
     assert not result.status.applied
     assert np.all(np.isnan(result.u))
-    assert unicycle.solver in result.message and "infeasible" in result.message
+    assert says in result.message
+    if linearization == "previous-iterate":
+        assert unicycle.solver in result.message
 
 
 def test_iteration_limit_is_reported(unicycle):
@@ -93,8 +101,8 @@ def test_iteration_limit_is_reported(unicycle):
     assert result.iterations == 3 and result.status.applied
 
 
-def test_damping_moves_part_way(unicycle):
-    spec = unicycle.with_mpc(damping=0.5, convergence=ConvergenceConfig("paper", 1e-4, 1e-2, 1))
+def test_damping_moves_part_way(paper):
+    spec = paper.with_mpc(damping=0.5, convergence=ConvergenceConfig("paper", 1e-4, 1e-2, 1))
     mpc = IterativeMPC(spec)
     X_bar, U_bar = mpc.initial_guess(spec.initial_state)
     damped = mpc.step(spec.initial_state)

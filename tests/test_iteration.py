@@ -184,7 +184,10 @@ def test_rti_budget_applies_to_the_paper_scheme_too(unicycle):
 @pytest.mark.parametrize(
     ("overrides", "field"),
     [
-        ({"globalization": "trust-region"}, "mpc.globalization.method"),
+        (
+            {"linearization": "previous-iterate", "globalization": "trust-region"},
+            "mpc.globalization.method",
+        ),
         ({"linearization": "sqp", "globalization": {"radius": -1}}, "mpc.globalization.radius"),
         ({"globalization": {"method": "filter"}}, "mpc.globalization.method"),
         ({"globalization": {"step": 1}}, "mpc.globalization"),

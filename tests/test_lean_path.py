@@ -295,16 +295,16 @@ def test_condensing_refuses_a_qp_without_a_triangular_state_block():
 
 
 @pytest.mark.skipif("daqp" not in PLUGINS, reason="daqp is not installed")
-def test_condensed_update_to_an_infeasible_qp_is_infeasible(unicycle):
+def test_condensed_update_to_an_infeasible_qp_is_infeasible(paper):
     """DAQP's updated workspace claims success on an infeasible QP; the plugin asks a fresh
     solve instead, so the status is honest (and the residual check stands behind it)."""
     plugin = get_solver("daqp")
-    cftoc, feasible = _first_qp(unicycle)
+    cftoc, feasible = _first_qp(paper)
     solver = plugin.setup(feasible, plugin.settings("mid"))
     assert solver.solve().status is QPStatus.SOLVED
     x0 = np.array([9.9, 0.0, 0.0, 5.0])  # x_1 = 10.4 whatever the input: outside |x| ≤ 10
-    U = np.zeros((unicycle.mpc.horizon, unicycle.model.system.q))
-    cftoc.set_parameters(x0, unicycle.model.system.rollout(x0, U), U)
+    U = np.zeros((paper.mpc.horizon, paper.model.system.q))
+    cftoc.set_parameters(x0, paper.model.system.rollout(x0, U), U)
     solver.update(**cftoc.qp_updates())
     sol = solver.solve()
     assert sol.status is QPStatus.INFEASIBLE and np.isnan(sol.x).all()

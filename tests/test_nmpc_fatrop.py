@@ -294,7 +294,7 @@ def test_bench_records_the_nlp_solver_and_the_variant(tmp_path):
     )
     configs = grid.configs(spec)
     assert [(c.method, c.solver, c.variant) for c in configs] == [
-        ("impc", "osqp", None),
+        ("impc", "osqp", "sqp"),
         ("nmpc", "ipopt", "clean"),
         ("nmpc", "fatrop", "clean"),
     ]
@@ -307,7 +307,7 @@ def test_bench_records_the_nlp_solver_and_the_variant(tmp_path):
         for solver, rows in trials.groupby("solver")
     }
     assert by_solver == {
-        "osqp": {(None, None)},
+        "osqp": {(None, "sqp")},
         "ipopt": {("ipopt", "clean")},
         "fatrop": {("fatrop", "clean")},
     }

@@ -55,8 +55,9 @@ STATES = {
 
 
 @pytest.fixture(scope="module")
-def cftoc(unicycle):
-    return CFTOC(unicycle.model, unicycle.mpc)
+def cftoc(paper):
+    """Eq. (16) with the hard state box (the elastic box would make every QP feasible)."""
+    return CFTOC(paper.model, paper.mpc)
 
 
 def _linearize_at(cftoc, unicycle, x0):
@@ -261,8 +262,8 @@ def test_infeasible_qp_is_infeasible(name, accuracy, cftoc, unicycle):
 
 
 @pytest.mark.parametrize("name", PLUGINS)
-def test_infeasible_step_names_the_solver(name, unicycle):
-    controller = IterativeMPC(unicycle, name)
+def test_infeasible_step_names_the_solver(name, paper):
+    controller = IterativeMPC(paper, name)
     result = controller.step(np.array([9.9, 0.0, 0.0, 5.0]))
     assert result.status is StepStatus.INFEASIBLE
     assert name in result.message and np.isnan(result.u).all()
@@ -288,14 +289,16 @@ def test_step_records_settings_and_solver_time(name, unicycle):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("name", PLUGINS)
-def test_closed_loop_fast_path_matches_cvxpy_path(name, unicycle):
-    """The paper's case (N = 24, m_cbf = 2) at tier low: the reference path agrees (at mid,
-    OSQP through CVXPY reaches its iteration limit at t = 13).
+def test_closed_loop_fast_path_matches_cvxpy_path(name, paper):
+    """The paper's case and scheme (N = 24, m_cbf = 2) at tier low: the reference path agrees
+    (at mid, OSQP through CVXPY reaches its iteration limit at t = 13). The paper's scheme
+    because a trust region's ratio test turns differences within the tolerance into
+    different accepted steps.
 
     OSQP's warm start differs between the paths (CVXPY warm-starts only after an optimal
     solve and re-applies the settings), so its iterates differ within OSQP's 1e-3 tolerance.
     """
-    spec = unicycle.with_mpc(accuracy="low")
+    spec = paper.with_mpc(accuracy="low")
     fast = simulate(IterativeMPC(spec, name))
     ref = simulate(IterativeMPC(spec.with_mpc(path="cvxpy"), name))
     assert fast.status == ref.status == "completed"

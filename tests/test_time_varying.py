@@ -139,7 +139,9 @@ def test_compiled_once_across_a_closed_loop_with_changing_time_and_parameters(
 ):
     controller = IterativeMPC(spec, "piqp")
     assert controller.cftoc.problem.is_dpp()
-    assert len(count_compilations) == 1
+    # The hard and the elastic box: compiled with the controller, never again.
+    compiled = len(controller._cftocs)
+    assert len(count_compilations) == compiled
     setups = []
     plugin_setup = controller.plugin.setup
     controller.plugin = copy.copy(controller.plugin)
@@ -152,7 +154,7 @@ def test_compiled_once_across_a_closed_loop_with_changing_time_and_parameters(
 
     traj = simulate(controller, steps=12, parameters=perception)
     assert traj.status == "completed"
-    assert len(count_compilations) == 1
+    assert len(count_compilations) == compiled
     assert len(setups) == 1  # one persistent solver, updated in place
     np.testing.assert_allclose(traj.times, DT * np.arange(13))
     np.testing.assert_allclose(traj.parameters[:, 1], 0.05 * traj.times)
@@ -161,13 +163,14 @@ def test_compiled_once_across_a_closed_loop_with_changing_time_and_parameters(
 
 def test_a_parameter_at_run_time_changes_the_plan_without_recompiling(spec, count_compilations):
     controller = IterativeMPC(spec, "piqp")
+    compiled = len(count_compilations)
     x = np.array([-1.0, -0.3, 1.0, 0.0])
     first = controller.step(x, t=1.0, parameters={"oy": 0.0})
     controller.reset()
     moved = controller.step(x, t=1.0, parameters={"oy": 0.6})
     assert first.status.applied and moved.status.applied
     assert np.max(np.abs(first.X - moved.X)) > 0.05
-    assert len(count_compilations) == 1
+    assert len(count_compilations) == compiled
     # The last QP was linearized at the converged plan, in the world with oy = 0.6.
     times = 1.0 + DT * np.arange(13)
     for oy, close in ((0.6, True), (0.0, False)):

@@ -9,7 +9,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from impc_framework.config import CONVERGENCE_POLICIES
+from impc_framework.config import CONVERGENCE_POLICIES, DYNAMICS_LINEARIZATIONS
 from impc_framework.errors import SpecError
 from impc_framework.methods import METHODS, NMPC_METHODS
 from impc_framework.model.spec import Spec, load_spec, read_spec
@@ -19,6 +19,7 @@ from impc_framework.model.spec import Spec, load_spec, read_spec
 # nor the QP accuracy tier applies to it: its cells say so.
 NMPC_SOLVER = NMPC_METHODS["nmpc"]
 NMPC_VARIANT = "clean"
+IMPC_PAPER_LINEARIZATION = "previous-iterate"
 NOT_APPLICABLE = "-"
 BENCH_METHODS = ("impc", *NMPC_METHODS)
 
@@ -36,7 +37,10 @@ class BenchConfig:
     """One cell of the sweep; ``gamma`` is used for every order (the paper's γ₁ = γ₂).
 
     ``solver``, ``policy`` and ``accuracy`` are the iMPC's; an NMPC cell holds its NLP solver
-    (``ipopt`` or ``fatrop``), ``-`` and ``-``, and its formulation in ``variant``.
+    (``ipopt`` or ``fatrop``), ``-`` and ``-``, and its formulation in ``variant``. An iMPC cell
+    holds its dynamics linearization in ``variant``: ``None`` for Eq. (16b) as printed
+    (``previous-iterate``, which every store written before the default became ``sqp`` holds),
+    else the linearization's name.
     """
 
     method: str
@@ -53,6 +57,13 @@ class BenchConfig:
         """The NLP solver of an NMPC cell (``None`` for iMPC)."""
         return self.solver if self.method == "nmpc" else None
 
+    @property
+    def linearization(self) -> str | None:
+        """The iMPC cell's dynamics linearization (``None`` for an NMPC cell)."""
+        if self.method != "impc":
+            return None
+        return self.variant or IMPC_PAPER_LINEARIZATION
+
     def controller_options(self) -> dict[str, Any]:
         """Keyword arguments of :func:`make_controller` beyond the method and QP solver."""
         if self.method != "nmpc":
@@ -67,6 +78,7 @@ class BenchConfig:
                 "convergence": {"policy": self.policy},
                 "accuracy": self.accuracy,
                 "solver": self.solver,
+                "linearization": self.linearization,
             }
         return cell
 
@@ -111,7 +123,7 @@ class Grid:
     ``methods`` among :data:`BENCH_METHODS`: ``nmpc`` and ``nmpc-ipopt`` are the NMPC baseline
     on IPOPT (one cell), ``nmpc-fatrop`` on FATROP.
 
-    ``policy`` and ``accuracy`` default to the spec's (``None``).
+    ``policy``, ``accuracy`` and the iMPC's ``linearization`` default to the spec's (``None``).
     """
 
     methods: Sequence[str] = METHODS
@@ -121,6 +133,7 @@ class Grid:
     gammas: Sequence[float] = PAPER_GAMMA
     policy: str | None = None
     accuracy: str | None = None
+    linearization: str | None = None
 
     def configs(self, spec: Spec) -> list[BenchConfig]:
         """Every cell, in a fixed order, with the spec's policy and accuracy filled in (iMPC).
@@ -144,10 +157,19 @@ class Grid:
         if policy not in CONVERGENCE_POLICIES:
             raise SpecError("policy", policy, f"must be one of {', '.join(CONVERGENCE_POLICIES)}")
         accuracy = self.accuracy or spec.mpc.accuracy
+        linearization = self.linearization or spec.mpc.linearization
+        if linearization not in DYNAMICS_LINEARIZATIONS:
+            raise SpecError(
+                "linearization",
+                linearization,
+                f"must be one of {', '.join(DYNAMICS_LINEARIZATIONS)}",
+            )
+        impc_variant = None if linearization == IMPC_PAPER_LINEARIZATION else linearization
         cells = []
         for method in dict.fromkeys(self.methods):
             if method == "impc":
-                solvers, tags, variant = dict.fromkeys(self.solvers), (policy, accuracy), None
+                solvers, tags = dict.fromkeys(self.solvers), (policy, accuracy)
+                variant = impc_variant
             else:
                 solvers, tags = (NMPC_METHODS[method],), (NOT_APPLICABLE, NOT_APPLICABLE)
                 method, variant = "nmpc", NMPC_VARIANT

@@ -363,8 +363,9 @@ def load_trials(store: str | Path, *, decode: bool = True) -> pd.DataFrame:
 
     With ``decode``, ``x0`` and ``u0`` are lists of floats (``None`` where no input was
     applied); otherwise the stored JSON text. Readable while a sweep writes (WAL).
-    ``nlp_solver`` and ``variant`` are the NMPC's NLP solver and formulation (``None`` for
-    iMPC, and ``variant`` ``None`` in stores written before it was recorded).
+    ``nlp_solver`` is the NMPC's NLP solver (``None`` for iMPC); ``variant`` the NMPC's
+    formulation (``None`` in stores written before it was recorded), or the iMPC's dynamics
+    linearization (``None`` for ``previous-iterate``, see :class:`BenchConfig`).
     """
     df = _known_columns(_read_table(store, "SELECT * FROM trials ORDER BY config_id, state_index"))
     if decode:

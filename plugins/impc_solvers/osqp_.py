@@ -100,6 +100,7 @@ class _OSQPSolver:
         self._options = dict(settings.options)
         self._anew = bool(self._options.pop("setup_every_iteration", False))
         loose = self._options.pop("polish_first", None)
+        self._max_iter = int(self._options.get("max_iter", 4000))  # OSQP's own default
         tier = max(self._options.get("eps_abs", 1e-3), self._options.get("eps_rel", 1e-3))
         # (eps, polishing) of the first solve and of the tier's, when the ladder applies.
         self._ladder = None
@@ -207,11 +208,13 @@ class _OSQPSolver:
         info = result.info
         reported = float(info.update_time + info.solve_time + info.polish_time)
         iterations = int(info.iter)
-        if self._ladder is not None and not self._polished(result):
+        budget = self._max_iter - iterations
+        if self._ladder is not None and budget > 0 and not self._polished(result):
+            # The iteration limit holds for both solves together.
             first, final = self._ladder
-            self._solver.update_settings(**final)
+            self._solver.update_settings(**final, max_iter=budget)
             result = self._solver.solve(raise_error=False)
-            self._solver.update_settings(**first)
+            self._solver.update_settings(**first, max_iter=self._max_iter)
             info = result.info
             reported += float(info.solve_time + info.polish_time)
             iterations += int(info.iter)
