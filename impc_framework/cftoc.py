@@ -12,12 +12,13 @@ Decision vector ``z = [x_0, …, x_N, u_0, …, u_{N−1}, ω]`` (states row by 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import cvxpy as cp
 import cvxpy.settings as cps
 import numpy as np
 import scipy.sparse as sp
-from scipy.sparse._sparsetools import csr_matvec
+from scipy.sparse._sparsetools import csc_matvec, csr_matvec
 
 from impc_framework.config import MPCConfig
 from impc_framework.errors import SpecError
@@ -79,18 +80,30 @@ class Layout:
     def size(self) -> int:
         return self.n_state_vars + self.n_input_vars + self.n_slack
 
+    @cached_property
+    def _omega_gather(self) -> tuple[tuple[int, int, int], np.ndarray, np.ndarray]:
+        """Shape of ``omega``, and where each slack goes in it (flat) and comes from in ``z``:
+        one gather per :meth:`unpack` instead of one slice per barrier and order."""
+        mcbf = len(self.slack[0]) if self.slack else 0
+        shape = (len(self.slack), mcbf, self.horizon)
+        base = self.n_state_vars + self.n_input_vars
+        dest, src = [], []
+        for b, orders in enumerate(self.slack):
+            for i, sl in enumerate(orders):
+                start = np.ravel_multi_index((b, i, 0), shape)
+                dest.extend(range(start, start + sl.stop - sl.start))
+                src.extend(range(base + sl.start, base + sl.stop))
+        return shape, np.array(dest, dtype=np.intp), np.array(src, dtype=np.intp)
+
     def unpack(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``X: (N+1, n)``, ``U: (N, q)``, ``omega: (n_barriers, m_cbf, N)`` (NaN where absent)."""
         X = z[: self.n_state_vars].reshape(self.horizon + 1, self.n)
         U = z[self.n_state_vars : self.n_state_vars + self.n_input_vars].reshape(
             self.horizon, self.q
         )
-        mcbf = len(self.slack[0]) if self.slack else 0
-        omega = np.full((len(self.slack), mcbf, self.horizon), np.nan)
-        base = self.n_state_vars + self.n_input_vars
-        for b, orders in enumerate(self.slack):
-            for i, sl in enumerate(orders):
-                omega[b, i, : sl.stop - sl.start] = z[base + sl.start : base + sl.stop]
+        shape, dest, src = self._omega_gather
+        omega = np.full(shape, np.nan)
+        omega.ravel()[dest] = z[src]
         return X, U, omega
 
 
@@ -360,6 +373,15 @@ class CFTOC:
             col = self.qp.param_cols[param.id]
             self._views[name] = self.theta[col : col + param.size]
         self._z_col = self.qp.var_cols[z.id]
+        self._barrier_views = [
+            (barrier, self._views[f"G{b}"], self._views[f"e{b}"], self._views[f"h0_{b}"])
+            for b, barrier in enumerate(self.barriers)
+        ]
+        self._box_bounds = (np.tile(system.u_lower, (N, 1)), np.tile(system.u_upper, (N, 1)))
+        self._on_box = False
+        # Buffers of :meth:`cost`, which runs after every solved QP.
+        self._deviation, self._weighted = np.empty(lay.size), np.empty(lay.size)
+        self._no_elastic = np.zeros((N, 0))
         self._times = system.dt * np.arange(N + 1)
         self._world_params = model.world.defaults.copy()
         self._e_col = self.qp.var_cols[self.elastic.id] if self.elastic is not None else 0
@@ -458,13 +480,12 @@ class CFTOC:
         U_in[:] = Ubar
         X_next[:] = Xbar[1:]
         self._stage_eval()
-        views = self._views
-        views["x0"][:] = x0
-        for b, barrier in enumerate(self.barriers):
+        self._views["x0"][:] = x0
+        for barrier, G_view, e_view, h0_view in self._barrier_views:
             G, e = barrier.linearize(Xbar, self._times, self._world_params)
-            views[f"G{b}"][:] = G.ravel()
-            views[f"e{b}"][:] = e
-            views[f"h0_{b}"][:] = G[0] @ x0[barrier.index] + e[0]
+            G_view[:] = G.ravel()
+            e_view[:] = e
+            h0_view[:] = G[0] @ x0[barrier.index] + e[0]
 
     def set_input_bounds(self, lower: np.ndarray | None, upper: np.ndarray | None = None) -> None:
         """Bound the inputs by ``lower, upper: (N, q)`` (a trust region), or by the box (None).
@@ -472,9 +493,12 @@ class CFTOC:
         Only entries with a row are read: every entry under a trust region, else those whose
         box bound is finite.
         """
-        system, N = self.model.system, self.config.horizon
+        # The paper's scheme asks for the box at every iteration: written once.
         if lower is None:
-            lower, upper = np.tile(system.u_lower, (N, 1)), np.tile(system.u_upper, (N, 1))
+            if self._on_box:
+                return
+            lower, upper = self._box_bounds
+        self._on_box = lower is self._box_bounds[0]
         for key, values, rows in zip(
             ("u_lo", "u_hi"), (lower, upper), self._input_rows, strict=True
         ):
@@ -484,8 +508,11 @@ class CFTOC:
     def cost(self, z: np.ndarray) -> float:
         """The tracking and slack cost of Eq. (16a), ``(z − z_r)ᵀ W (z − z_r)``, at ``z: (size,)``
         laid out as :class:`Layout` (no elastic term)."""
-        d = z - self.z_ref
-        return float(d @ (self.weights @ d))
+        d, Wd, W = self._deviation, self._weighted, self.weights
+        np.subtract(z, self.z_ref, out=d)
+        Wd.fill(0.0)
+        csc_matvec(W.shape[0], W.shape[1], W.indptr, W.indices, W.data, d, Wd)
+        return float(d @ Wd)
 
     def objective_value(self, solution: np.ndarray) -> float:
         """The QP's objective at a solver's solution: :meth:`cost` plus the elastic penalty."""
@@ -495,7 +522,7 @@ class CFTOC:
     def elastic_slack(self, solution: np.ndarray) -> np.ndarray:
         """The elastic slacks ``s: (N, boxed states)`` in a solver's solution (empty if off)."""
         if self.elastic is None:
-            return np.zeros((self.config.horizon, 0))
+            return self._no_elastic
         s = solution[self._e_col : self._e_col + self.elastic.size]
         return s.reshape(self.config.horizon, -1)
 
