@@ -26,6 +26,9 @@ from impc_framework.solvers.protocol import QPData, QPSolution, QPSolver, QPStat
 # was 1.7, OSQP's and PIQP's at the low tier).
 RESIDUAL_FACTOR = 10.0
 
+# The infinity each vector may hold (an absent side of a row); elsewhere every entry is finite.
+_ALLOWED_INFINITY = {"l": -np.inf, "u": np.inf}
+
 
 def nonfinite(name: str, values: np.ndarray, *, infinite_ok: float = 0.0) -> str | None:
     """A one-line description of the first bad entry of ``values``, or ``None``.
@@ -105,8 +108,7 @@ class CheckedSolver:
         for name, values in vectors.items():
             if values is None:
                 continue
-            limit = {"l": -np.inf, "u": np.inf}.get(name, 0.0)
-            message = nonfinite(name, values, infinite_ok=limit)
+            message = nonfinite(name, values, infinite_ok=_ALLOWED_INFINITY.get(name, 0.0))
             if message:
                 return f"{message}; not passed to {self._name}"
         return None
