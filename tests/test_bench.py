@@ -132,8 +132,14 @@ def test_impc_cells_carry_their_linearization(unicycle):
     """The default (``sqp``) is recorded in the cell; Eq. (16b)'s cells keep the ids and the
     NULL variant of stores written while it was the default."""
     paper, tr = (
-        Grid(methods=("impc",), solvers=("piqp",), horizons=(8,), mcbfs=(2,), gammas=(0.4,),
-             linearization=lin).configs(unicycle)[0]
+        Grid(
+            methods=("impc",),
+            solvers=("piqp",),
+            horizons=(8,),
+            mcbfs=(2,),
+            gammas=(0.4,),
+            linearization=lin,
+        ).configs(unicycle)[0]
         for lin in ("previous-iterate", None)
     )
     assert (paper.variant, paper.linearization) == (None, "previous-iterate")
