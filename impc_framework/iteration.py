@@ -23,6 +23,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Protocol
 
+import casadi as ca
 import numpy as np
 
 from impc_framework.cftoc import CFTOC, _order_rows
@@ -179,67 +180,97 @@ class Merit:
     ``U`` from ``x(t)`` on the true dynamics, ``J`` the cost of Eq. (16a), ``μ`` the elastic
     weight, and ``ω*`` the slacks of least cost that satisfy the relaxed DHOCBF rows of
     Eq. (14) with ``ψ_0(x_k) = ψ̃_0(x_k | x_k)`` — the barrier's linearization taken at the
-    point itself (``h`` for a Taylor expansion; for Eq. (19), ``r (‖p − c‖ − r)``, whose Taylor
-    expansion Eq. (19) is). Each slack sits in one row ``t − a ω ≥ 0``, so ``ω*`` is ``ω_r``
-    projected onto that half-line, and a row with ``a = 0`` that fails adds ``μ · (−t)``.
+    point itself (:attr:`Barrier.self_linearization`: ``h`` for a Taylor expansion; for
+    Eq. (19), ``r (‖p − c‖ − r)``, whose Taylor expansion Eq. (19) is). Each slack sits in one
+    row ``t − a ω ≥ 0``, so ``ω*`` is ``ω_r`` projected onto that half-line, and a row with
+    ``a = 0`` that fails adds ``μ · (−t)``.
 
     At the nominal point of a consistent linearization (``X̄`` the rollout of ``Ū``), the QP of
     Eq. (16) is feasible at ``(X̄, Ū, ω*, s = violation)`` with objective exactly ``φ(Ū)``, so
     the QP's optimum predicts a decrease ``φ(Ū) − m* ≥ 0``.
+
+    All of it is one expanded CasADi function of ``(x, U, times, world parameters, z_r)``,
+    built once per CFTOC and called through fixed buffers: one merit is one C call (9 µs for
+    the paper's spec at N = 24; a NumPy rollout, per-barrier linearizations, projections
+    and the cost took 53 µs).
     """
 
     def __init__(self, cftoc: CFTOC, penalty: float) -> None:
         self.cftoc, self.penalty = cftoc, penalty
-        cfg, lay, system = cftoc.config, cftoc.layout, cftoc.model.system
-        N, n = cfg.horizon, system.n
-        # Every order's rows of one barrier stacked, in the layout's order of its slacks.
-        rows = [_order_rows(cfg.gamma, i, N) for i in range(1, cfg.mcbf + 1)]
-        self._T = np.vstack([T for T, _ in rows]) if rows else np.zeros((0, N + 1))
-        self._w = np.concatenate([w for _, w in rows]) if rows else np.zeros(0)
-        self._z = np.zeros(lay.size)
-        self._nx, self._nu = lay.n_state_vars, lay.n_input_vars
-        self._lower, self._upper = system.x_lower, system.x_upper
-        # The rollout through fixed CasADi buffers (C-order (N, q) is CasADi's (q, N)):
-        # a third of the merit's time with a plain call.
-        self._x0, self._U = np.zeros(n), np.zeros((N, system.q))
-        self._X = np.zeros((N + 1, n))
-        self._buffer, self._rollout = system.f.mapaccum(N).buffer()
-        self._buffer.set_arg(0, memoryview(self._x0))
-        self._buffer.set_arg(1, memoryview(self._U))
-        self._buffer.set_res(0, memoryview(self._X[1:]))
+        fn = _merit_function(cftoc, penalty)
+        N, n, q = cftoc.config.horizon, cftoc.model.system.n, cftoc.model.system.q
+        # C-order (N, q) is CasADi's (q, N); (N+1, n) its (n, N+1).
+        self._x0, self._U = np.zeros(n), np.zeros((N, q))
+        self._times = np.zeros(N + 1)
+        self._params = np.zeros(fn.size1_in(3))
+        self._z_ref = np.zeros(cftoc.layout.size)
+        self._phi, self._X = np.zeros(1), np.zeros((N + 1, n))
+        self._buffer, self._eval = fn.buffer()
+        args = (self._x0, self._U, self._times, self._params, self._z_ref)
+        for i, array in enumerate(args):
+            self._buffer.set_arg(i, memoryview(array))
+        self._buffer.set_res(0, memoryview(self._phi))
+        self._buffer.set_res(1, memoryview(self._X))
 
     def __call__(self, x: np.ndarray, U: np.ndarray) -> tuple[float, np.ndarray]:
-        """``(φ(U), X(U): (N+1, n))`` from the state ``x: (n,)``."""
-        cftoc, omega_ref = self.cftoc, self.cftoc.config.omega_ref
+        """``(φ(U), X(U): (N+1, n))`` from the state ``x: (n,)``, with the world and the
+        references of the CFTOC's current step (:meth:`CFTOC.set_time`)."""
+        cftoc = self.cftoc
         self._x0[:] = x
         self._U[:] = U
-        self._rollout()
-        self._X[0] = x
-        X = self._X.copy()
-        z = self._z
-        z[: self._nx] = X.ravel()
-        z[self._nx : self._nx + self._nu] = U.ravel()
-        tail = X[1:]
-        violation = float(
-            np.maximum(self._lower - tail, 0.0).sum() + np.maximum(tail - self._upper, 0.0).sum()
-        )
-        base = self._nx + self._nu
-        for b, barrier in enumerate(cftoc.barriers):
-            G, e = barrier.linearize(X, cftoc.times, cftoc.world_parameters)
-            psi = np.einsum("kl,kl->k", G, X[:, barrier.index]) + e
-            t, a = self._T @ psi, psi[0] * self._w
-            # ω_r projected onto {ω : a ω ≤ t}; a row with a = 0 cannot be relaxed.
-            with np.errstate(divide="ignore", invalid="ignore"):
-                bound = t / a
-            omega = np.where(
+        self._times[:] = cftoc.times
+        self._params[:] = cftoc.world_parameters
+        self._z_ref[:] = cftoc.z_ref
+        self._eval()
+        return float(self._phi[0]), self._X.copy()
+
+
+def _merit_function(cftoc: CFTOC, penalty: float) -> ca.Function:
+    """``(x0, U, times, p, z_r) → (φ, X)`` of :class:`Merit` as one expanded SX function."""
+    cfg, lay, model = cftoc.config, cftoc.layout, cftoc.model
+    system, world = model.system, model.world
+    N, n, q = cfg.horizon, system.n, system.q
+    x0, U = ca.SX.sym("x0", n), ca.SX.sym("U", q, N)
+    times, p = ca.SX.sym("t", N + 1), ca.SX.sym("p", world.size)
+    z_ref = ca.SX.sym("z_ref", lay.size)
+    states = [x0]
+    for k in range(N):
+        states.append(system.f(states[-1], U[:, k]))
+    X = ca.horzcat(*states)
+    violation = ca.SX(0.0)
+    for k in range(1, N + 1):
+        for i in range(n):
+            if np.isfinite(system.x_lower[i]):
+                violation += ca.fmax(system.x_lower[i] - X[i, k], 0.0)
+            if np.isfinite(system.x_upper[i]):
+                violation += ca.fmax(X[i, k] - system.x_upper[i], 0.0)
+    # Every order's rows of one barrier stacked, in the layout's order of its slacks.
+    rows = [_order_rows(cfg.gamma, i, N) for i in range(1, cfg.mcbf + 1)]
+    T = ca.DM(np.vstack([T for T, _ in rows])) if rows else None
+    w = np.concatenate([w for _, w in rows]) if rows else np.zeros(0)
+    slacks = []
+    for barrier in cftoc.barriers:
+        b_world = barrier.world
+        own = p if b_world is world else ca.DM(b_world.defaults)
+        psi_fn = ca.Function("psi", [system.x, b_world.t, b_world.p], [barrier.self_linearization])
+        psi = ca.vertcat(*(psi_fn(X[:, k], times[k], own) for k in range(N + 1)))
+        t, a = ca.mtimes(T, psi), psi[0] * ca.DM(w)
+        # ω_r projected onto {ω : a ω ≤ t}; a row with a = 0 cannot be relaxed.
+        omega_ref = cfg.omega_ref
+        bound = t / a
+        slacks.append(
+            ca.if_else(
                 a > 0,
-                np.minimum(omega_ref, bound),
-                np.where(a < 0, np.maximum(omega_ref, bound), omega_ref),
+                ca.fmin(omega_ref, bound),
+                ca.if_else(a < 0, ca.fmax(omega_ref, bound), omega_ref),
             )
-            violation += float(np.maximum(-t[a == 0], 0.0).sum())
-            start = base + cftoc.layout.slack[b][0].start
-            z[start : start + omega.size] = omega
-        return cftoc.cost(z) + self.penalty * violation, X
+        )
+        violation += ca.sum1(ca.if_else(a == 0, ca.fmax(-t, 0.0), 0.0))
+    z = ca.vertcat(ca.vec(X), ca.vec(U), *slacks)
+    d = z - z_ref
+    W = ca.DM(cftoc.weights)
+    phi = ca.dot(d, ca.mtimes(W, d)) + penalty * violation
+    return ca.Function("merit", [x0, U, times, p, z_ref], [phi, X])
 
 
 # Below this Δ no QP step is measurable against the solvers' tolerances (≥ 1e-9).

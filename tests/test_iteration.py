@@ -3,20 +3,31 @@
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 
+import casadi as ca
 import numpy as np
 import pytest
 
+import impc_framework
 from impc_framework import CFTOC, NMPC, IterativeMPC, SpecError, StepStatus, load_spec, simulate
+from impc_framework.cftoc import _order_rows
 from impc_framework.controller import StepResult as ControllerStepResult
 from impc_framework.data import data_path
-from impc_framework.iteration import FullStep, TrustRegion, scheme_for
+from impc_framework.iteration import FullStep, Merit, TrustRegion, scheme_for
 from impc_framework.model.spec import read_spec
 from impc_framework.results import StepResult
 from impc_framework.solvers import QPStatus
 from tests.conftest import SPECS
 
 STATES = np.loadtxt(data_path("initial_states_1000.csv"), delimiter=",", skiprows=1)
+_ROOT = Path(impc_framework.__file__).parent
+SHIPPED_SPECS = sorted(
+    p
+    for folder in (_ROOT / "specs", _ROOT.parent / "examples")
+    for p in folder.iterdir()
+    if p.suffix in (".yaml", ".yml", ".toml", ".json")
+)
 
 
 def _trust_region(spec, **mpc):
@@ -39,6 +50,91 @@ class _RecordingTrustRegion(TrustRegion):
             return value, X
 
         return call
+
+
+def _numpy_merit(cftoc: CFTOC, penalty: float, x: np.ndarray, U: np.ndarray) -> float:
+    """:class:`Merit` written out in NumPy from its definition, with the barriers' own
+    ``linearize`` at the rollout and :meth:`CFTOC.cost`: the independent reference."""
+    cfg, lay, system = cftoc.config, cftoc.layout, cftoc.model.system
+    N = cfg.horizon
+    rows = [_order_rows(cfg.gamma, i, N) for i in range(1, cfg.mcbf + 1)]
+    T = np.vstack([T for T, _ in rows]) if rows else np.zeros((0, N + 1))
+    w = np.concatenate([w for _, w in rows]) if rows else np.zeros(0)
+    X = system.rollout(x, U)
+    z = np.zeros(lay.size)
+    z[: lay.n_state_vars] = X.ravel()
+    z[lay.n_state_vars : lay.n_state_vars + lay.n_input_vars] = U.ravel()
+    tail = X[1:]
+    violation = (
+        np.maximum(system.x_lower - tail, 0).sum() + np.maximum(tail - system.x_upper, 0).sum()
+    )
+    for b, barrier in enumerate(cftoc.barriers):
+        G, e = barrier.linearize(X, cftoc.times, cftoc.world_parameters)
+        psi = np.einsum("kl,kl->k", G, X[:, barrier.index]) + e
+        t, a = T @ psi, psi[0] * w
+        with np.errstate(divide="ignore", invalid="ignore"):
+            bound = t / a
+        omega = np.where(
+            a > 0,
+            np.minimum(cfg.omega_ref, bound),
+            np.where(a < 0, np.maximum(cfg.omega_ref, bound), cfg.omega_ref),
+        )
+        violation += np.maximum(-t[a == 0], 0.0).sum()
+        start = lay.n_state_vars + lay.n_input_vars + lay.slack[b][0].start
+        z[start : start + omega.size] = omega
+    return cftoc.cost(z) + penalty * float(violation)
+
+
+@pytest.mark.parametrize("path", SHIPPED_SPECS, ids=lambda p: p.name)
+def test_the_fused_merit_is_the_numpy_merit_on_every_shipped_spec(path):
+    spec = load_spec(path, linearization="sqp")
+    cftoc = IterativeMPC(spec, "piqp").cftoc
+    system, N = spec.model.system, spec.mpc.horizon
+    merit = Merit(cftoc, 1e4)
+    rng = np.random.default_rng(0)
+    # Beyond the box (the penalty), unbounded states and inputs inside ±5.
+    x_lo = np.where(np.isfinite(system.x_lower), system.x_lower, -5.0)
+    x_hi = np.where(np.isfinite(system.x_upper), system.x_upper, 5.0)
+    u_lo = np.where(np.isfinite(system.u_lower), system.u_lower, -5.0)
+    u_hi = np.where(np.isfinite(system.u_upper), system.u_upper, 5.0)
+    names = spec.model.world.names
+    for _ in range(20):
+        params = {name: rng.uniform(-1.0, 1.0) for name in names}
+        cftoc.set_time(rng.uniform(0.0, 5.0), spec.model.world.resolve(params))
+        span = x_hi - x_lo
+        x = rng.uniform(x_lo - 0.1 * span, x_hi + 0.1 * span)
+        U = rng.uniform(u_lo, u_hi, (N, system.q))
+        phi, X = merit(x, U)
+        np.testing.assert_allclose(X, system.rollout(x, U), rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(phi, _numpy_merit(cftoc, 1e4, x, U), rtol=1e-9)
+
+
+@pytest.mark.parametrize(
+    "path",
+    [*SHIPPED_SPECS, SPECS / "double_integrator.yaml", SPECS / "unicycle_polygon.yaml"],
+    ids=lambda p: p.name,
+)
+def test_each_barriers_self_linearization_is_its_linearization_at_the_point(path):
+    """Every kind the specs use (the tests' own add an ellipse, whose nearest point is a
+    symbolic Newton solve), at positions inside, outside and at the centre of each shape."""
+    spec = load_spec(path, linearization="sqp")
+    model, rng = spec.model, np.random.default_rng(1)
+    times = rng.uniform(0.0, 5.0, 200)
+    for barrier in model.barriers:
+        psi = ca.Function(
+            "psi",
+            [model.system.x, barrier.world.t, barrier.world.p],
+            [barrier.self_linearization],
+        ).map(times.size)
+        X = np.tile(spec.initial_state, (times.size, 1))
+        X[:, barrier.index] = rng.uniform(-4.0, 4.0, (times.size, barrier.index.size))
+        if barrier.kind == "circle":
+            X[0, barrier.index] = barrier.center
+        G, e = barrier.linearize(X, times, barrier.world.defaults)
+        want = np.einsum("kl,kl->k", G, X[:, barrier.index]) + e
+        params = np.tile(barrier.world.defaults[:, None], (1, times.size))
+        got = np.asarray(psi(X.T, times[None, :], params)).ravel()
+        np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-12)
 
 
 def test_result_types_live_in_results_and_stay_importable_from_the_controller():

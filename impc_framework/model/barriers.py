@@ -21,6 +21,10 @@ from impc_framework.model.world import World, evaluate_over_time
 
 LINEARIZATIONS = ("tangent", "taylor")
 
+# Newton steps of the ellipse's nearest boundary point: enough from any position the box
+# allows (the numerical solve stops early; the symbolic one of the merit runs them all).
+_NEWTON_STEPS = 60
+
 # The NMPC's smooth polygon barrier gives up at most this fraction of the polygon's size
 # (circumradius about the centroid) of clearance; see :attr:`Polygon.nlp_expr`.
 POLYGON_SMOOTHING_MARGIN = 0.02
@@ -137,6 +141,16 @@ class Barrier:
     @property
     def nlp_expr(self) -> ca.SX:
         """The ``h`` the NMPC baseline uses: ``h`` itself unless a shape needs a smooth one."""
+        return self.expr
+
+    @cached_property
+    def self_linearization(self) -> ca.SX:
+        """``ψ̃_0(x | x)``: the linearization of :meth:`linearize` taken at ``x`` and evaluated
+        there, as an expression of the state, ``world.t`` and ``world.p``.
+
+        A Taylor expansion at its own point is ``h``; shapes with a tangent half-plane
+        override it. The trust region's merit is built from it (one CasADi call per merit).
+        """
         return self.expr
 
     def _world_args(
@@ -284,6 +298,18 @@ class Shape(Barrier):
         one per row ``(K, …)`` or one for all rows (its own shape)."""
         raise NotImplementedError
 
+    @cached_property
+    def self_linearization(self) -> ca.SX:
+        if self.linearization == "taylor":
+            return self.expr
+        fields = {key: value for key, (_, value) in self._fields.items()}
+        return self._supporting_at_itself(fields, self.system.x[self.index.tolist()])
+
+    def _supporting_at_itself(self, fields: Mapping[str, ca.SX], p: ca.SX) -> ca.SX:
+        """The supporting half-plane at the position ``p`` evaluated at ``p``; ``h`` itself
+        for shapes whose half-plane there passes through ``h(p)`` (halfspace, polygon)."""
+        return self.expr
+
     def _fail(self, key: str, value: object, message: str) -> SpecError:
         return SpecError(f"barriers.{self.name}.{key}", _shown(value), message)
 
@@ -360,6 +386,11 @@ class Circle(Shape):
     def _expression(self, fields: Mapping[str, ca.SX], p: ca.SX) -> ca.SX:
         d = p - fields["center"]
         return ca.dot(d, d) - fields["radius"] ** 2
+
+    def _supporting_at_itself(self, fields: Mapping[str, ca.SX], p: ca.SX) -> ca.SX:
+        """Eq. (19) at its own point: ``r (‖p − c‖ − r)`` (``−r²`` at the centre too)."""
+        r = fields["radius"]
+        return r * (ca.norm_2(p - fields["center"]) - r)
 
     def _supporting(
         self, P: np.ndarray, geometry: Mapping[str, np.ndarray]
@@ -461,7 +492,7 @@ class Ellipse(Shape):
         Y = np.where(np.linalg.norm(Y, axis=1, keepdims=True) > 1e-12, Y, [1e-12, 0.0])
         lower = -a2.min(axis=-1)
         t = np.zeros(Y.shape[0])
-        for _ in range(60):
+        for _ in range(_NEWTON_STEPS):
             r = axes * Y / (t[:, None] + a2)
             F = np.sum(r**2, axis=1) - 1.0
             dF = -2.0 * np.sum(r**2 / (t[:, None] + a2), axis=1)
@@ -473,6 +504,26 @@ class Ellipse(Shape):
                 break
         local = a2 * Y / (t[:, None] + a2)
         return (np.swapaxes(rot, -1, -2) @ local[..., None])[..., 0] + C
+
+    def _supporting_at_itself(self, fields: Mapping[str, ca.SX], p: ca.SX) -> ca.SX:
+        """``∇h(p̃)ᵀ(p − p̃) / 2`` at ``p``: :meth:`nearest_boundary_point`'s safeguarded
+        Newton solve, unrolled for all its steps (converged steps change nothing)."""
+        c, s = ca.cos(fields["angle"]), ca.sin(fields["angle"])
+        d = p - fields["center"]
+        y = ca.vertcat(c * d[0] + s * d[1], -s * d[0] + c * d[1])
+        Y = ca.if_else(ca.norm_2(y) > 1e-12, y, ca.DM([1e-12, 0.0]))
+        axes = fields["semi_axes"]
+        a2 = axes**2
+        lower = -ca.fmin(a2[0], a2[1])
+        t = ca.SX(0.0)
+        for _ in range(_NEWTON_STEPS):
+            r = axes * Y / (t + a2)
+            F = ca.sumsqr(r) - 1.0
+            dF = -2.0 * ca.sum1(r**2 / (t + a2))
+            t_new = t - F / dF
+            t = ca.if_else(t_new > lower, t_new, 0.5 * (t + lower))
+        local = a2 * Y / (t + a2)
+        return ca.dot(local / a2, y - local)
 
     def _supporting(
         self, P: np.ndarray, geometry: Mapping[str, np.ndarray]
