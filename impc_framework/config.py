@@ -114,7 +114,9 @@ class GlobalizationConfig:
     ``max_radius`` the largest (also the Δ of a retry after an infeasible QP). A rejected step
     (ratio below ``accept``) shrinks Δ to ``shrink`` times the step; a ratio above ``expand``
     grows Δ to ``grow`` times the step. Before a rejected step costs a new QP, up to
-    ``backtracks`` halvings of it are tried against the merit; the one accepted sets Δ.
+    ``backtracks`` halvings of it are tried against the merit; the one accepted sets Δ. The
+    step has converged when a QP predicts a decrease of the merit below ``decrease`` times
+    the merit (or when the convergence policy holds).
     """
 
     method: str = "auto"
@@ -125,6 +127,7 @@ class GlobalizationConfig:
     shrink: float = 0.25
     grow: float = 2.0
     backtracks: int = 2
+    decrease: float = 1e-2
 
     def __post_init__(self) -> None:
         if self.method not in GLOBALIZATIONS:
@@ -133,7 +136,7 @@ class GlobalizationConfig:
                 self.method,
                 f"must be one of {', '.join(GLOBALIZATIONS)}",
             )
-        for name in ("radius", "max_radius", "accept", "expand", "shrink", "grow"):
+        for name in ("radius", "max_radius", "accept", "expand", "shrink", "grow", "decrease"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int | float):
                 raise SpecError(f"mpc.globalization.{name}", value, "must be a number")

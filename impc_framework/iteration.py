@@ -289,8 +289,8 @@ class TrustRegion:
     otherwise Δ shrinks to ``shrink · ‖U* − Ū‖∞``; ``ρ > expand`` grows Δ to at least
     ``grow · ‖U* − Ū‖∞`` (at most ``max_radius``). An infeasible QP is solved again in the elastic
     mode (with ``mpc.elastic``, for the rest of the step), then with ``Δ = max_radius``, i.e.
-    the plain input box; infeasible then, the step is. The step has
-    converged when the QP predicts no decrease, or when the convergence policy holds for
+    the plain input box; infeasible then, the step is. The step has converged when the QP
+    predicts a decrease below ``decrease · φ(Ū)``, or when the convergence policy holds for
     ``‖X* − X̄‖``. With an elastic box, a plan whose rollout still leaves the state box by
     more than the accuracy tier's tolerance ``ε (1 + max |bound|)`` (the solvers' own test of
     a row) makes the step infeasible.
@@ -354,7 +354,11 @@ class TrustRegion:
             # the paper's states for a median cost change of 1e-4 (measured): the policy
             # decides on every step.
             delta = float(np.linalg.norm(out.X - Xbar))
-            done = predicted <= _PRED_TOL * max(1.0, abs(phi)) or conv.converged(
+            # Near the plan the Gauss-Newton model keeps asking for steps the merit rejects,
+            # so Δ, not the policy, ended most steps: with ``decrease`` 1e-2, 12.8 → 8.3 QPs
+            # per cold step on the paper's states, median cost 1.0002× → 1.0018× the NMPC's.
+            enough = max(_PRED_TOL * max(1.0, abs(phi)), cfg.decrease * abs(phi))
+            done = predicted <= enough or conv.converged(
                 delta, float(np.linalg.norm(Xbar)), Xbar.size
             )
             ratio = actual / predicted if predicted > 0 else 0.0

@@ -174,7 +174,12 @@ def test_u0_matches_the_nmpc_where_both_pose_the_same_problem(unicycle):
     slack forms (Eq. (14) unrolled vs Eq. (8)) are different problems and are left out."""
     tight = {"policy": "reference", "abs": 1e-7, "rel": 1e-7, "max_iterations": 400}
     spec = load_spec(
-        "unicycle", horizon=12, accuracy="high", linearization="sqp", convergence=tight
+        "unicycle",
+        horizon=12,
+        accuracy="high",
+        linearization="sqp",
+        convergence=tight,
+        globalization={"decrease": 1e-12},
     )
     impc, nmpc = IterativeMPC(spec, "piqp"), NMPC(spec)
     compared = 0
