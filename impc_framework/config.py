@@ -127,7 +127,10 @@ class GlobalizationConfig:
     shrink: float = 0.25
     grow: float = 2.0
     backtracks: int = 2
-    decrease: float = 1e-2
+    # On the first 100 paper states at N = 24 (impc bench-speed): 1e-2 took 8.3 QPs per cold
+    # step for 1.0018× the NMPC's cost, but 1.023× in the closed loop; 3e-3: 9.8 QPs,
+    # 1.0007×, and 1.003× in the closed loop.
+    decrease: float = 3e-3
 
     def __post_init__(self) -> None:
         if self.method not in GLOBALIZATIONS:
