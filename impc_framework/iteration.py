@@ -19,6 +19,7 @@ scheme: after the first step, a fixed small number of QPs per step.
 
 from __future__ import annotations
 
+import functools
 import time
 from dataclasses import dataclass, field
 from typing import Protocol
@@ -326,9 +327,9 @@ class TrustRegion:
     ) -> IterationRun:
         cfg, conv = self.config, oracle.config.convergence
         cftoc = oracle.cftoc
-        system, N = cftoc.model.system, cftoc.config.horizon
+        system = cftoc.model.system
         merit = self.merit(cftoc)
-        lo_box, hi_box = np.tile(system.u_lower, (N, 1)), np.tile(system.u_upper, (N, 1))
+        lo_box, hi_box, box_scale = _boxes(cftoc)
         start = time.perf_counter()
         Ubar = np.clip(Ubar, lo_box, hi_box)
         phi, Xbar = merit(x, Ubar)
@@ -405,10 +406,7 @@ class TrustRegion:
                     np.max(Xbar[1:] - system.x_upper, initial=0.0),
                 )
             )
-            # The solvers' own feasibility test: residual ≤ eps_abs + eps_rel · |row|.
-            bounds = np.abs(np.r_[system.x_lower, system.x_upper])
-            scale = 1.0 + float(np.max(bounds[np.isfinite(bounds)], initial=0.0))
-            tol = oracle.tolerance * scale
+            tol = oracle.tolerance * box_scale
             if worst > tol:
                 run.status = StepStatus.INFEASIBLE
                 run.message = (
@@ -416,6 +414,18 @@ class TrustRegion:
                     "(elastic slack at the optimum): no input keeps the box"
                 )
         return run
+
+
+@functools.lru_cache(maxsize=64)
+def _boxes(cftoc: CFTOC) -> tuple[np.ndarray, np.ndarray, float]:
+    """The input box ``(N, q)`` twice (lower, upper; read-only) and ``1 + max |finite state
+    bound|``, the scale of the solvers' own feasibility test (residual ≤ eps_abs + eps_rel ·
+    |row|); every step of a trust region needs them, and building them took 30 µs of it."""
+    system, N = cftoc.model.system, cftoc.config.horizon
+    lower, upper = np.tile(system.u_lower, (N, 1)), np.tile(system.u_upper, (N, 1))
+    lower.flags.writeable = upper.flags.writeable = False
+    bounds = np.abs(np.r_[system.x_lower, system.x_upper])
+    return lower, upper, 1.0 + float(np.max(bounds[np.isfinite(bounds)], initial=0.0))
 
 
 def scheme_for(config: MPCConfig) -> IterationScheme:

@@ -7,9 +7,10 @@ import dataclasses
 import numpy as np
 import pytest
 
-from impc_framework import ConvergenceConfig, IterativeMPC, StepStatus
+from impc_framework import ConvergenceConfig, IterativeMPC, StepStatus, solver_names
 from impc_framework.config import ACCURACY_TIERS, MPCConfig
 from impc_framework.controller import shift_guess
+from impc_framework.data import data_path
 
 
 def test_convergence_policies_differ_as_documented():
@@ -94,8 +95,9 @@ def test_a_state_that_must_leave_the_box_is_infeasible(unicycle, linearization, 
         assert unicycle.solver in result.message
 
 
-def test_iteration_limit_is_reported(unicycle):
-    spec = unicycle.with_mpc(convergence=ConvergenceConfig("reference", 1e-9, 1e-9, 3))
+def test_iteration_limit_is_reported(paper):
+    # Eq. (16b): the trust region may stop earlier, when a QP predicts too little decrease.
+    spec = paper.with_mpc(convergence=ConvergenceConfig("reference", 1e-9, 1e-9, 3))
     result = IterativeMPC(spec).step(spec.initial_state)
     assert result.status is StepStatus.MAX_ITERATIONS
     assert result.iterations == 3 and result.status.applied
@@ -156,3 +158,18 @@ def test_a_plugin_that_raises_its_own_error_makes_a_solver_error_step(unicycle):
     assert result.status is StepStatus.SOLVER_ERROR
     assert np.isnan(result.u).all()
     assert "acme raised RuntimeError: license expired" in result.message
+
+
+@pytest.mark.parametrize("name", solver_names())
+def test_reset_takes_the_step_a_new_controller_takes(unicycle, name):
+    """A reset keeps the solver's structures (PIQP's) but nothing of its solves: the next
+    step equals a new controller's exactly, also after a step whose solver was set up on
+    another QP."""
+    states = np.loadtxt(data_path("initial_states_1000.csv"), delimiter=",", skiprows=1)[:6]
+    used = IterativeMPC(unicycle, name)
+    used.step(unicycle.initial_state)
+    for x in states:
+        used.reset()
+        again, fresh = used.step(x), IterativeMPC(unicycle, name).step(x)
+        assert again.status is fresh.status and again.iterations == fresh.iterations
+        np.testing.assert_array_equal(again.U, fresh.U)

@@ -74,7 +74,7 @@ class System:
         self.integrator = integrator
         self.x_lower, self.x_upper = state_bounds
         self.u_lower, self.u_upper = input_bounds
-        self._mapped: dict[tuple[str, int], ca.Function] = {}
+        self._rollouts: dict[int, _BufferedRollout] = {}
         if np.any(self.x_lower > self.x_upper):
             raise SpecError("system.state_bounds", state_bounds, "lower must not exceed upper")
         if np.any(self.u_lower > self.u_upper):
@@ -229,12 +229,32 @@ class System:
         horizon = U.shape[0]
         if horizon == 0:
             return np.asarray(x0, dtype=float).reshape(1, self.n)
-        key = ("rollout", horizon)
-        if key not in self._mapped:
-            self._mapped[key] = self.f.mapaccum(horizon)
-        tail = np.asarray(self._mapped[key](x0, U.T)).T
-        return np.vstack([np.asarray(x0, dtype=float).reshape(1, self.n), tail])
+        if horizon not in self._rollouts:
+            self._rollouts[horizon] = _BufferedRollout(self.f.mapaccum(horizon), self.n, self.q)
+        return self._rollouts[horizon](x0, U)
 
     def in_box(self, x: np.ndarray, tol: float = 1e-9) -> bool:
         """Whether ``x: (n,)`` lies in the state box."""
         return bool(np.all(x >= self.x_lower - tol) and np.all(x <= self.x_upper + tol))
+
+
+class _BufferedRollout:
+    """A mapped rollout called through fixed buffers: a plain call converts its arguments to
+    CasADi matrices and back, which cost 87 µs of a 5 µs rollout at N = 24."""
+
+    def __init__(self, mapped: ca.Function, n: int, q: int) -> None:
+        horizon = mapped.size2_out(0)
+        # C-order (N, q) is CasADi's (q, N), and the rows 1..N of (N+1, n) its (n, N).
+        self._x0, self._U = np.zeros(n), np.zeros((horizon, q))
+        self._X = np.zeros((horizon + 1, n))
+        self._buffer, self._eval = mapped.buffer()
+        self._buffer.set_arg(0, memoryview(self._x0))
+        self._buffer.set_arg(1, memoryview(self._U))
+        self._buffer.set_res(0, memoryview(self._X[1:]))
+
+    def __call__(self, x0: np.ndarray, U: np.ndarray) -> np.ndarray:
+        self._x0[:] = np.asarray(x0, dtype=float).reshape(-1)
+        self._U[:] = U
+        self._eval()
+        self._X[0] = self._x0
+        return self._X.copy()

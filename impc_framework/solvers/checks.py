@@ -145,6 +145,15 @@ class CheckedSolver:
         self._keep(q, l, u, Px, Ax)
         self._stale = self._inner is None
 
+    def reset(self) -> None:
+        """Forget the solves so far (see :class:`QPSolver`): the wrapped solver's own
+        ``reset`` where it has one, else a new set-up from the kept data at the next update."""
+        restart = getattr(self._inner, "reset", None)
+        if restart is None:
+            self._inner = None
+        else:
+            self._guarded(restart)
+
     def _keep(self, q, l, u, Px, Ax) -> None:
         for target, values in (
             (self._q, q),

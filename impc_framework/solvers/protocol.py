@@ -91,7 +91,13 @@ class SolverSettings:
 
 @runtime_checkable
 class QPSolver(Protocol):
-    """A persistent solver instance set up once for one sparsity pattern."""
+    """A persistent solver instance set up once for one sparsity pattern.
+
+    Optionally it has ``reset()``: forget everything the solves so far left behind (warm
+    start, scaling, adapted parameters), so that the next solve after an update is the one a
+    new set-up on that data would give, while the solver keeps what depends on the sparsity
+    alone. :meth:`IterativeMPC.reset` calls it where it exists and sets up anew otherwise.
+    """
 
     def update(
         self,

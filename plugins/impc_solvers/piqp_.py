@@ -80,8 +80,6 @@ class PIQPPlugin(PluginBase):
 
 class _PIQPSolver:
     def __init__(self, qp: QPData, settings: SolverSettings) -> None:
-        import piqp
-
         self.n, self.m = qp.n_var, qp.n_con
         self._pattern = RowPattern(qp.l, qp.u)
         pat = self._pattern
@@ -89,16 +87,23 @@ class _PIQPSolver:
         self._bounds = BoundRows(qp.A, pat, enabled=options.pop("bounds_from_rows", True))
         self._eq = RowMap(qp.A, pat.eq, np.ones(pat.eq.size))
         self._ineq = RowMap(qp.A, self._bounds.kept, np.ones(self._bounds.kept.size))
-        self._P = qp.P.copy()
+        self._options = options
+        self._P, self._q = qp.P.copy(), qp.q.copy()
         self._Ax, self._l, self._u = qp.A.data.copy(), qp.l.copy(), qp.u.copy()
         self._b = self._l[pat.eq]
         self._h_l, self._h_u = self._l[self._bounds.kept], self._u[self._bounds.kept]
         self._bounds.update(self._Ax, self._l, self._u)
+        self._setup()
+
+    def _setup(self) -> None:
+        """A new PIQP on the current data: its scaling is this QP's, as at a first set-up."""
+        import piqp
+
         self._solver = piqp.SparseSolver()
-        apply_options(self._solver.settings, options, "PIQP")
+        apply_options(self._solver.settings, self._options, "PIQP")
         self._solver.setup(
             self._P,
-            qp.q,
+            self._q,
             self._eq.matrix,
             self._b,
             self._ineq.matrix,
@@ -107,11 +112,19 @@ class _PIQPSolver:
             self._bounds.lower,
             self._bounds.upper,
         )
+        self._fresh = False
+
+    def reset(self) -> None:
+        """The next solve sets PIQP up anew on the data of then (``preconditioner_reuse_on_
+        update`` keeps the set-up QP's scaling otherwise); the row blocks and bound maps, the
+        costly part of a set-up, stay."""
+        self._fresh = True
 
     def update(self, *, q=None, l=None, u=None, Px=None, Ax=None) -> None:
         changes: dict[str, Any] = {}
         if q is not None:
-            changes["c"] = q
+            self._q[:] = q
+            changes["c"] = self._q
         if l is not None or u is not None:
             self._pattern.check(self._l if l is None else l, self._u if u is None else u)
             for target, values in ((self._l, l), (self._u, u)):
@@ -130,10 +143,14 @@ class _PIQPSolver:
         if Ax is not None or l is not None or u is not None:
             self._bounds.update(self._Ax, self._l, self._u)
             changes.update(x_l=self._bounds.lower, x_u=self._bounds.upper)
-        if changes:
+        if self._fresh:
+            self._setup()
+        elif changes:
             self._solver.update(**changes)
 
     def solve(self) -> QPSolution:
+        if self._fresh:
+            self._setup()
         start = time.perf_counter()
         raw = self._solver.solve().name
         wall = time.perf_counter() - start
