@@ -86,6 +86,10 @@ class IterativeMPC:
         self.compile_time_s = time.perf_counter() - start
         self._solvers: dict[bool, QPSolver] = {}
         self._U_prev: np.ndarray | None = None
+        # The world of the current step, and which CFTOCs have been given it: the elastic one
+        # only when a step enters the elastic mode (its set-up costs 12 µs a step otherwise).
+        self._world_now: tuple[float, np.ndarray | None] = (0.0, None)
+        self._timed: set[bool] = {False}
 
     @property
     def solver_name(self) -> str:
@@ -138,6 +142,9 @@ class IterativeMPC:
         if elastic not in self._cftocs:
             raise SpecError("mpc.elastic", None, "the elastic mode needs mpc.elastic")
         cftoc = self._cftocs[elastic]
+        if elastic not in self._timed:
+            cftoc.set_time(*self._world_now)
+            self._timed.add(elastic)
         t0 = time.perf_counter()
         cftoc.set_parameters(x, Xbar, Ubar)
         cftoc.set_input_bounds(lower, upper)
@@ -222,8 +229,8 @@ class IterativeMPC:
         defaults); time and parameters only change values of the compiled CFTOC."""
         x = validate.state(x, self.model.system.n)
         t, params = check_time(t), self.model.world.resolve(parameters)
-        for cftoc in self._cftocs.values():
-            cftoc.set_time(t, params)
+        self.cftoc.set_time(t, params)
+        self._world_now, self._timed = (t, params), {False}
         t_start = time.perf_counter()
         conv = self.config.convergence
         first = self._U_prev is None

@@ -434,3 +434,17 @@ def test_every_shape_is_linearized_with_its_geometry_at_t_plus_k_dt(moving, stat
         np.testing.assert_allclose(G[k], Gs[0], atol=1e-9)
         np.testing.assert_allclose(e[k], es[0], atol=1e-9)
         np.testing.assert_allclose(h[k], twin.values(X[k])[0], atol=1e-12)
+
+
+def test_the_elastic_mode_sees_the_steps_world(spec):
+    """The elastic problem is given the step's time and parameters when a step enters it."""
+    controller = IterativeMPC(spec, "piqp")
+    assert True in controller._cftocs
+    x = np.array([-1.0, -0.3, 1.0, 0.0])
+    controller.step(x, t=1.0, parameters={"oy": 0.6})
+    elastic = controller._cftocs[True]
+    Xbar, Ubar = controller.initial_guess(x)
+    assert controller.solve_qp(x, Xbar, Ubar, elastic=True).solved
+    np.testing.assert_allclose(elastic.times, controller.cftoc.times)
+    np.testing.assert_allclose(elastic.world_parameters, controller.cftoc.world_parameters)
+    assert elastic.times[0] == pytest.approx(1.0)
