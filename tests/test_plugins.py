@@ -324,9 +324,10 @@ def cli_runs(tmp_path_factory):
 def test_closed_loop_is_the_same_whichever_solver(first, second, cli_runs):
     """At the default tier every plugin ends the paper's closed loop within 1e-3 of every other
     (at ``low``, 1e-3 tolerances mean different things to ADMM and interior point methods: the
-    final states differ by ≈ 0.04). Along the way the states differ by up to 4.8e-3 (DAQP's
-    exact active-set solutions against the interior point and ADMM ones; 1.2e-3 among those
-    three), within Algorithm 1's own stopping tolerance (ε_rel = 1e-2)."""
+    final states differ by ≈ 0.04). Along the way the states differ by up to 1.3e-2: the trust
+    region ends a step when a QP predicts less than 0.3 % of the merit to gain, so solutions
+    equal to 1e-6 may stop one QP apart (with Eq. (16b) the paths were 4.8e-3 apart, within
+    Algorithm 1's ε_rel = 1e-2)."""
     a, b = cli_runs[first], cli_runs[second]
     assert a["config"]["accuracy"] == b["config"]["accuracy"] == MPCConfig.default("accuracy")
     assert a["status"] == b["status"] == "completed"
@@ -335,7 +336,7 @@ def test_closed_loop_is_the_same_whichever_solver(first, second, cli_runs):
     assert abs(a["min_h"] - b["min_h"]) <= 1e-3
     states_a = np.array([s["x"] for s in a["steps"]])
     states_b = np.array([s["x"] for s in b["steps"]])
-    assert np.abs(states_a - states_b).max() <= 5e-3
+    assert np.abs(states_a - states_b).max() <= 2e-2
 
 
 @pytest.mark.slow
