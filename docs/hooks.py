@@ -28,6 +28,7 @@ CLI_COMMANDS = (
     ("bench", "run"),
     ("bench", "summary"),
     ("bench", "export"),
+    ("bench", "import"),
     ("bench-overhead",),
     ("report",),
 )

@@ -230,7 +230,8 @@ def solvers(json_out: bool = typer.Option(False, "--json", help="Print JSON inst
 
 
 class _BenchGroup(TyperGroup):
-    """``impc bench SPEC …`` means ``impc bench run SPEC …``; ``export``/``summary`` stay."""
+    """``impc bench SPEC …`` means ``impc bench run SPEC …``; ``summary``, ``export`` and
+    ``import`` stay."""
 
     def parse_args(self, ctx, args):
         if args and args[0] not in self.commands and args[0] not in ("--help", "-h"):
@@ -442,6 +443,40 @@ def bench_export(
     except SpecError as exc:
         _fail(str(exc))
     console.print(f"wrote {path}")
+
+
+@bench_app.command("import")
+def bench_import(
+    file: Path = typer.Argument(..., help="A .csv or .parquet file of `impc bench export`."),
+    store: Path = typer.Option(None, help="SQLite store (default reports/bench.sqlite)."),
+) -> None:
+    """Rebuild a store from an export, or add its trials to one (the trials it lacks only).
+
+    Compile times are not in an export: the store's compiles table gets no row for them.
+    """
+    from impc_framework.bench import DEFAULT_STORE, import_trials
+
+    try:
+        result = import_trials(file, store or DEFAULT_STORE)
+    except SpecError as exc:
+        _fail(str(exc))
+    console.print(
+        f"imported {file} into {result.store} (run {result.run_id}) in "
+        f"{result.wall_time_s:.1f} s: {result.trials_inserted} trials inserted, "
+        f"{result.trials_skipped} already stored ({result.conflicting} of them with other "
+        f"values, kept as stored); {result.configs_inserted} configs inserted, "
+        f"{result.configs_skipped} already stored; {result.states_inserted} states inserted, "
+        f"{result.states_skipped} already stored",
+        markup=False,
+        highlight=False,
+        soft_wrap=True,
+    )
+    console.print(
+        "compiles: not in an export, so the imported configs have no build time",
+        markup=False,
+        highlight=False,
+        soft_wrap=True,
+    )
 
 
 @app.command("bench-overhead")

@@ -23,7 +23,7 @@ import numpy as np
 import pytest
 import yaml
 
-from impc_framework.bench import StateSet, TrialStore, run_sweep, summarize
+from impc_framework.bench import StateSet, TrialStore, export_trials, run_sweep, summarize
 from impc_framework.bench.grid import Grid, SpecSource
 from impc_framework.bench.worker import BlockResult
 from impc_framework.boundary import error_line
@@ -337,6 +337,9 @@ def _store_files(root: Path) -> None:
     (root / "states-nan.csv").write_text("x,y,theta,v\n-3,0,0,0\nnan,0,0,0\n")
     (root / "states-short.csv").write_text("x,y,theta,v\n-3,0,0\n")
     (root / "spec.yaml").write_text(_base_text())
+    sweep = _make_store(root / "sweep.sqlite", config_id="impc-osqp/N4/m2/g0.4/paper/low/h")
+    export_trials(sweep, "csv", root / "trials.csv")
+    (root / "trials-short.csv").write_text("config_id,state_index\nc,0\n")
 
 
 # (id, argv, field, value shown in the message)
@@ -508,6 +511,50 @@ CLI_ROWS = [
     ("summary-mangled", ["bench", "summary", "mangled.sqlite"], "store", "mangled.sqlite"),
     ("summary-folder", ["bench", "summary", "folder"], "store", "folder"),
     ("summary-missing", ["bench", "summary", "nothere.sqlite"], "store", "nothere.sqlite"),
+    (
+        "import-missing",
+        ["bench", "import", "nothere.csv", "--store", "n.sqlite"],
+        "file",
+        "nothere",
+    ),
+    ("import-folder", ["bench", "import", "folder", "--store", "n.sqlite"], "file", "folder"),
+    ("import-suffix", ["bench", "import", "afile.txt", "--store", "n.sqlite"], "file", "afile.txt"),
+    (
+        "import-a-store",
+        ["bench", "import", "store.sqlite", "--store", "n.sqlite"],
+        "file",
+        "SQLite",
+    ),
+    (
+        "import-columns",
+        ["bench", "import", "trials-short.csv", "--store", "n.sqlite"],
+        "file",
+        "x0",
+    ),
+    (
+        "import-onto-itself",
+        ["bench", "import", "trials.csv", "--store", "trials.csv"],
+        "store",
+        "trials.csv",
+    ),
+    (
+        "import-into-garbage",
+        ["bench", "import", "trials.csv", "--store", "garbage.sqlite"],
+        "store",
+        "garbage.sqlite",
+    ),
+    (
+        "import-into-foreign",
+        ["bench", "import", "trials.csv", "--store", "foreign.sqlite"],
+        "store",
+        "another schema",
+    ),
+    (
+        "import-into-folder",
+        ["bench", "import", "trials.csv", "--store", "folder"],
+        "store",
+        "folder",
+    ),
     (
         "overhead-horizons",
         ["bench-overhead", "--horizons", "4,a"],

@@ -9,15 +9,24 @@ Rows of a block are committed in one transaction as the block arrives, in WAL mo
 ``synchronous=FULL``, and inserted with ``INSERT OR IGNORE``: a sweep killed at any moment
 keeps every committed trial, and started again it computes only the missing pairs and can
 never write one twice.
+
+:func:`export_trials` writes the ``trials`` table to CSV or Parquet; :func:`import_trials`
+rebuilds a store (or adds to one) from such a file, so a committed export can be extended.
 """
 
 from __future__ import annotations
 
 import fcntl
+import functools
+import hashlib
 import json
+import math
 import sqlite3
+import time
 import urllib.parse
-from collections.abc import Iterable, Mapping
+from collections import Counter
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -27,7 +36,7 @@ import pandas as pd
 from impc_framework.bench.sampling import StateSet
 from impc_framework.bench.worker import BlockResult
 from impc_framework.errors import SpecError
-from impc_framework.fileio import SQLITE_MAGIC, atomic_path, guard_output
+from impc_framework.fileio import SQLITE_MAGIC, atomic_path, guard_output, is_sqlite
 from impc_framework.provenance import machine, now, versions
 
 DEFAULT_STORE = Path("reports") / "bench.sqlite"
@@ -409,3 +418,404 @@ def export_trials(
         else:
             trials.to_parquet(tmp, index=False)
     return out
+
+
+# The sweep writes these as '' (never NULL), so an empty CSV field is '' there; in every other
+# nullable column of a CSV export an empty field is a NULL (pandas writes both as nothing).
+_EMPTY_TEXT = ("qp_status", "message")
+_VECTORS = ("x0", "u0")
+# What a configs row holds beside its id and resolved spec, all of it in every trial row.
+_CONFIG_KEYS = ("spec", "spec_hash", *_CONFIG_COLUMNS[1:])
+
+
+@functools.cache
+def _schema_columns(table: str) -> dict[str, tuple[str, bool]]:
+    """``{column: (SQL type, NOT NULL)}`` of ``table`` in the current schema, in its order."""
+    conn = sqlite3.connect(":memory:")
+    try:
+        conn.executescript(_SCHEMA)
+        return {
+            row[1]: (row[2], bool(row[3])) for row in conn.execute(f"PRAGMA table_info({table})")
+        }
+    finally:
+        conn.close()
+
+
+@dataclass(frozen=True)
+class ImportResult:
+    """What one :func:`import_trials` did.
+
+    ``rows`` trials in the file; per table, how many were ``inserted`` and how many the store
+    held already (``skipped``); ``conflicting`` of the skipped trials differ from the file's row
+    and were kept as the store holds them. ``run_id`` is the ``runs`` row of the import.
+    """
+
+    store: Path
+    run_id: int
+    rows: int
+    trials_inserted: int
+    trials_skipped: int
+    conflicting: int
+    configs_inserted: int
+    configs_skipped: int
+    states_inserted: int
+    states_skipped: int
+    wall_time_s: float
+
+
+# ImportResult's fields that the runs row holds in its own columns.
+_RUN_FIELDS = ("store", "run_id", "wall_time_s")
+
+
+def _missing(value: Any) -> bool:
+    return value is None or value is pd.NA or (isinstance(value, float) and math.isnan(value))
+
+
+def _integer(value: Any) -> int | None:
+    if _missing(value):
+        return None
+    if isinstance(value, bool | np.bool_):
+        raise ValueError(value)
+    if isinstance(value, str):
+        try:
+            return int(value)
+        except ValueError:
+            value = float(value)
+    if not float(value).is_integer():
+        raise ValueError(value)
+    return int(value)
+
+
+def _real(value: Any) -> float | None:
+    if _missing(value):
+        return None
+    if isinstance(value, bool | np.bool_):
+        raise ValueError(value)
+    # ``float`` of the text CSV holds is exact (pandas' own parser need not be); SQLite stores
+    # NaN as NULL, so it is NULL here too and compares equal to a stored row.
+    number = float(value)
+    return None if math.isnan(number) else number
+
+
+def _text(value: Any) -> str | None:
+    if _missing(value):
+        return None
+    if not isinstance(value, str):
+        raise ValueError(value)
+    return value
+
+
+def _vector(value: Any) -> str | None:
+    """JSON text as the store holds it, from the CSV's JSON text or the Parquet's list."""
+    if _missing(value):
+        return None
+    numbers = np.asarray(json.loads(value) if isinstance(value, str) else value, dtype=float)
+    if numbers.ndim != 1:
+        raise ValueError(value)
+    return state_json(numbers)
+
+
+_CONVERTERS = {"INTEGER": (_integer, "an integer"), "REAL": (_real, "a number")}
+
+
+def _import_format(path: Path, store: Path) -> str:
+    """The export format of ``path`` ("csv" or "parquet"), after refusing what is none."""
+    if store.resolve() == path.resolve():
+        raise SpecError("store", str(store), "is the file being imported; pass another --store")
+    if not path.is_file():
+        raise SpecError("file", str(path), "is a directory" if path.is_dir() else "no such file")
+    if is_sqlite(path):
+        raise SpecError(
+            "file",
+            str(path),
+            "is a SQLite file, not an export; import reads the CSV or Parquet "
+            "written by `impc bench export`",
+        )
+    fmt = path.suffix.lower().removeprefix(".")
+    if fmt not in EXPORT_FORMATS:
+        raise SpecError(
+            "file",
+            str(path),
+            f"has an unknown format: the suffix must be .{', .'.join(EXPORT_FORMATS)}",
+        )
+    return fmt
+
+
+def _read_export(path: Path, fmt: str) -> pd.DataFrame:
+    """The file's columns, checked against the ``trials`` table; CSV fields as written."""
+    try:
+        if fmt == "csv":
+            # Text as written: numbers are parsed exactly below, and '' is told from NULL.
+            df = pd.read_csv(path, dtype=str, keep_default_na=False)
+        else:
+            df = pd.read_parquet(path)
+    except ValueError as exc:  # the parsers' errors, pyarrow's ArrowInvalid and bad UTF-8
+        reason = " ".join(str(exc).split())[:200]
+        raise SpecError("file", str(path), f"is not a readable {fmt} file ({reason})") from None
+    columns = _schema_columns("trials")
+    missing = [c for c in columns if c not in df and c not in _ADDED_NAMES]
+    if missing:
+        raise SpecError(
+            "file",
+            str(path),
+            f"lacks the trials column(s) {', '.join(missing)} that `impc bench export` writes",
+        )
+    unknown = [c for c in df if c not in columns]
+    if unknown:
+        raise SpecError(
+            "file",
+            str(path),
+            f"has column(s) the trials table has no place for: {', '.join(unknown)}",
+        )
+    if fmt == "csv":
+        for column, (_, not_null) in columns.items():
+            if column in df and not not_null and column not in _EMPTY_TEXT:
+                df[column] = df[column].astype(object).where(df[column] != "", None)
+    return _known_columns(df)
+
+
+def _trial_rows(df: pd.DataFrame, path: Path) -> list[tuple[Any, ...]]:
+    """The rows as the store holds them (``_schema_columns("trials")`` order, SQLite's types)."""
+    converted = []
+    for column, (kind, not_null) in _schema_columns("trials").items():
+        convert, what = (
+            (_vector, "a JSON list of numbers")
+            if column in _VECTORS
+            else _CONVERTERS.get(kind, (_text, "text"))
+        )
+        values = []
+        for row, value in enumerate(df[column].tolist(), start=1):
+            try:
+                values.append(convert(value))
+            except (TypeError, ValueError):
+                raise SpecError(column, value, f"is not {what} (row {row} of {path})") from None
+            if not_null and values[-1] is None:
+                raise SpecError(column, value, f"is empty, and must not be (row {row} of {path})")
+        converted.append(values)
+    return list(zip(*converted, strict=True))
+
+
+def _first_clash(pairs: Iterable[tuple[Any, Any]]) -> tuple[Any, Any, Any] | None:
+    """The first key seen with two different values: ``(key, first, second)``."""
+    seen: dict[Any, Any] = {}
+    for key, value in pairs:
+        if seen.setdefault(key, value) != value:
+            return key, seen[key], value
+    return None
+
+
+def _configs_and_states(
+    rows: Sequence[tuple[Any, ...]], path: Path
+) -> tuple[dict[str, tuple[Any, ...]], dict[int, str]]:
+    """``{config_id: _CONFIG_KEYS values}`` and ``{state_index: x0}`` the rows agree on."""
+    index = {c: i for i, c in enumerate(_schema_columns("trials"))}
+    cid, si, x0 = index["config_id"], index["state_index"], index["x0"]
+    pairs = [(row[cid], row[si]) for row in rows]
+    if len(set(pairs)) != len(pairs):
+        twice = next(p for p, n in Counter(pairs).items() if n > 1)
+        raise SpecError("state_index", twice, f"appears twice for one config_id in {path}")
+    configs: dict[str, tuple[Any, ...]] = {}
+    for row in rows:
+        if row[cid] in configs:
+            continue
+        spec_hash = row[cid].rpartition("/")[2]
+        if "/" not in row[cid] or not spec_hash:
+            raise SpecError(
+                "config_id", row[cid], "does not end in /<spec hash> as sweeps write it"
+            )
+        configs[row[cid]] = (
+            row[index["spec"]],
+            spec_hash,
+            *(row[index[c]] for c in _CONFIG_COLUMNS[1:]),
+        )
+    for column in _CONFIG_COLUMNS:
+        clash = _first_clash((row[cid], row[index[column]]) for row in rows)
+        if clash:
+            raise SpecError(
+                "config_id",
+                clash[0],
+                f"has rows of different {column} in {path} ({clash[1]!r}, {clash[2]!r})",
+            )
+    clash = _first_clash((row[si], row[x0]) for row in rows)
+    if clash:
+        raise SpecError("state_index", clash[0], f"has two different x0 in {path}")
+    return configs, dict((row[si], row[x0]) for row in rows)
+
+
+def _sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with path.open("rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(chunk)
+    return digest.hexdigest()
+
+
+def _check_against_store(
+    conn: sqlite3.Connection,
+    configs: Mapping[str, tuple[Any, ...]],
+    states: Mapping[int, str],
+    file: Path,
+) -> tuple[set[str], set[int]]:
+    """The stored config ids and state indices; raises if the file disagrees with either."""
+    stored_configs = {
+        row[0]: row[1:]
+        for row in conn.execute(f"SELECT config_id, {', '.join(_CONFIG_KEYS)} FROM configs")
+    }
+    for cid, values in configs.items():
+        if cid in stored_configs and stored_configs[cid] != values:
+            column, was, new = next(
+                (c, a, b)
+                for c, a, b in zip(_CONFIG_KEYS, stored_configs[cid], values, strict=True)
+                if a != b
+            )
+            raise SpecError(
+                "config_id",
+                cid,
+                f"is in the store with {column} {was!r}, the file has {new!r}; "
+                "import into another --store",
+            )
+    stored_states = dict(conn.execute("SELECT state_index, x0 FROM states"))
+    clash = sorted(i for i, x in states.items() if i in stored_states and stored_states[i] != x)
+    if clash:
+        raise SpecError(
+            "states",
+            str(file),
+            f"differ from the states of this store (index {clash[0]}, and "
+            f"{len(clash) - 1} more); a store has one state set: pass another --store",
+        )
+    return set(stored_configs), set(stored_states)
+
+
+def import_trials(file: str | Path, store: str | Path = DEFAULT_STORE) -> ImportResult:
+    """Rebuild a store from a CSV or Parquet file of :func:`export_trials`, or add it to one.
+
+    Trials are inserted as they were (``config_id``, ``state_index``, the ``run_id`` of the
+    start that wrote them in the exported store, every column, ``x0``/``u0`` as the store's JSON
+    text); ``states`` from their ``state_index`` and ``x0``, the file named as their source;
+    ``configs`` from the trials' columns, ``spec_hash`` the ``config_id``'s last segment and
+    ``resolved`` a JSON that names the file (an export holds no resolved spec). One ``runs``
+    row records the import (file, sha256, versions, machine, counts), under an id above every
+    imported ``run_id``. The ``compiles`` table cannot be recovered from an export: imported
+    configurations have no build time.
+
+    As a resumed sweep, an import adds only the ``(config_id, state_index)`` pairs the store
+    lacks; a stored trial that differs from the file's row is kept as stored (counted in
+    ``conflicting``), so importing twice changes nothing but the ``runs`` log. Everything is
+    written in one transaction: a failure leaves the store as it was.
+
+    Parameters
+    ----------
+    file
+        A ``.csv`` or ``.parquet`` file written by :func:`export_trials`.
+    store
+        The SQLite store; created with its folder if absent.
+
+    Returns
+    -------
+    ImportResult
+        How many trials, configurations and states were inserted and skipped.
+
+    Raises
+    ------
+    SpecError
+        ``file`` missing, a folder, a SQLite file, of another suffix, unreadable, lacking
+        trials columns or holding a bad value (named with its row); ``store`` the file itself,
+        not a store, or locked by a running sweep; ``config_id`` stored with other
+        configuration columns; ``states`` stored with another ``x0`` under the same index.
+    """
+    start, started_at = time.perf_counter(), now()
+    file, store = Path(file), Path(store)
+    fmt = _import_format(file, store)
+    rows = _trial_rows(_read_export(file, fmt), file)
+    configs, states = _configs_and_states(rows, file)
+    digest = _sha256(file)
+    trial_columns = list(_schema_columns("trials"))
+    pair = (trial_columns.index("config_id"), trial_columns.index("state_index"))
+    run_ids = sorted({row[trial_columns.index("run_id")] for row in rows})
+    resolved = json.dumps(
+        {"imported_from": str(file), "sha256": digest, "note": "an export holds no resolved spec"},
+        sort_keys=True,
+    )
+    with TrialStore(store) as db, db.conn:
+        conn = db.conn
+        conn.execute("BEGIN IMMEDIATE")
+        stored_configs, stored_states = _check_against_store(conn, configs, states, file)
+        stored_trials = {
+            (row[pair[0]], row[pair[1]]): row
+            for row in conn.execute(f"SELECT {', '.join(trial_columns)} FROM trials")
+        }
+        new_trials = [row for row in rows if (row[pair[0]], row[pair[1]]) not in stored_trials]
+        conflicting = sum(
+            stored_trials[key] != row
+            for row in rows
+            if (key := (row[pair[0]], row[pair[1]])) in stored_trials
+        )
+        conn.executemany(
+            f"INSERT INTO trials ({', '.join(trial_columns)}) "
+            f"VALUES ({', '.join('?' * len(trial_columns))})",
+            new_trials,
+        )
+        new_configs = [
+            (cid, *v, resolved) for cid, v in configs.items() if cid not in stored_configs
+        ]
+        conn.executemany(
+            f"INSERT INTO configs (config_id, {', '.join(_CONFIG_KEYS)}, resolved) "
+            f"VALUES ({', '.join('?' * (len(_CONFIG_KEYS) + 2))})",
+            new_configs,
+        )
+        new_states = [
+            (i, x, f"imported from {file}") for i, x in states.items() if i not in stored_states
+        ]
+        conn.executemany(
+            "INSERT INTO states (state_index, x0, source) VALUES (?, ?, ?)", new_states
+        )
+        # Above every imported id, so no trial seems written by a start that did not write it.
+        last = conn.execute(
+            "SELECT MAX(run_id) FROM runs "
+            "UNION ALL SELECT seq FROM sqlite_sequence WHERE name = 'runs'"
+        ).fetchall()
+        run_id = max([r[0] for r in last if r[0] is not None] + run_ids + [0]) + 1
+        result = ImportResult(
+            store,
+            run_id,
+            len(rows),
+            len(new_trials),
+            len(rows) - len(new_trials),
+            conflicting,
+            len(new_configs),
+            len(configs) - len(new_configs),
+            len(new_states),
+            len(states) - len(new_states),
+            time.perf_counter() - start,
+        )
+        counts = {k: v for k, v in asdict(result).items() if k not in _RUN_FIELDS}
+        settings = {
+            "import": {
+                "file": str(file),
+                "format": fmt,
+                "sha256": digest,
+                "run_ids": run_ids,
+                "compiles": "not in an export: no build times for the imported configurations",
+                **counts,
+            },
+            "store": str(store),
+        }
+        conn.execute(
+            "INSERT INTO runs (run_id, started_at, finished_at, status, spec, spec_document, "
+            "settings, versions, machine, planned, inserted, wall_time_s) "
+            "VALUES (?, ?, ?, 'completed', ?, ?, ?, ?, ?, ?, ?, ?)",
+            (
+                run_id,
+                started_at,
+                now(),
+                ", ".join(sorted({v[0] for v in configs.values()})),
+                "{}",
+                json.dumps(settings, sort_keys=True),
+                json.dumps(versions()),
+                json.dumps(machine()),
+                len(rows),
+                len(new_trials),
+                result.wall_time_s,
+            ),
+        )
+    return result
