@@ -493,7 +493,13 @@ def bench_speed(
     json_path: Path = typer.Option(None, "--json", help="Write the measurements as JSON here."),
 ) -> None:
     """iMPC schemes and solvers vs the NMPC: cold step and closed loop, interleaved."""
-    from impc_framework.bench.speed import CONTENDERS, run
+    from impc_framework.bench.speed import (
+        CONTENDERS,
+        QUICK_COUNT,
+        QUICK_HORIZONS,
+        QUICK_REPEATS,
+        run,
+    )
 
     chosen = CONTENDERS
     if contenders:
@@ -508,7 +514,7 @@ def bench_speed(
     except ValueError:
         _fail(f"horizons: must be integers separated by commas (got {horizons!r})")
     if quick:
-        values, count, repeats = [24], min(count, 10), 1
+        values, count, repeats = list(QUICK_HORIZONS), min(count, QUICK_COUNT), QUICK_REPEATS
     try:
         record = run(
             spec,

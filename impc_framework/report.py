@@ -40,12 +40,14 @@ KERNEL = "python3"
 
 @dataclass(frozen=True)
 class Study:
-    """One notebook of ``studies/`` and the files it must write into the report."""
+    """One notebook of ``studies/``, the files it must write into the report and the
+    parameters ``impc report`` gives it (papermill warns of any its parameters cell lacks)."""
 
     name: str
     title: str
     figures: tuple[str, ...]
     tables: tuple[str, ...]
+    parameters: tuple[str, ...] = ("out_dir", "quick", "store", "seed")
 
 
 STUDIES: tuple[Study, ...] = (
@@ -78,6 +80,15 @@ STUDIES: tuple[Study, ...] = (
         "QP solvers compared: OSQP, Clarabel, PIQP (and IPOPT's NMPC)",
         ("solvers_time_per_step", "solvers_agreement"),
         ("solvers_summary", "solvers_agreement"),
+    ),
+    # Reads the record of `impc bench-speed --json` (benchmarks/results/speed.json), not the
+    # store; with --quick it runs the benchmark's quick mode itself.
+    Study(
+        "speed_benchmark",
+        "Speed — iMPC against the NMPC baselines (impc bench-speed)",
+        ("speed_speedups", "speed_qp_split", "speed_cost_ratio"),
+        ("speed_cold", "speed_loop", "speed_targets"),
+        ("out_dir", "quick", "seed"),
     ),
 )
 
@@ -286,8 +297,9 @@ def run_report(
     """Run the studies with papermill and write the report folder (see the module docstring).
 
     ``store`` defaults to ``<out_dir>/bench.sqlite`` (made by ``impc bench``) and, with
-    ``quick``, to ``<out_dir>/bench-quick.sqlite``, which is swept here first (resuming).
-    Every notebook runs even when an earlier one fails; the result says which failed.
+    ``quick``, to ``<out_dir>/bench-quick.sqlite``, which is swept here first (resuming); both
+    only when a chosen study reads the store (:attr:`Study.parameters`). Every notebook runs
+    even when an earlier one fails; the result says which failed.
     """
     import papermill as pm
 
@@ -303,16 +315,18 @@ def run_report(
     if store is None:
         store = out / ("bench-quick.sqlite" if quick else "bench.sqlite")
     store = Path(store).resolve()
-    if quick:
+    reads_store = any("store" in s.parameters for s in studies)
+    if quick and reads_store:
         log(f"quick benchmark sweep into {store}")
         quick_store(store, seed)
-    elif not store.exists():
+    elif reads_store and not store.exists():
         raise SpecError(
             "store",
             str(store),
             "does not exist: run the benchmark sweep first (impc bench unicycle ...), "
             "or use --quick",
         )
+    given = {"out_dir": str(out), "quick": quick, "store": str(store), "seed": seed}
     runs = []
     for study in studies:
         log(f"running {study.name}")
@@ -322,7 +336,7 @@ def run_report(
             pm.execute_notebook(
                 source / f"{study.name}.ipynb",
                 out / NOTEBOOKS / f"{study.name}.ipynb",
-                parameters={"out_dir": str(out), "quick": quick, "store": str(store), "seed": seed},
+                parameters={k: v for k, v in given.items() if k in study.parameters},
                 kernel_name=KERNEL,
                 cwd=str(out),
                 progress_bar=False,

@@ -14,9 +14,11 @@ import matplotlib.pyplot as plt
 import nbformat
 import numpy as np
 import pandas as pd
+import papermill as pm
 import pytest
 from typer.testing import CliRunner
 
+from impc_framework.bench.speed import RECORD_COMMAND
 from impc_framework.cli import app
 from impc_framework.errors import SpecError
 from impc_framework.report import (
@@ -67,7 +69,8 @@ def test_every_study_has_a_notebook_with_a_parameters_cell_and_no_outputs():
         nbformat.validate(nb)
         tagged = [c for c in nb.cells if "parameters" in c.metadata.get("tags", [])]
         assert len(tagged) == 1, study.name
-        for name in ("out_dir", "quick", "store", "seed"):
+        assert {"out_dir", "quick", "seed"} <= set(study.parameters), study.name
+        for name in study.parameters:
             assert f"{name} =" in tagged[0].source, (study.name, name)
         code = [c for c in nb.cells if c.cell_type == "code"]
         assert all(not c.outputs and c.execution_count is None for c in code), study.name
@@ -153,6 +156,47 @@ def test_cli_report_without_store_exits_2(tmp_path):
     result = CliRunner().invoke(app, ["report", "--out", str(tmp_path)])
     assert result.exit_code == 2
     assert "store" in result.output
+
+
+def test_a_full_run_of_studies_that_read_no_store_needs_no_store(tmp_path, monkeypatch):
+    import impc_framework.report as report
+
+    ran = []
+    monkeypatch.setattr(pm, "execute_notebook", lambda *a, **kw: ran.append(kw["parameters"]))
+    result = report.run_report(tmp_path, only=["speed_benchmark"], log=lambda _: None)
+    # Only the parameters the study declares; the (missing) store is not asked for.
+    assert ran == [{"out_dir": str(tmp_path.resolve()), "quick": False, "seed": 0}]
+    assert result.runs[0].missing and not (tmp_path / "bench.sqlite").exists()
+
+
+@pytest.mark.slow
+def test_speed_study_without_its_record_names_the_path_and_the_command(tmp_path):
+    missing = tmp_path / "speed.json"
+    with pytest.raises(pm.PapermillExecutionError) as err:
+        pm.execute_notebook(
+            studies_dir() / "speed_benchmark.ipynb",
+            tmp_path / "out.ipynb",
+            parameters={"out_dir": str(tmp_path), "record": str(missing)},
+            kernel_name="python3",
+            progress_bar=False,
+        )
+    assert err.value.ename == "SpecError"
+    assert str(missing) in err.value.evalue and RECORD_COMMAND in err.value.evalue
+
+
+@pytest.mark.slow
+def test_quick_speed_study_runs_the_benchmark_and_writes_its_files(tmp_path):
+    result = run_report(tmp_path, quick=True, only=["speed_benchmark"], log=lambda _: None)
+    assert result.ok, result.runs
+    study = next(s for s in STUDIES if s.name == "speed_benchmark")
+    assert all(p.is_file() and p.stat().st_size for p in expected_files(tmp_path, [study]))
+    assert json.loads((tmp_path / "speed-quick.json").read_text())["horizons"]
+    # The quick store is swept only for the studies that read it.
+    assert not (tmp_path / "bench-quick.sqlite").exists()
+    note = (tmp_path / "notes" / "speed_benchmark.md").read_text()
+    assert note.count("Finding:") == 2 and RECORD_COMMAND in note
+    readme = (tmp_path / "README.md").read_text()
+    assert "- **Speed**: at N = 24 the default iMPC" in readme
 
 
 @pytest.mark.slow

@@ -8,7 +8,21 @@ import numpy as np
 import pytest
 
 from impc_framework import SpecError, load_spec
-from impc_framework.bench.speed import CONTENDERS, Contender, plan_quality, run
+from impc_framework.bench.speed import (
+    CONTENDERS,
+    DEFAULT_CONTENDER,
+    PAPER_CONTENDER,
+    RECORD_COMMAND,
+    SPEEDUP_TARGETS,
+    Contender,
+    check_targets,
+    load_record,
+    plan_quality,
+    printed_table,
+    run,
+    speedup_frame,
+    summary_frame,
+)
 from tests.test_cli import _impc
 
 
@@ -47,6 +61,19 @@ def test_every_shipped_contender_builds():
         load_spec(spec.source, horizon=4, **contender.mpc)
 
 
+def test_the_reports_default_row_is_the_shipped_default_and_targets_name_baselines(unicycle):
+    rows = {c.label: c for c in CONTENDERS}
+    default = rows[DEFAULT_CONTENDER]
+    tuned = load_spec(unicycle.source, **default.mpc)
+    assert default.solver == unicycle.solver
+    assert tuned.mpc.linearization == unicycle.mpc.linearization
+    assert tuned.mpc.scheme == unicycle.mpc.scheme == "trust-region"
+    assert load_spec(unicycle.source, **rows[PAPER_CONTENDER].mpc).mpc.linearization == (
+        "previous-iterate"
+    )
+    assert all(rows[t.baseline].method == "nmpc" for t in SPEEDUP_TARGETS)
+
+
 @pytest.mark.parametrize(
     ("kwargs", "field"),
     [({"protocols": ["warm"]}, "protocols"), ({"count": 0}, "count")],
@@ -60,3 +87,128 @@ def test_bad_benchmark_arguments_name_the_field(kwargs, field):
 def test_cli_rejects_an_unknown_contender():
     proc = _impc("bench-speed", "--quick", "--contenders", "nmpc ipopt,nope")
     assert proc.returncode == 2 and "nope" in proc.stderr
+
+
+def _record(tmp_path, **changes):
+    """A hand-made two-NMPC record at N = 24: the default iMPC 10 ms cold, 1 ms per loop step."""
+    split = {"linearize": 0.05, "map": 0.05, "solver": 0.05, "glue": 0.05}
+    cold = {
+        "nmpc ipopt": {"mean_ms": 60.0, "median_ms": 50.0, "cost_ratio_median": 1.0},
+        "nmpc fatrop": {"mean_ms": 8.0, "median_ms": 20.0, "cost_ratio_median": 1.0},
+        DEFAULT_CONTENDER: {"mean_ms": 10.0, "median_ms": 10.0, "cost_ratio_median": 1.01, **split},
+    }
+    for row in cold.values():
+        row.update(p90_ms=70.0, qps_per_step=5.0, infeasible_pct=0.0, jmax_pct=0.0)
+        row.update(into_obstacle=0, cost_ratio_p90=1.03, du0_median=0.0)
+    loop = {
+        "nmpc ipopt": {"mean_ms": 12.0, "median_ms": 12.0, "status": "completed"},
+        "nmpc fatrop": {"mean_ms": 3.0, "median_ms": 3.0, "status": "completed"},
+        DEFAULT_CONTENDER: {"mean_ms": 1.0, "median_ms": 1.0, "status": "solver_error", **split},
+    }
+    for row in loop.values():
+        row.update(p90_ms=20.0, qps_per_step=1.5, min_h=0.1, final_distance=0.2, cost_ratio=1.0)
+    record = {
+        "spec": "unicycle",
+        "count": 3,
+        "repeats": 1,
+        "seed": 0,
+        "accuracy": "mid",
+        "contenders": [
+            {"label": "nmpc ipopt", "method": "nmpc"},
+            {"label": "nmpc fatrop", "method": "nmpc"},
+            {"label": DEFAULT_CONTENDER, "method": "impc"},
+        ],
+        "versions": {"python": "3"},
+        "machine": {"cpu": "x", "cores": 2},
+        "created_at": "now",
+        "horizons": {"24": {"cold": cold, "cold_trials": {}, "loop": loop}},
+        **changes,
+    }
+    path = tmp_path / "speed.json"
+    path.write_text(json.dumps(record, default=float))
+    return path
+
+
+def test_a_missing_record_names_its_path_and_the_command_that_makes_it(tmp_path):
+    path = tmp_path / "results" / "speed.json"
+    with pytest.raises(SpecError) as err:
+        load_record(path)
+    assert err.value.field == "record" and str(path) in str(err.value)
+    assert RECORD_COMMAND in str(err.value)
+    assert RECORD_COMMAND == "impc bench-speed --json benchmarks/results/speed.json"
+
+
+@pytest.mark.parametrize(
+    ("text", "problem"),
+    [
+        ("{not json", "is not JSON"),
+        ('{"horizons": {}}', "misses"),
+        ("[1, 2]", "is not a record"),
+    ],
+)
+def test_a_file_that_is_no_record_is_rejected_with_the_reason(tmp_path, text, problem):
+    path = tmp_path / "speed.json"
+    path.write_text(text)
+    with pytest.raises(SpecError, match=problem) as err:
+        load_record(path)
+    assert str(path) in str(err.value) and RECORD_COMMAND in str(err.value)
+
+
+def test_a_record_without_a_protocol_or_with_unlisted_contenders_is_rejected(tmp_path):
+    record = json.loads(_record(tmp_path).read_text())
+    del record["horizons"]["24"]["loop"]
+    path = _record(tmp_path, horizons=record["horizons"])
+    with pytest.raises(SpecError, match="no loop protocol at N = 24"):
+        load_record(path)
+    assert load_record(path, protocols=["cold"])["count"] == 3
+    contenders = [{"label": "nmpc ipopt", "method": "nmpc"}]
+    with pytest.raises(SpecError, match="does not list"):
+        load_record(_record(tmp_path, contenders=contenders))
+    with pytest.raises(SpecError, match="no NMPC"):
+        load_record(_record(tmp_path, contenders=[{"label": "x", "method": "impc"}]))
+
+
+def test_a_record_becomes_tidy_frames_and_the_printed_tables(tmp_path):
+    frame = summary_frame(load_record(_record(tmp_path)))
+    assert list(frame.protocol) == ["cold"] * 3 + ["loop"] * 3
+    assert list(frame.contender[:3]) == ["nmpc ipopt", "nmpc fatrop", DEFAULT_CONTENDER]
+    default = frame[(frame.contender == DEFAULT_CONTENDER) & (frame.protocol == "cold")]
+    assert default.qp_ms.iloc[0] == pytest.approx(0.2)
+    assert frame[frame.method == "nmpc"].qp_ms.isna().all()
+    ups = speedup_frame(frame)
+    one = ups[(ups.contender == DEFAULT_CONTENDER) & (ups.protocol == "cold")]
+    assert dict(zip(one.baseline + " " + one.statistic, one.speedup, strict=True)) == {
+        "nmpc ipopt median": 5.0,
+        "nmpc ipopt mean": 6.0,
+        "nmpc fatrop median": 2.0,
+        "nmpc fatrop mean": 0.8,
+    }
+    cold, loop = printed_table(frame, "cold"), printed_table(frame, "loop")
+    assert cold["× FATROP median"].tolist() == [0.4, 1.0, 2.0]
+    assert {"linearize (ms/QP)", "infeasible (%)", "cost × IPOPT p90"} <= set(cold.columns)
+    assert loop.status.tolist()[-1] == "solver_error" and "status" not in cold
+
+
+def test_targets_are_checked_on_both_statistics(tmp_path):
+    frame = summary_frame(load_record(_record(tmp_path)))
+    targets = check_targets(frame, 24, DEFAULT_CONTENDER)
+    met = dict(zip(targets.target + " " + targets.statistic, targets.met, strict=True))
+    assert met == {
+        "cold ≥ 5× IPOPT median speed-up": True,
+        "cold ≥ 5× IPOPT mean speed-up": True,
+        "loop ≥ 10× IPOPT median speed-up": True,
+        "loop ≥ 10× IPOPT mean speed-up": True,
+        "loop ≥ 3× FATROP median speed-up": True,
+        "loop ≥ 3× FATROP mean speed-up": True,
+        "cold > 1× FATROP median speed-up": True,
+        "cold > 1× FATROP mean speed-up": False,
+        "cold ≤ 0.2 ms per QP mean per QP": True,
+        "plan cost ≤ 1.02× NMPC median ratio": True,
+        "plan cost ≤ 1.02× NMPC p90 ratio": False,
+    }
+    assert [t.name for t in SPEEDUP_TARGETS] == [
+        "cold ≥ 5× IPOPT",
+        "loop ≥ 10× IPOPT",
+        "loop ≥ 3× FATROP",
+        "cold > 1× FATROP",
+    ]

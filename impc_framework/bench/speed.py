@@ -21,16 +21,23 @@ iteration: the solve call's Python side, unpacking, the merit of a trust region)
 
 Contenders are rows of :data:`CONTENDERS`: ``(label, method, solver, mpc overrides,
 controller options, protocols)``; a baseline such as FATROP is one more row.
+
+The record :func:`run` returns (``impc bench-speed --json``) is read back by the report
+(``studies/speed_benchmark.ipynb``) through :func:`load_record`, :func:`summary_frame`,
+:func:`speedup_frame`, :func:`printed_table` and :func:`check_targets`.
 """
 
 from __future__ import annotations
 
+import json
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pandas as pd
 
 from impc_framework.data import data_path
 from impc_framework.errors import SpecError
@@ -41,6 +48,23 @@ from impc_framework.simulate import simulate
 
 HORIZONS = (12, 24, 48, 96)
 PROTOCOLS = ("cold", "loop")
+# ``impc bench-speed --quick`` and the report's quick study: one horizon, a few states.
+QUICK_HORIZONS, QUICK_COUNT, QUICK_REPEATS = (24,), 10, 1
+# The committed full record the report reads, relative to the repository root.
+RECORD = Path("benchmarks") / "results" / "speed.json"
+RECORD_COMMAND = f"impc bench-speed --json {RECORD.as_posix()}"
+RECORD_KEYS = (
+    "spec",
+    "count",
+    "repeats",
+    "seed",
+    "accuracy",
+    "contenders",
+    "versions",
+    "machine",
+    "created_at",
+    "horizons",
+)
 
 
 @dataclass(frozen=True)
@@ -306,3 +330,227 @@ def _print_table(
         else:
             tail = f"  {s['status']:<10}{s['min_h']:>6.3f}  {s['cost_ratio']:.4f}"
         log(head + tail)
+
+
+def quick_record(seed: int = 0, log: Callable[[str], None] = print) -> dict[str, Any]:
+    """The record of ``impc bench-speed --quick``: :data:`QUICK_COUNT` states at
+    :data:`QUICK_HORIZONS`, :data:`QUICK_REPEATS` closed loop per contender, every contender."""
+    return run(
+        horizons=QUICK_HORIZONS,
+        count=QUICK_COUNT,
+        repeats=QUICK_REPEATS,
+        seed=seed,
+        log=log,
+    )
+
+
+# --------------------------------------------------------------------------- reading a record
+
+SPLIT = ("linearize", "map", "solver", "glue")
+# The rows of the shipped defaults (PIQP, ``sqp`` under the trust region) and of the paper's
+# scheme, and the horizon of the paper's benchmark, which the report's findings quote.
+DEFAULT_CONTENDER, PAPER_CONTENDER = "impc tr piqp", "impc paper piqp"
+FINDING_HORIZON = 24
+# Issue 9's targets besides the speed-ups: the time of one QP of a cold step (all four parts
+# of the split) and the cold plan's rolled-out cost relative to the NMPC's (median and p90).
+TARGET_QP_MS = 0.2
+TARGET_COST_RATIO = 1.02
+
+
+def baseline_name(label: str) -> str:
+    """``"nmpc ipopt"`` → ``"IPOPT"``: an NMPC contender as the report names it."""
+    return label.removeprefix("nmpc ").upper()
+
+
+@dataclass(frozen=True)
+class SpeedupTarget:
+    """A target of issue 9: the ``protocol``'s speed-up over ``baseline`` at least ``factor``
+    (more than ``factor`` when ``strict``)."""
+
+    protocol: str
+    baseline: str
+    factor: float
+    strict: bool = False
+
+    @property
+    def name(self) -> str:
+        relation = ">" if self.strict else "≥"
+        return f"{self.protocol} {relation} {self.factor:g}× {baseline_name(self.baseline)}"
+
+    def met(self, speedup: float) -> bool:
+        return speedup > self.factor if self.strict else speedup >= self.factor
+
+
+SPEEDUP_TARGETS = (
+    SpeedupTarget("cold", "nmpc ipopt", 5.0),
+    SpeedupTarget("loop", "nmpc ipopt", 10.0),
+    SpeedupTarget("loop", "nmpc fatrop", 3.0),
+    SpeedupTarget("cold", "nmpc fatrop", 1.0, strict=True),
+)
+
+
+def default_record() -> Path:
+    """The committed record (:data:`RECORD`) of the source checkout this package runs from."""
+    return Path(__file__).resolve().parents[2] / RECORD
+
+
+def load_record(path: str | Path, protocols: Sequence[str] = PROTOCOLS) -> dict[str, Any]:
+    """Read a record of ``impc bench-speed --json`` and check that it is one.
+
+    Every horizon must hold each of ``protocols``, and every contender it summarizes must be
+    listed in the record's ``contenders``, among them an NMPC (the reference of the ratios).
+
+    Raises
+    ------
+    SpecError
+        Field ``record``, naming the path, what is wrong and the command that makes a record.
+    """
+    path = Path(path)
+    remake = f"make it with `{RECORD_COMMAND}` (from the repository root)"
+    if not path.is_file():
+        raise SpecError("record", str(path), f"does not exist: {remake}")
+    try:
+        record = json.loads(path.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise SpecError("record", str(path), f"is not JSON ({exc}): {remake}") from None
+    missing = [k for k in RECORD_KEYS if k not in record] if isinstance(record, dict) else []
+    if not isinstance(record, dict) or missing:
+        raise SpecError(
+            "record",
+            str(path),
+            f"is not a record of `impc bench-speed --json` (misses {missing or RECORD_KEYS}): "
+            + remake,
+        )
+    if not record["horizons"]:
+        raise SpecError("record", str(path), f"holds no horizon: {remake}")
+    listed = {c["label"]: c["method"] for c in record["contenders"]}
+    if "nmpc" not in listed.values():
+        raise SpecError("record", str(path), "lists no NMPC contender, the reference of ratios")
+    for N, measured in record["horizons"].items():
+        absent = [p for p in protocols if p not in measured]
+        if absent:
+            raise SpecError(
+                "record", str(path), f"has no {'/'.join(absent)} protocol at N = {N}: {remake}"
+            )
+        unknown = sorted({c for p in PROTOCOLS for c in measured.get(p, {})} - set(listed))
+        if unknown:
+            raise SpecError(
+                "record", str(path), f"measures contenders it does not list ({unknown}) at N = {N}"
+            )
+    return record
+
+
+def summary_frame(record: Mapping[str, Any]) -> pd.DataFrame:
+    """One row per (N, protocol, contender) of a record: its summary with ``method``, the
+    split as ``linearize_ms``, ``map_ms``, ``solver_ms``, ``glue_ms`` and their sum ``qp_ms``
+    (NaN for the NMPC), ``status`` (loop only); contenders in the record's order."""
+    methods = {c["label"]: c["method"] for c in record["contenders"]}
+    rows = []
+    for N, measured in record["horizons"].items():
+        for protocol in PROTOCOLS:
+            for label, s in measured.get(protocol, {}).items():
+                row = {"N": int(N), "protocol": protocol, "contender": label}
+                row["method"] = methods[label]
+                row.update({k: v for k, v in s.items() if k not in SPLIT})
+                row.update({f"{k}_ms": s.get(k, np.nan) for k in SPLIT})
+                rows.append(row)
+    frame = pd.DataFrame(rows)
+    if "status" not in frame:
+        frame["status"] = None
+    parts = frame[[f"{k}_ms" for k in SPLIT]].astype(float)
+    frame["qp_ms"] = parts.sum(axis=1, min_count=len(SPLIT))
+    order = {label: i for i, label in enumerate(methods)}
+    return frame.sort_values(
+        ["protocol", "N", "contender"], key=lambda c: c.map(order) if c.name == "contender" else c
+    ).reset_index(drop=True)
+
+
+def speedup_frame(frame: pd.DataFrame) -> pd.DataFrame:
+    """Speed-ups of every contender over every NMPC of :func:`summary_frame`'s ``frame``:
+    one row per (N, protocol, contender, baseline, statistic ∈ {median, mean}), ``speedup`` the
+    baseline's time over the contender's, with the contender's ``method`` and ``status``."""
+    rows = []
+    for (N, protocol), cell in frame.groupby(["N", "protocol"], sort=False):
+        for base in cell[cell.method == "nmpc"].itertuples():
+            for statistic in ("median", "mean"):
+                column = f"{statistic}_ms"
+                for c in cell.itertuples():
+                    rows.append(
+                        {
+                            "N": N,
+                            "protocol": protocol,
+                            "contender": c.contender,
+                            "method": c.method,
+                            "status": c.status,
+                            "baseline": base.contender,
+                            "statistic": statistic,
+                            "speedup": getattr(base, column) / getattr(c, column),
+                        }
+                    )
+    return pd.DataFrame(rows)
+
+
+def printed_table(frame: pd.DataFrame, protocol: str) -> pd.DataFrame:
+    """The ``protocol``'s table of ``impc bench-speed`` with readable names and units: times,
+    speed-ups over each NMPC (mean and median), QPs per step, the per-QP split and quality."""
+    part = frame[frame.protocol == protocol]
+    ups = speedup_frame(part)
+    table = part[["N", "contender", "mean_ms", "median_ms", "p90_ms"]].rename(
+        columns={"mean_ms": "mean (ms)", "median_ms": "median (ms)", "p90_ms": "p90 (ms)"}
+    )
+    for baseline in dict.fromkeys(ups.baseline):
+        for statistic in ("mean", "median"):
+            sel = ups[(ups.baseline == baseline) & (ups.statistic == statistic)]
+            name = f"× {baseline_name(baseline)} {statistic}"
+            table[name] = part.merge(sel, on=["N", "contender"], how="left").speedup.to_numpy()
+    table["QPs per step"] = part.qps_per_step
+    for k in SPLIT:
+        table[f"{k} (ms/QP)"] = part[f"{k}_ms"]
+    reference = baseline_name(part[part.method == "nmpc"].contender.iloc[0])
+    if protocol == "cold":
+        table["infeasible (%)"] = part.infeasible_pct
+        table["j_max (%)"] = part.jmax_pct
+        table["into obstacle (plans)"] = part.into_obstacle.astype(int)
+        table[f"cost × {reference} median"] = part.cost_ratio_median
+        table[f"cost × {reference} p90"] = part.cost_ratio_p90
+        table[f"median |u0 − u0,{reference}|∞"] = part.du0_median
+    else:
+        table["status"] = part.status
+        table["min h"] = part.min_h
+        table["final distance (m)"] = part.final_distance
+        table[f"cost × {reference}"] = part.cost_ratio
+    return table.reset_index(drop=True)
+
+
+def check_targets(frame: pd.DataFrame, N: int, contender: str) -> pd.DataFrame:
+    """Issue 9's targets for ``contender`` at horizon ``N``: one row per (target, statistic)
+    with the ``measured`` value and whether it is ``met``; a target whose baseline is not in
+    the record is left out."""
+    ups = speedup_frame(frame[frame.N == N])
+    ups = ups[ups.contender == contender]
+    rows = []
+    for target in SPEEDUP_TARGETS:
+        for statistic in ("median", "mean"):
+            sel = ups[
+                (ups.protocol == target.protocol)
+                & (ups.baseline == target.baseline)
+                & (ups.statistic == statistic)
+            ]
+            if not sel.empty:
+                value = float(sel.speedup.iloc[0])
+                rows.append((target.name, f"{statistic} speed-up", value, target.met(value)))
+    cold = frame[(frame.N == N) & (frame.protocol == "cold") & (frame.contender == contender)]
+    if not cold.empty:
+        qp = float(cold.qp_ms.iloc[0])
+        rows.append((f"cold ≤ {TARGET_QP_MS:g} ms per QP", "mean per QP", qp, qp <= TARGET_QP_MS))
+        for statistic in ("median", "p90"):
+            ratio = float(cold[f"cost_ratio_{statistic}"].iloc[0])
+            rows.append(
+                (
+                    f"plan cost ≤ {TARGET_COST_RATIO:g}× NMPC",
+                    f"{statistic} ratio",
+                    ratio,
+                    ratio <= TARGET_COST_RATIO,
+                )
+            )
+    return pd.DataFrame(rows, columns=["target", "statistic", "measured", "met"])
