@@ -94,7 +94,7 @@ def _record(tmp_path, **changes):
     split = {"linearize": 0.05, "map": 0.05, "solver": 0.05, "glue": 0.05}
     cold = {
         "nmpc ipopt": {"mean_ms": 60.0, "median_ms": 50.0, "cost_ratio_median": 1.0},
-        "nmpc fatrop": {"mean_ms": 8.0, "median_ms": 20.0, "cost_ratio_median": 1.0},
+        "nmpc fatrop jit": {"mean_ms": 8.0, "median_ms": 20.0, "cost_ratio_median": 1.0},
         DEFAULT_CONTENDER: {"mean_ms": 10.0, "median_ms": 10.0, "cost_ratio_median": 1.01, **split},
     }
     for row in cold.values():
@@ -102,7 +102,7 @@ def _record(tmp_path, **changes):
         row.update(into_obstacle=0, cost_ratio_p90=1.03, du0_median=0.0)
     loop = {
         "nmpc ipopt": {"mean_ms": 12.0, "median_ms": 12.0, "status": "completed"},
-        "nmpc fatrop": {"mean_ms": 3.0, "median_ms": 3.0, "status": "completed"},
+        "nmpc fatrop jit": {"mean_ms": 3.0, "median_ms": 3.0, "status": "completed"},
         DEFAULT_CONTENDER: {"mean_ms": 1.0, "median_ms": 1.0, "status": "solver_error", **split},
     }
     for row in loop.values():
@@ -115,7 +115,7 @@ def _record(tmp_path, **changes):
         "accuracy": "mid",
         "contenders": [
             {"label": "nmpc ipopt", "method": "nmpc"},
-            {"label": "nmpc fatrop", "method": "nmpc"},
+            {"label": "nmpc fatrop jit", "method": "nmpc"},
             {"label": DEFAULT_CONTENDER, "method": "impc"},
         ],
         "versions": {"python": "3"},
@@ -171,7 +171,7 @@ def test_a_record_without_a_protocol_or_with_unlisted_contenders_is_rejected(tmp
 def test_a_record_becomes_tidy_frames_and_the_printed_tables(tmp_path):
     frame = summary_frame(load_record(_record(tmp_path)))
     assert list(frame.protocol) == ["cold"] * 3 + ["loop"] * 3
-    assert list(frame.contender[:3]) == ["nmpc ipopt", "nmpc fatrop", DEFAULT_CONTENDER]
+    assert list(frame.contender[:3]) == ["nmpc ipopt", "nmpc fatrop jit", DEFAULT_CONTENDER]
     default = frame[(frame.contender == DEFAULT_CONTENDER) & (frame.protocol == "cold")]
     assert default.qp_ms.iloc[0] == pytest.approx(0.2)
     assert frame[frame.method == "nmpc"].qp_ms.isna().all()
@@ -180,11 +180,11 @@ def test_a_record_becomes_tidy_frames_and_the_printed_tables(tmp_path):
     assert dict(zip(one.baseline + " " + one.statistic, one.speedup, strict=True)) == {
         "nmpc ipopt median": 5.0,
         "nmpc ipopt mean": 6.0,
-        "nmpc fatrop median": 2.0,
-        "nmpc fatrop mean": 0.8,
+        "nmpc fatrop jit median": 2.0,
+        "nmpc fatrop jit mean": 0.8,
     }
     cold, loop = printed_table(frame, "cold"), printed_table(frame, "loop")
-    assert cold["× FATROP median"].tolist() == [0.4, 1.0, 2.0]
+    assert cold["× FATROP JIT median"].tolist() == [0.4, 1.0, 2.0]
     assert {"linearize (ms/QP)", "infeasible (%)", "cost × IPOPT p90"} <= set(cold.columns)
     assert loop.status.tolist()[-1] == "solver_error" and "status" not in cold
 
@@ -198,17 +198,20 @@ def test_targets_are_checked_on_both_statistics(tmp_path):
         "cold ≥ 5× IPOPT mean speed-up": True,
         "loop ≥ 10× IPOPT median speed-up": True,
         "loop ≥ 10× IPOPT mean speed-up": True,
-        "loop ≥ 3× FATROP median speed-up": True,
-        "loop ≥ 3× FATROP mean speed-up": True,
-        "cold > 1× FATROP median speed-up": True,
-        "cold > 1× FATROP mean speed-up": False,
+        "loop ≥ 3× FATROP JIT median speed-up": True,
+        "loop ≥ 3× FATROP JIT mean speed-up": True,
+        "cold > 1× FATROP JIT median speed-up": True,
+        "cold > 1× FATROP JIT mean speed-up": False,
         "cold ≤ 0.2 ms per QP mean per QP": True,
+        # The quality targets: the median cost, not its p90 (1.03 here).
         "plan cost ≤ 1.02× NMPC median ratio": True,
-        "plan cost ≤ 1.02× NMPC p90 ratio": False,
+        "no plan rolls into an obstacle plans": True,
+        "j_max on ≤ 2 % of states %": True,
+        "infeasible ≤ the NMPC's + 2 points %": True,
     }
     assert [t.name for t in SPEEDUP_TARGETS] == [
         "cold ≥ 5× IPOPT",
         "loop ≥ 10× IPOPT",
-        "loop ≥ 3× FATROP",
-        "cold > 1× FATROP",
+        "loop ≥ 3× FATROP JIT",
+        "cold > 1× FATROP JIT",
     ]

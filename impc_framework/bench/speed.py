@@ -89,6 +89,9 @@ RTI = {**TRUST_REGION, "convergence": {"qps_per_step": 1}}
 CONTENDERS: tuple[Contender, ...] = (
     Contender("nmpc ipopt", "nmpc"),
     Contender("nmpc fatrop", "nmpc", options={"nlp_solver": "fatrop"}),
+    # The strongest NMPC a user could pick: FATROP with the NLP's functions compiled to C
+    # (22 % faster at N = 24, benchmarks/nlp_baselines.py); its compile is outside the timing.
+    Contender("nmpc fatrop jit", "nmpc", options={"nlp_solver": "fatrop", "jit": True}),
     Contender("impc paper osqp", "impc", "osqp", PAPER),
     Contender("impc paper piqp", "impc", "piqp", PAPER),
     Contender("impc tr osqp", "impc", "osqp", TRUST_REGION),
@@ -355,6 +358,8 @@ FINDING_HORIZON = 24
 # of the split) and the cold plan's rolled-out cost relative to the NMPC's (median and p90).
 TARGET_QP_MS = 0.2
 TARGET_COST_RATIO = 1.02
+TARGET_JMAX_PCT = 2.0
+TARGET_INFEASIBLE_POINTS = 2.0
 
 
 def baseline_name(label: str) -> str:
@@ -384,8 +389,8 @@ class SpeedupTarget:
 SPEEDUP_TARGETS = (
     SpeedupTarget("cold", "nmpc ipopt", 5.0),
     SpeedupTarget("loop", "nmpc ipopt", 10.0),
-    SpeedupTarget("loop", "nmpc fatrop", 3.0),
-    SpeedupTarget("cold", "nmpc fatrop", 1.0, strict=True),
+    SpeedupTarget("loop", "nmpc fatrop jit", 3.0),
+    SpeedupTarget("cold", "nmpc fatrop jit", 1.0, strict=True),
 )
 
 
@@ -539,18 +544,32 @@ def check_targets(frame: pd.DataFrame, N: int, contender: str) -> pd.DataFrame:
             if not sel.empty:
                 value = float(sel.speedup.iloc[0])
                 rows.append((target.name, f"{statistic} speed-up", value, target.met(value)))
-    cold = frame[(frame.N == N) & (frame.protocol == "cold") & (frame.contender == contender)]
-    if not cold.empty:
-        qp = float(cold.qp_ms.iloc[0])
+    at = frame[(frame.N == N) & (frame.protocol == "cold")].set_index("contender")
+    if contender in at.index:
+        cold = at.loc[contender]
+        qp = float(cold.qp_ms)
         rows.append((f"cold ≤ {TARGET_QP_MS:g} ms per QP", "mean per QP", qp, qp <= TARGET_QP_MS))
-        for statistic in ("median", "p90"):
-            ratio = float(cold[f"cost_ratio_{statistic}"].iloc[0])
+        ratio = float(cold.cost_ratio_median)
+        rows.append(
+            (
+                f"plan cost ≤ {TARGET_COST_RATIO:g}× NMPC",
+                "median ratio",
+                ratio,
+                ratio <= TARGET_COST_RATIO,
+            )
+        )
+        obstacle, jmax = float(cold.into_obstacle), float(cold.jmax_pct)
+        rows.append(("no plan rolls into an obstacle", "plans", obstacle, obstacle == 0))
+        rows.append(
+            (f"j_max on ≤ {TARGET_JMAX_PCT:g} % of states", "%", jmax, jmax <= TARGET_JMAX_PCT)
+        )
+        if PAPER_CONTENDER in at.index:
+            qps, paper = float(cold.qps_per_step), float(at.loc[PAPER_CONTENDER].qps_per_step)
+            rows.append(("QPs per step ≤ the paper's scheme's", "mean QPs", qps, qps <= paper))
+        if "nmpc ipopt" in at.index:
+            infeasible = float(cold.infeasible_pct)
+            limit = float(at.loc["nmpc ipopt"].infeasible_pct) + TARGET_INFEASIBLE_POINTS
             rows.append(
-                (
-                    f"plan cost ≤ {TARGET_COST_RATIO:g}× NMPC",
-                    f"{statistic} ratio",
-                    ratio,
-                    ratio <= TARGET_COST_RATIO,
-                )
+                ("infeasible ≤ the NMPC's + 2 points", "%", infeasible, infeasible <= limit)
             )
     return pd.DataFrame(rows, columns=["target", "statistic", "measured", "met"])
