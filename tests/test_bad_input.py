@@ -31,6 +31,7 @@ from impc_framework.cli import main
 from impc_framework.errors import SpecError
 from impc_framework.fileio import atomic_path, atomic_write
 from impc_framework.model.spec import load_spec, read_spec
+from tests.benchrows import config_row
 
 CANARY = "CANARY"
 BASE, _ = read_spec("unicycle")
@@ -296,24 +297,12 @@ def _block(config_id: str, indices, status: str = "converged") -> BlockResult:
     return BlockResult(config_id, rows, 0.5, "w:1")
 
 
-_CONFIG = {
-    "spec": "s",
-    "method": "impc",
-    "solver": "osqp",
-    "horizon": 4,
-    "mcbf": 2,
-    "gamma": 0.4,
-    "policy": "paper",
-    "accuracy": "low",
-}
-
-
 def _make_store(path: Path, status: str = "converged", config_id: str = "c") -> Path:
     with TrialStore(path) as db:
         x0 = db.add_states(StateSet(np.array([[-3.0, 0, 0, 0], [-2.0, 1, 0, 0]]), "test"))
-        db.add_configs([{"config_id": config_id, "spec_hash": "h", "resolved": "{}", **_CONFIG}])
+        db.add_configs([config_row(config_id)])
         run = db.begin_run("s", {}, {}, 2)
-        db.add_block(run, _block(config_id, [0, 1], status), _CONFIG, x0, None)
+        db.add_block(run, _block(config_id, [0, 1], status), config_row(config_id), x0, None)
         db.end_run(run, "completed", 2, 1.0)
     return path
 
@@ -767,7 +756,7 @@ def test_the_recorded_worker_count_is_the_number_of_processes_run(tmp_path):
     with TrialStore(store) as db:
         x0 = db.add_states(states)
         run = db.begin_run("s", {}, {}, 2)
-        db.add_block(run, _block(cid, [0, 1]), {**_CONFIG, "spec": "unicycle"}, x0, None)
+        db.add_block(run, _block(cid, [0, 1]), config_row(cid, spec="unicycle"), x0, None)
     result = run_sweep("unicycle", grid, states, store=store, workers=8, progress=False)
     assert result.inserted == 0
     assert result.settings["workers"] == 0

@@ -37,6 +37,7 @@ from impc_framework.data import data_path
 from impc_framework.errors import SpecError
 from impc_framework.methods import make_controller
 from impc_framework.model.spec import load_spec
+from tests.benchrows import config_row
 
 PAPER_STATES = data_path("initial_states_1000.csv")
 
@@ -194,22 +195,6 @@ def _block(config_id: str, indices, status="converged") -> BlockResult:
     return BlockResult(config_id, rows, 0.5, "w:1")
 
 
-def _config_row(config_id: str) -> dict:
-    return {
-        "config_id": config_id,
-        "spec": "s",
-        "spec_hash": "h",
-        "method": "impc",
-        "solver": "osqp",
-        "horizon": 4,
-        "mcbf": 2,
-        "gamma": 0.4,
-        "policy": "paper",
-        "accuracy": "low",
-        "resolved": "{}",
-    }
-
-
 def test_store_writes_each_pair_once_and_keeps_x0_exact(tmp_path):
     path = tmp_path / "s.sqlite"
     # Floats whose shortest repr has 17 digits: a lossy encoding would change them.
@@ -222,10 +207,10 @@ def test_store_writes_each_pair_once_and_keeps_x0_exact(tmp_path):
     states = StateSet(X, "test")
     with TrialStore(path) as db:
         x0 = db.add_states(states)
-        db.add_configs([_config_row("c")])
+        db.add_configs([config_row("c")])
         run = db.begin_run("s", {}, {}, 2)
-        assert db.add_block(run, _block("c", [0, 1]), _config_row("c"), x0, None) == 2
-        assert db.add_block(run, _block("c", [1]), _config_row("c"), x0, None) == 0
+        assert db.add_block(run, _block("c", [0, 1]), config_row("c"), x0, None) == 2
+        assert db.add_block(run, _block("c", [1]), config_row("c"), x0, None) == 0
         assert db.finished() == {("c", 0), ("c", 1)}
         with pytest.raises(SpecError, match="another sweep"):
             TrialStore(path)

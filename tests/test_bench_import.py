@@ -24,40 +24,20 @@ from impc_framework.bench import (
     run_sweep,
     summarize,
 )
-from impc_framework.bench.worker import ERROR, BlockResult
+from impc_framework.bench.worker import ERROR, BlockResult, error_trial
 from impc_framework.cli import app
 from impc_framework.errors import SpecError
+from tests.benchrows import config_row
 
 pytestmark = pytest.mark.slow
 
 GRID = Grid(methods=("impc", "nmpc"), horizons=(4,), mcbfs=(2,), gammas=(0.4,))
 STATES, SEED = 3, 5
 # A trial whose controller raised: the NULLs and empty texts a CSV export has to tell apart.
-ERROR_CONFIG = {
-    "config_id": "impc-osqp/N4/m2/g0.4/paper/low/0123456789",
-    "spec": "unicycle",
-    "spec_hash": "0123456789",
-    "method": "impc",
-    "solver": "osqp",
-    "horizon": 4,
-    "mcbf": 2,
-    "gamma": 0.4,
-    "policy": "paper",
-    "accuracy": "low",
-    "resolved": "{}",
-}
-ERROR_ROW = {
-    "status": ERROR,
-    "qp_status": "",
-    "iterations": 0,
-    "qp_iterations": 0,
-    "time_s": float("nan"),
-    "solver_time_s": float("nan"),
-    "u0": None,
-    "h_min": None,
-    "message": "RuntimeError: a bug",
-    "created_at": "2026-01-01T00:00:00+00:00",
-}
+ERROR_CONFIG = config_row(
+    "impc-osqp/N4/m2/g0.4/paper/low/0123456789", spec="unicycle", spec_hash="0123456789"
+)
+ERROR_ROW = error_trial("RuntimeError: a bug", "2026-01-01T00:00:00+00:00")
 
 
 def _table(store: Path, table: str) -> list[tuple]:

@@ -206,8 +206,8 @@ def test_targets_are_checked_on_both_statistics(tmp_path):
         # The quality targets: the median cost, not its p90 (1.03 here).
         "plan cost ≤ 1.02× NMPC median ratio": True,
         "no plan rolls into an obstacle plans": True,
-        "j_max on ≤ 2 % of states %": True,
-        "infeasible ≤ the NMPC's + 2 points %": True,
+        "j_max on ≤ 2 % of states % of states": True,
+        "infeasible ≤ the NMPC's + 2 points % of states": True,
     }
     assert [t.name for t in SPEEDUP_TARGETS] == [
         "cold ≥ 5× IPOPT",

@@ -561,7 +561,12 @@ def check_targets(frame: pd.DataFrame, N: int, contender: str) -> pd.DataFrame:
         obstacle, jmax = float(cold.into_obstacle), float(cold.jmax_pct)
         rows.append(("no plan rolls into an obstacle", "plans", obstacle, obstacle == 0))
         rows.append(
-            (f"j_max on ≤ {TARGET_JMAX_PCT:g} % of states", "%", jmax, jmax <= TARGET_JMAX_PCT)
+            (
+                f"j_max on ≤ {TARGET_JMAX_PCT:g} % of states",
+                "% of states",
+                jmax,
+                jmax <= TARGET_JMAX_PCT,
+            )
         )
         if PAPER_CONTENDER in at.index:
             qps, paper = float(cold.qps_per_step), float(at.loc[PAPER_CONTENDER].qps_per_step)
@@ -570,6 +575,11 @@ def check_targets(frame: pd.DataFrame, N: int, contender: str) -> pd.DataFrame:
             infeasible = float(cold.infeasible_pct)
             limit = float(at.loc["nmpc ipopt"].infeasible_pct) + TARGET_INFEASIBLE_POINTS
             rows.append(
-                ("infeasible ≤ the NMPC's + 2 points", "%", infeasible, infeasible <= limit)
+                (
+                    "infeasible ≤ the NMPC's + 2 points",
+                    "% of states",
+                    infeasible,
+                    infeasible <= limit,
+                )
             )
     return pd.DataFrame(rows, columns=["target", "statistic", "measured", "met"])

@@ -87,24 +87,29 @@ def _nan_sum(values: np.ndarray) -> float:
     return float(finite.sum()) if finite.size else float("nan")
 
 
+def error_trial(message: str, created_at: str | None = None) -> dict[str, Any]:
+    """The row of ``trials`` of a trial whose controller raised (``status`` :data:`ERROR`)."""
+    return {
+        "status": ERROR,
+        "qp_status": "",
+        "iterations": 0,
+        "qp_iterations": 0,
+        "time_s": float("nan"),
+        "solver_time_s": float("nan"),
+        "u0": None,
+        "h_min": None,
+        "message": message,
+        "created_at": created_at or now(),
+    }
+
+
 def run_trial(controller: Controller, x0: np.ndarray) -> dict[str, Any]:
     """One time step from ``x0: (n,)`` on a fresh controller state → a row of ``trials``."""
     controller.reset()
     try:
         result = controller.step(x0)
     except Exception as exc:  # noqa: BLE001 - one bad trial must not end a sweep of thousands
-        return {
-            "status": ERROR,
-            "qp_status": "",
-            "iterations": 0,
-            "qp_iterations": 0,
-            "time_s": float("nan"),
-            "solver_time_s": float("nan"),
-            "u0": None,
-            "h_min": None,
-            "message": f"{type(exc).__name__}: {exc}",
-            "created_at": now(),
-        }
+        return error_trial(f"{type(exc).__name__}: {exc}")
     applied = result.status.applied
     model = controller.spec.model
     h_min = None
