@@ -227,18 +227,7 @@ def test_store_writes_each_pair_once_and_keeps_x0_exact(tmp_path):
 
 
 def test_summary_leaves_infeasible_trials_out_of_the_times():
-    base = {
-        "spec": "s",
-        "method": "impc",
-        "solver": "osqp",
-        "horizon": 4,
-        "mcbf": 2,
-        "gamma": 0.4,
-        "policy": "paper",
-        "accuracy": "low",
-        "config_id": "c",
-        "solver_time_s": 0.0,
-    }
+    base = {**config_row("c"), "solver_time_s": 0.0}
     rows = [
         (0.1, "converged", 2),
         (0.2, "converged", 4),
