@@ -361,8 +361,8 @@ class TrustRegion:
             # decides on every step.
             delta = float(np.linalg.norm(out.X - Xbar))
             # Near the plan the Gauss-Newton model keeps asking for steps the merit rejects,
-            # so Δ, not the policy, ended most steps: with ``decrease`` 1e-2, 12.8 → 8.3 QPs
-            # per cold step on the paper's states, median cost 1.0002× → 1.0018× the NMPC's.
+            # so Δ, not the policy, ended most steps: with ``decrease`` 3e-3, 12.8 → 9.8 QPs
+            # per cold step on the paper's states, median cost 1.0002× → 1.0007× the NMPC's.
             enough = max(_PRED_TOL * max(1.0, abs(phi)), cfg.decrease * abs(phi))
             done = predicted <= enough or conv.converged(
                 delta, float(np.linalg.norm(Xbar)), Xbar.size
