@@ -24,6 +24,12 @@ mpc:
   omega_ref: 1
   distance_states: [x, y]
   convergence: {policy: paper, abs: 1.0e-4, rel: 1.0e-2, max_iterations: 1000}
+  # The iteration as the defaults have it, spelled out: the consistent linearization under an
+  # input trust region (a step ends when a QP predicts less than 0.3 % of the merit to gain),
+  # with the elastic state box. `linearization: previous-iterate` is the paper's Eq. (16b).
+  linearization: sqp
+  globalization: {method: trust-region, radius: 2.0, decrease: 3.0e-3}
+  elastic: {weight: 1.0e4}
 simulation:
   initial_state: [-3, 0, 0, 0]
   steps: 45

@@ -790,6 +790,23 @@ def test_yaml_merge_keys_may_override_and_plain_scalars_broadcast(tmp_path):
     assert load_spec("unicycle", gamma=0.6).mpc.gamma == (0.6, 0.6)
 
 
+@pytest.mark.parametrize(
+    ("written", "read"),
+    [("1.0e4", 1.0e4), ("1e4", 1.0e4), ("2E-3", 2e-3), (".5e3", 500.0), ("1.0e+4", 1.0e4)],
+)
+def test_yaml_exponents_are_numbers_as_in_yaml_1_2_and_toml(tmp_path, written, read):
+    """PyYAML reads ``1.0e4`` as text (YAML 1.1); a spec reads it as the number it is written
+    as, while a quoted one stays text and is refused."""
+    path = tmp_path / "s.yaml"
+    path.write_text(_base_text().replace("mpc:\n", f"mpc:\n  elastic: {{weight: {written}}}\n", 1))
+    assert load_spec(path).mpc.elastic_box.weight == pytest.approx(read)
+    path.write_text(
+        _base_text().replace("mpc:\n", f'mpc:\n  elastic: {{weight: "{written}"}}\n', 1)
+    )
+    with pytest.raises(SpecError, match="mpc.elastic.weight"):
+        load_spec(path)
+
+
 @pytest.mark.slow
 def test_a_real_subprocess_reports_bad_input_in_one_line(tmp_path):
     path = tmp_path / "s.yaml"

@@ -2,6 +2,8 @@
 
 What this adds to ``yaml.safe_load`` / ``tomllib``: a size limit before reading, UTF-8 text or
 one error, duplicate keys refused (YAML lets the last one win silently), only string keys,
+numbers in exponent form without a dot or a sign (``1e4``, ``1.0e4``) read as numbers, as YAML
+1.2 and TOML read them (PyYAML's YAML 1.1 rules make them text),
 and a walk of the loaded document that counts every value as if each alias were expanded and
 measures its depth, so a billion-laughs file or a cyclic alias is refused before any code
 walks the document. See :mod:`impc_framework.limits`.
@@ -9,6 +11,7 @@ walks the document. See :mod:`impc_framework.limits`.
 
 from __future__ import annotations
 
+import re
 import tomllib
 from collections.abc import Mapping
 from pathlib import Path
@@ -46,6 +49,14 @@ class _StrictLoader(yaml.SafeLoader):
                 )
             seen[key] = key_node.start_mark
         return super().construct_mapping(node, deep=deep)
+
+
+# YAML 1.2's floats with an exponent, which YAML 1.1 (PyYAML) reads as strings unless they have
+# both a dot and a signed exponent: ``weight: 1.0e4`` would otherwise be refused as text.
+_EXPONENT_FLOAT = re.compile(r"^[-+]?(?:[0-9][0-9_]*(?:\.[0-9_]*)?|\.[0-9_]+)[eE][-+]?[0-9]+$")
+_StrictLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float", _EXPONENT_FLOAT, list("-+0123456789.")
+)
 
 
 def _measure(data: Any, origin: str) -> None:
