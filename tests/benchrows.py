@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from typing import Any
+
+from impc_framework.bench.worker import BlockResult
 
 
 def config_row(config_id: str, **changes: Any) -> dict[str, Any]:
@@ -21,3 +24,25 @@ def config_row(config_id: str, **changes: Any) -> dict[str, Any]:
         "resolved": "{}",
         **changes,
     }
+
+
+def block_result(config_id: str, indices: Iterable[int], status: str = "converged") -> BlockResult:
+    """A worker's block of trials for ``indices`` of ``config_id``, each with ``status``
+    (``time_s`` 0.01·(i + 1), so that statistics over them differ)."""
+    rows = tuple(
+        {
+            "state_index": i,
+            "status": status,
+            "qp_status": "solved",
+            "iterations": 3,
+            "qp_iterations": 30,
+            "time_s": 0.01 * (i + 1),
+            "solver_time_s": 0.001,
+            "u0": "[0.0, 0.0]",
+            "h_min": 1.0,
+            "message": "",
+            "created_at": "t",
+        }
+        for i in indices
+    )
+    return BlockResult(config_id, rows, 0.5, "w:1")

@@ -25,13 +25,12 @@ import yaml
 
 from impc_framework.bench import StateSet, TrialStore, export_trials, run_sweep, summarize
 from impc_framework.bench.grid import Grid, SpecSource
-from impc_framework.bench.worker import BlockResult
 from impc_framework.boundary import error_line
 from impc_framework.cli import main
 from impc_framework.errors import SpecError
 from impc_framework.fileio import atomic_path, atomic_write
 from impc_framework.model.spec import load_spec, read_spec
-from tests.benchrows import config_row
+from tests.benchrows import block_result, config_row
 
 CANARY = "CANARY"
 BASE, _ = read_spec("unicycle")
@@ -277,32 +276,12 @@ def test_spec_file_rows(scratch, capsys, row, name, content, field, value):
 # --- the store -----------------------------------------------------------------------------
 
 
-def _block(config_id: str, indices, status: str = "converged") -> BlockResult:
-    rows = tuple(
-        {
-            "state_index": i,
-            "status": status,
-            "qp_status": "solved",
-            "iterations": 3,
-            "qp_iterations": 30,
-            "time_s": 0.01,
-            "solver_time_s": 0.001,
-            "u0": "[0.0, 0.0]",
-            "h_min": 1.0,
-            "message": "",
-            "created_at": "t",
-        }
-        for i in indices
-    )
-    return BlockResult(config_id, rows, 0.5, "w:1")
-
-
 def _make_store(path: Path, status: str = "converged", config_id: str = "c") -> Path:
     with TrialStore(path) as db:
         x0 = db.add_states(StateSet(np.array([[-3.0, 0, 0, 0], [-2.0, 1, 0, 0]]), "test"))
         db.add_configs([config_row(config_id)])
         run = db.begin_run("s", {}, {}, 2)
-        db.add_block(run, _block(config_id, [0, 1], status), config_row(config_id), x0, None)
+        db.add_block(run, block_result(config_id, [0, 1], status), config_row(config_id), x0, None)
         db.end_run(run, "completed", 2, 1.0)
     return path
 
@@ -756,7 +735,7 @@ def test_the_recorded_worker_count_is_the_number_of_processes_run(tmp_path):
     with TrialStore(store) as db:
         x0 = db.add_states(states)
         run = db.begin_run("s", {}, {}, 2)
-        db.add_block(run, _block(cid, [0, 1]), config_row(cid, spec="unicycle"), x0, None)
+        db.add_block(run, block_result(cid, [0, 1]), config_row(cid, spec="unicycle"), x0, None)
     result = run_sweep("unicycle", grid, states, store=store, workers=8, progress=False)
     assert result.inserted == 0
     assert result.settings["workers"] == 0

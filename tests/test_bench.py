@@ -31,13 +31,13 @@ from impc_framework.bench import (
     summarize,
 )
 from impc_framework.bench.grid import NMPC_SOLVER
-from impc_framework.bench.worker import BlockResult, run_trial
+from impc_framework.bench.worker import run_trial
 from impc_framework.cli import app
 from impc_framework.data import data_path
 from impc_framework.errors import SpecError
 from impc_framework.methods import make_controller
 from impc_framework.model.spec import load_spec
-from tests.benchrows import config_row
+from tests.benchrows import block_result, config_row
 
 PAPER_STATES = data_path("initial_states_1000.csv")
 
@@ -175,26 +175,6 @@ def test_a_trial_starts_from_a_fresh_controller_state(unicycle):
     assert first["time_s"] > 0 and first["solver_time_s"] >= 0
 
 
-def _block(config_id: str, indices, status="converged") -> BlockResult:
-    rows = tuple(
-        {
-            "state_index": i,
-            "status": status,
-            "qp_status": "solved",
-            "iterations": 3,
-            "qp_iterations": 30,
-            "time_s": 0.01 * (i + 1),
-            "solver_time_s": 0.001,
-            "u0": "[0.0, 0.0]",
-            "h_min": 1.0,
-            "message": "",
-            "created_at": "t",
-        }
-        for i in indices
-    )
-    return BlockResult(config_id, rows, 0.5, "w:1")
-
-
 def test_store_writes_each_pair_once_and_keeps_x0_exact(tmp_path):
     path = tmp_path / "s.sqlite"
     # Floats whose shortest repr has 17 digits: a lossy encoding would change them.
@@ -209,8 +189,8 @@ def test_store_writes_each_pair_once_and_keeps_x0_exact(tmp_path):
         x0 = db.add_states(states)
         db.add_configs([config_row("c")])
         run = db.begin_run("s", {}, {}, 2)
-        assert db.add_block(run, _block("c", [0, 1]), config_row("c"), x0, None) == 2
-        assert db.add_block(run, _block("c", [1]), config_row("c"), x0, None) == 0
+        assert db.add_block(run, block_result("c", [0, 1]), config_row("c"), x0, None) == 2
+        assert db.add_block(run, block_result("c", [1]), config_row("c"), x0, None) == 0
         assert db.finished() == {("c", 0), ("c", 1)}
         with pytest.raises(SpecError, match="another sweep"):
             TrialStore(path)
