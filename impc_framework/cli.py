@@ -15,7 +15,7 @@ from typer.core import TyperCommand, TyperGroup
 
 from impc_framework.boundary import BAD_INPUT, error_line
 from impc_framework.errors import SolverNotFound, SpecError
-from impc_framework.fileio import atomic_path, atomic_write, guard_output
+from impc_framework.fileio import atomic_path, atomic_write, guard_outputs
 
 app = typer.Typer(
     add_completion=False,
@@ -60,10 +60,9 @@ def _fail(message: str) -> None:
 
 
 def _outputs(spec: str, **paths: Path | None) -> None:
-    """Refuse, before any work, an output that is the spec itself, a store or a folder."""
-    for field, path in paths.items():
-        if path is not None:
-            guard_output(path, field, inputs=[spec] if Path(spec).is_file() else [])
+    """Refuse, before any work, an output that is the spec itself, a store, a folder, a device
+    or FIFO, or the same file as another output of the command."""
+    guard_outputs(paths, inputs=[spec] if Path(spec).is_file() else [])
     plot = paths.get("plot")
     if plot is not None:
         from matplotlib.backend_bases import FigureCanvasBase
@@ -71,6 +70,19 @@ def _outputs(spec: str, **paths: Path | None) -> None:
         formats = FigureCanvasBase.get_supported_filetypes()
         if plot.suffix.lstrip(".").lower() not in formats:
             raise SpecError("plot", str(plot), f"needs a suffix among {', '.join(formats)}")
+
+
+def _method_flags(method: str, impc_only: dict, nmpc_only: dict) -> None:
+    """Refuse a flag the chosen method would ignore (the JSON would record it as if used)."""
+    for wanted, flags in (("impc", impc_only), ("nmpc", nmpc_only)):
+        given = [flag for flag, value in flags.items() if value is not None]
+        if given and (method == "impc") != (wanted == "impc"):
+            raise SpecError(
+                "method",
+                method,
+                f"{', '.join(given)} apply to --method {wanted} only; "
+                f"{', '.join(flags)} are {wanted}'s",
+            )
 
 
 @app.command(
@@ -128,6 +140,17 @@ def simulate(
     if policy is not None:
         overrides["convergence"] = {"policy": policy}
     try:
+        _method_flags(
+            method,
+            {
+                "--solver": solver,
+                "--policy": policy,
+                "--accuracy": accuracy,
+                "--path": path,
+                "--linearization": linearization,
+            },
+            {"--variant": variant, "--initial-guess": initial_guess, "--nlp-solver": nlp_solver},
+        )
         _outputs(spec, json=json_path, plot=plot, animate=animate)
         # One --gamma value stands for every order, as a scalar in the spec does.
         gammas = (gamma[0] if len(gamma) == 1 else gamma) if gamma else None
@@ -147,15 +170,14 @@ def simulate(
             }.items()
             if v is not None
         }
-        if nmpc_options and method != "nmpc":
-            raise SpecError(
-                "method", method, "--variant, --initial-guess and --nlp-solver need --method nmpc"
-            )
         controller = make_controller(loaded, method, solver, **nmpc_options)
         traj = run(controller, steps=steps)
     except (SpecError, SolverNotFound) as exc:
         _fail(str(exc))
     summary = summarize_run(loaded, traj)
+    # The verdict goes to stderr first: a failing stdout (a full disk) must not swallow it.
+    for line in summary.problems:
+        err_console.print(f"[bold yellow]{escape(line)}[/]", highlight=False, soft_wrap=True)
     console.print(
         summary_table(
             summary,
@@ -163,8 +185,6 @@ def simulate(
             f"m_cbf = {loaded.mpc.mcbf}, γ = {list(loaded.mpc.gamma)}",
         )
     )
-    for line in summary.problems:
-        err_console.print(f"[bold yellow]{escape(line)}[/]", highlight=False, soft_wrap=True)
     if json_path is not None:
         atomic_write(json_path, json.dumps(trajectory_record(loaded, traj, summary), indent=2))
         console.print(f"wrote {json_path}")
@@ -187,6 +207,7 @@ def simulate(
         console.print(f"wrote {animate}")
     if (
         traj.status != "completed"
+        or summary.nonfinite_steps
         or (fail_on_unsafe and not summary.safe)
         or (fail_on_jmax and summary.max_iterations_steps)
         or (fail_on_stall and summary.stalled)

@@ -13,6 +13,7 @@ from impc_framework.cftoc import CFTOC
 from impc_framework.config import ACCURACY_TIERS
 from impc_framework.errors import SpecError
 from impc_framework.iteration import IterationScheme, QPOutcome, scheme_for
+from impc_framework.model.finite import check_numbers
 from impc_framework.model.spec import Spec
 from impc_framework.model.world import check_time
 
@@ -229,6 +230,14 @@ class IterativeMPC:
         defaults); time and parameters only change values of the compiled CFTOC."""
         x = validate.state(x, self.model.system.n)
         t, params = check_time(t), self.model.world.resolve(parameters)
+        check_numbers(
+            self.model,
+            self.spec.reference,
+            np.vstack([x, x]),
+            np.array([t, t + self.config.horizon * self.model.system.dt]),
+            params,
+            varying_only=True,
+        )
         self.cftoc.set_time(t, params)
         self._world_now, self._timed = (t, params), {False}
         t_start = time.perf_counter()

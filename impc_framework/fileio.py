@@ -5,14 +5,20 @@ Every output now goes through :func:`atomic_path`: written to a temporary file i
 folder and renamed over the destination only when complete, so a crash or a full disk leaves
 the old file intact; and :func:`guard_output` refuses a destination that is one of the command's
 inputs (after resolving links) or any existing SQLite file unless the user forces it.
+
+Only a regular file or a new path is ever written: ``--json /dev/full`` once replaced the
+character device by a regular file (the rename went over it), and a FIFO as an output hung
+the command (it was opened to look for a SQLite header). A destination that is a symbolic link
+is written at the link's target, and the link stays.
 """
 
 from __future__ import annotations
 
 import contextlib
 import os
+import stat
 import tempfile
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable, Iterator, Mapping
 from pathlib import Path
 
 from impc_framework.errors import SpecError
@@ -22,9 +28,35 @@ SQLITE_MAGIC = b"SQLite format 3\x00"
 _SIDECARS = ("-wal", "-shm", "-journal", ".lock")
 
 
-def is_sqlite(path: str | Path) -> bool:
-    """Whether ``path`` is an existing file that starts with SQLite's header."""
+_KINDS = (
+    (stat.S_ISDIR, "a directory"),
+    (stat.S_ISFIFO, "a FIFO (named pipe)"),
+    (stat.S_ISCHR, "a character device"),
+    (stat.S_ISBLK, "a block device"),
+    (stat.S_ISSOCK, "a socket"),
+)
+
+
+def file_kind(path: str | Path) -> str | None:
+    """What ``path`` is when it exists and is not a regular file (links followed): "a FIFO
+    (named pipe)", "a character device", …; ``None`` for a regular file or a missing path.
+
+    Only ``stat`` is used: nothing is opened, so a FIFO cannot block the caller.
+    """
     try:
+        mode = os.stat(path).st_mode
+    except (FileNotFoundError, NotADirectoryError):
+        return None
+    if stat.S_ISREG(mode):
+        return None
+    return next((what for test, what in _KINDS if test(mode)), "not a regular file")
+
+
+def is_sqlite(path: str | Path) -> bool:
+    """Whether ``path`` is an existing regular file that starts with SQLite's header."""
+    try:
+        if not stat.S_ISREG(os.stat(path).st_mode):
+            return False
         with open(path, "rb") as fh:
             return fh.read(len(SQLITE_MAGIC)) == SQLITE_MAGIC
     except OSError:
@@ -36,10 +68,14 @@ def guard_output(
 ) -> Path:
     """``out`` unless it would destroy data: raise :class:`SpecError` naming ``field``.
 
-    Refused always: a destination that resolves to one of ``inputs`` or to a file SQLite keeps
-    beside one (``-wal``, ``-shm``, …), or an existing directory. Refused unless ``force``: any
-    other existing SQLite file.
+    Refused always: ``-`` (no output here means stdout), a destination that resolves to one of
+    ``inputs`` or to a file SQLite keeps beside one (``-wal``, ``-shm``, …), or an existing
+    path that is not a regular file (a directory, a device, a FIFO, a socket). Refused unless
+    ``force``: any other existing SQLite file. A symbolic link is judged (and later written)
+    at its target.
     """
+    if str(out) == "-":
+        raise SpecError(field, str(out), "stdout is not an output here; give a file path")
     out = Path(out)
     target = out.resolve()
     protected = set()
@@ -48,13 +84,43 @@ def guard_output(
         protected |= {resolved, *(resolved.with_name(resolved.name + s) for s in _SIDECARS)}
     if target in protected:
         raise SpecError(field, str(out), "is an input of this command; choose another path")
-    if target.is_dir():
-        raise SpecError(field, str(out), "is a directory; give a file path")
+    kind = file_kind(target)
+    if kind is not None:
+        raise SpecError(
+            field, str(out), f"is {kind}; outputs are written only to regular files or new paths"
+        )
     if is_sqlite(target) and not force:
         raise SpecError(
             field, str(out), "is an existing SQLite file; refusing to overwrite it (pass --force)"
         )
     return out
+
+
+def guard_outputs(
+    outputs: Mapping[str, str | Path | None],
+    *,
+    inputs: Iterable[str | Path] = (),
+    force: bool = False,
+) -> None:
+    """:func:`guard_output` for each of a command's outputs (``{field: path}``, ``None``
+    skipped), and no two of them the same file (same resolved path, or the same inode
+    through a hard link): the second would overwrite the first."""
+    inputs = list(inputs)
+    seen: dict[tuple, str] = {}
+    for field, out in outputs.items():
+        if out is None:
+            continue
+        guard_output(out, field, inputs=inputs, force=force)
+        target = Path(out).resolve()
+        try:
+            info = os.stat(target)
+            keys = {("path", target), ("inode", info.st_dev, info.st_ino)}
+        except FileNotFoundError:
+            keys = {("path", target)}
+        clash = next((seen[k] for k in keys if k in seen), None)
+        if clash is not None:
+            raise SpecError(field, str(out), f"is the same file as --{clash}; give another path")
+        seen.update(dict.fromkeys(keys, field))
 
 
 def _umask() -> int:
@@ -69,9 +135,14 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
 
     The caller writes the whole output to the yielded path; the rename is atomic on POSIX, so
     readers see the old file or the new one, never a half-written one. On an exception the
-    temporary file is removed and ``path`` is untouched. Missing parent folders are created.
+    temporary file is removed and ``path`` is untouched. Missing parent folders are created. A
+    symbolic link is followed (its target is replaced, the link stays); an existing path that
+    is not a regular file is refused (:class:`SpecError`, field ``output``), never replaced.
     """
-    path = Path(path)
+    path = Path(path).resolve()
+    kind = file_kind(path)
+    if kind is not None:
+        raise SpecError("output", str(path), f"is {kind}; only a regular file is replaced")
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=path.suffix, dir=path.parent)
     os.close(fd)

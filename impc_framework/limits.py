@@ -59,3 +59,5 @@ EXPRESSION_CHARS = Limit(
 )
 # The CFTOC's data grow with N (and a dense fallback with N²): N = 10⁶ asked for 7 TiB.
 HORIZON = Limit("IMPC_MAX_HORIZON", 1000, "horizon N")
+# States of one store (a sweep's sample or an import's indices): the paper used 1000.
+STATES = Limit("IMPC_MAX_STATES", 1_000_000, "number of states")

@@ -22,6 +22,8 @@ import fcntl
 import html
 import json
 import re
+import shutil
+import tempfile
 import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
@@ -332,19 +334,28 @@ def run_report(
         log(f"running {study.name}")
         start = time.perf_counter()
         error = ""
-        try:
-            pm.execute_notebook(
-                source / f"{study.name}.ipynb",
-                out / NOTEBOOKS / f"{study.name}.ipynb",
-                parameters={k: v for k, v in given.items() if k in study.parameters},
-                kernel_name=KERNEL,
-                cwd=str(out),
-                progress_bar=False,
-                # ipykernel ≥ 7 warns on every start that a local TCP kernel is unencrypted.
-                extra_arguments=["--IPKernelApp.log_level=ERROR"],
-            )
-        except Exception as exc:  # noqa: BLE001 - one failed study must not stop the others
-            error = f"{type(exc).__name__}: {str(exc).strip().splitlines()[-1] if str(exc) else ''}"
+        # Executed outside the report and moved in when papermill is done (also after a failed
+        # cell): a killed run must not leave a half-executed notebook in OUT.
+        with tempfile.TemporaryDirectory(prefix="impc-report-") as scratch:
+            executed = Path(scratch) / f"{study.name}.ipynb"
+            try:
+                pm.execute_notebook(
+                    source / f"{study.name}.ipynb",
+                    executed,
+                    parameters={k: v for k, v in given.items() if k in study.parameters},
+                    kernel_name=KERNEL,
+                    cwd=str(out),
+                    progress_bar=False,
+                    # ipykernel ≥ 7 warns on every start that a local TCP kernel is unencrypted.
+                    extra_arguments=["--IPKernelApp.log_level=ERROR"],
+                )
+            except Exception as exc:  # noqa: BLE001 - one failed study must not stop the others
+                error = (
+                    f"{type(exc).__name__}: {str(exc).strip().splitlines()[-1] if str(exc) else ''}"
+                )
+            if executed.is_file():
+                with atomic_path(out / NOTEBOOKS / f"{study.name}.ipynb") as tmp:
+                    shutil.copyfile(executed, tmp)
         missing = tuple(
             str(p.relative_to(out))
             for p in expected_files(out, [study])

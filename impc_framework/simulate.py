@@ -10,6 +10,7 @@ import numpy as np
 
 from impc_framework import validate
 from impc_framework.controller import StepResult
+from impc_framework.errors import SpecError
 from impc_framework.model.spec import Spec
 
 
@@ -92,6 +93,13 @@ def simulate(
 
     def world_at(t: float, x: np.ndarray) -> np.ndarray:
         given = parameters(t, x.copy()) if callable(parameters) else parameters
+        if callable(parameters) and given is None:
+            # Silently "the defaults" hid a perception callback that forgot to return.
+            raise SpecError(
+                "parameters",
+                parameters,
+                f"returned None at t = {t:g} s; return a mapping ({{}} keeps every default)",
+            )
         return world.resolve(given)
 
     controller.reset()

@@ -52,6 +52,8 @@ class RunSummary:
     ``h(x_t) < 0``; ``max_iterations_steps`` the steps that stopped at ``j_max`` (their input
     was applied, as in Algorithm 1); ``infeasible_steps`` the steps the solver declared
     infeasible; ``solver_errors`` every other failed step, with the solver's own message.
+    ``nonfinite_steps`` the time indices of the plant states where some ``h`` is NaN or ±inf:
+    nothing is known of their safety, so they are never counted safe.
     """
 
     name: str
@@ -74,16 +76,22 @@ class RunSummary:
     mean_iterations: float
     max_iterations: int
     mean_step_time_s: float
+    nonfinite_steps: tuple[int, ...] = ()
 
     @property
     def safe(self) -> bool:
-        """No plant state with ``h < 0``."""
-        return not self.unsafe_steps
+        """No plant state with ``h < 0``, and every ``h`` finite."""
+        return not self.unsafe_steps and not self.nonfinite_steps
 
     @property
     def problems(self) -> list[str]:
         """One line per kind of trouble (empty when there is none)."""
         lines = []
+        if self.nonfinite_steps:
+            lines.append(
+                f"NON-FINITE: h is NaN or inf at {len(self.nonfinite_steps)} plant state(s) "
+                f"(first t = {self.nonfinite_steps[0]}): their safety is unknown"
+            )
         if self.unsafe_steps:
             lines.append(
                 f"UNSAFE: {len(self.unsafe_steps)} step(s) with h < 0 on the plant "
@@ -133,6 +141,7 @@ def summarize_run(spec: Spec, traj: Trajectory, stall: StallTest | None = None) 
     initial = traj.distance(spec.target_at(traj.times[0], traj.parameters[0]), states, step=0)
     final = traj.distance(spec.target_at(traj.times[-1], traj.parameters[-1]), states)
     unsafe = tuple(int(t) for t in np.flatnonzero((traj.h < 0).any(axis=1))) if traj.h.size else ()
+    nonfinite = tuple(int(t) for t in np.flatnonzero(~np.isfinite(traj.h).all(axis=1)))
     by_status: dict[StepStatus, list[int]] = {s: [] for s in StepStatus}
     for t, result in enumerate(traj.results):
         by_status[result.status].append(t)
@@ -164,6 +173,7 @@ def summarize_run(spec: Spec, traj: Trajectory, stall: StallTest | None = None) 
         mean_iterations=float(np.mean(iters)),
         max_iterations=int(max(iters)),
         mean_step_time_s=float(np.mean([r.time_s for r in traj.results] or [np.nan])),
+        nonfinite_steps=nonfinite,
     )
 
 
@@ -219,7 +229,13 @@ def summary_table(summary: RunSummary, title: str):
     table.add_column("value", justify="right")
     table.add_row("status", summary.status)
     table.add_row("steps run", str(summary.steps_run))
-    verdict = "safe" if summary.safe else f"UNSAFE at {len(summary.unsafe_steps)} step(s)"
+    verdict = (
+        f"NON-FINITE at {len(summary.nonfinite_steps)} step(s)"
+        if summary.nonfinite_steps
+        else "safe"
+        if summary.safe
+        else f"UNSAFE at {len(summary.unsafe_steps)} step(s)"
+    )
     table.add_row("min h on the plant", f"{summary.min_h:.4f}  ({verdict})")
     table.add_row("unsafe steps (h < 0)", _steps(summary.unsafe_steps))
     table.add_row("steps at j_max", _steps(summary.max_iterations_steps))

@@ -165,7 +165,15 @@ def names(values: Iterable[str], field: str, *, ascii_only: bool = False) -> lis
 
 def state(x: Any, n: int, field: str = "state") -> np.ndarray:
     """The state passed to ``step(x)``: ``(n,)`` finite reals; a 2-D, complex or string array
-    or a wrong length is an error, never flattened or cast."""
+    or a wrong length is an error, never flattened or cast; so is a masked array with a
+    masked entry (``np.asarray`` would drop the mask and use the hidden value)."""
+    if np.ma.is_masked(x):
+        raise SpecError(
+            field,
+            np.ma.getdata(x).tolist(),
+            "is a masked array with masked entries; fill them"
+            " explicitly (x.filled(value)) or pass a plain array",
+        )
     array = np.asarray(x)
     if array.dtype.kind not in "iuf":
         raise SpecError(field, x, f"must be {n} real numbers, not dtype {array.dtype}")

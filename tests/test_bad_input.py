@@ -10,12 +10,15 @@ the :class:`SpecError`'s field and one-line message.
 from __future__ import annotations
 
 import copy
+import csv
 import hashlib
 import json
 import os
 import sqlite3
+import stat
 import subprocess
 import sys
+import tempfile
 from collections.abc import Callable
 from pathlib import Path
 
@@ -34,6 +37,7 @@ from tests.benchrows import block_result, config_row
 
 CANARY = "CANARY"
 BASE, _ = read_spec("unicycle")
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
 
 def _edit(dotted: str, value: object) -> str:
@@ -56,6 +60,21 @@ def _base_text() -> str:
 
 def _nested(levels: int) -> str:
     return _base_text() + "extra: " + "[" * levels + "]" * levels + "\n"
+
+
+def _moving(ox: float) -> str:
+    """The moving-obstacle example with the default of its parameter ``ox`` set."""
+    doc = yaml.safe_load((EXAMPLES / "moving_obstacle.yaml").read_text())
+    doc["parameters"]["ox"] = ox
+    return yaml.safe_dump(doc, sort_keys=False)
+
+
+def _expression_barrier(h: str, **simulation: object) -> str:
+    """The unicycle with one ``expression`` barrier ``h`` (and ``simulation`` keys set)."""
+    doc = copy.deepcopy(BASE)
+    doc["barriers"] = [{"type": "expression", "name": "b", "h": h}]
+    doc["simulation"].update(simulation)
+    return yaml.safe_dump(doc, sort_keys=False)
 
 
 BILLION_LAUGHS = "\n".join(
@@ -210,6 +229,48 @@ SPEC_ROWS = [
     ("yaml-bool-key", "s.yaml", _base_text() + "on: yes\n", "spec", "True"),
     ("top-level-list", "s.yaml", "- a\n- b\n", "spec", "s.yaml"),
     ("mcbf-float", "s.yaml", _edit("mpc.mcbf", 2.0), "mpc.mcbf", "2.0"),
+    # issue 22: numbers that overflow, NaN barriers, tags that are not plain data
+    ("mcbf-negative", "s.yaml", _edit("mpc.mcbf", -1), "mpc.mcbf", "-1"),
+    (
+        "center-square-overflows",
+        "s.yaml",
+        _edit("barriers.0.center", [1.0e200, 0]),
+        "barriers.obstacle.center",
+        "1e+200",
+    ),
+    (
+        "center-qp-data-overflows",
+        "s.yaml",
+        _edit("barriers.0.center", [1.0e120, 0]),
+        "barriers.obstacle.center",
+        "1e+120",
+    ),
+    ("parameter-overflows", "s.yaml", _moving(1.0e200), "barriers.crossing.center", "1e+200"),
+    (
+        "radius-power-overflows",
+        "s.yaml",
+        _edit("barriers.0.radius", "10**400"),
+        "radius",
+        "10**400",
+    ),
+    ("h-nan-at-x0", "s.yaml", _expression_barrier("sqrt(x) + 1"), "barriers[0]", "nan"),
+    ("h-inf-at-x0", "s.yaml", _expression_barrier("1/(x + 3)"), "barriers[0]", "inf"),
+    ("dt-1e-300", "s.yaml", _edit("system.dt", 1.0e-300), "system.dt", "1e-300"),
+    (
+        "target-overflows-over-horizon",
+        "s.yaml",
+        _edit("mpc.target", ["1e300*t^2", 0, 0, 0]),
+        "mpc.target",
+        "±1e+15",
+    ),
+    (
+        "yaml-binary-tag",
+        "s.yaml",
+        _base_text().replace("name: unicycle", "name: !!binary aGVsbG8="),
+        "spec",
+        "!!binary",
+    ),
+    ("yaml-set-tag", "s.yaml", _base_text() + "extra: !!set {a, b}\n", "spec", "!!set"),
 ]
 
 
@@ -308,6 +369,33 @@ def _store_files(root: Path) -> None:
     sweep = _make_store(root / "sweep.sqlite", config_id="impc-osqp/N4/m2/g0.4/paper/low/h")
     export_trials(sweep, "csv", root / "trials.csv")
     (root / "trials-short.csv").write_text("config_id,state_index\nc,0\n")
+    for name, (column, value) in CRAFTED.items():
+        _craft(root / "trials.csv", root / name, column, value)
+    damaged = _make_store(root / "damaged.sqlite")
+    with sqlite3.connect(damaged) as conn:
+        conn.execute("UPDATE trials SET time_s = 'abc' WHERE state_index = 1")
+    conn.close()
+
+
+# Exports whose first row holds one value no sweep writes: file name → (column, value).
+CRAFTED = {
+    "x0-nan.csv": ("x0", "[NaN, 0.0, 0.0, 0.0]"),
+    "x0-short.csv": ("x0", "[-3.0, 0.0, 0.0]"),
+    "status-bogus.csv": ("status", "bogus"),
+    "time-inf.csv": ("time_s", "inf"),
+    "index-negative.csv": ("state_index", "-5"),
+    "index-huge.csv": ("state_index", "1000000000"),
+}
+
+
+def _craft(source: Path, out: Path, column: str, value: str) -> None:
+    lines = source.read_text().splitlines()
+    rows = list(csv.DictReader(lines))
+    rows[-1][column] = value
+    with out.open("w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
 
 
 # (id, argv, field, value shown in the message)
@@ -532,6 +620,61 @@ CLI_ROWS = [
     ("overhead-json-store", ["bench-overhead", "--json", "store.sqlite"], "json", "store.sqlite"),
     ("unknown-option", ["simulate", "unicycle", "--stepz", "3"], "--stepz", "--stepz"),
     ("steps-not-integer", ["simulate", "unicycle", "--steps", "abc"], "--steps", "integer"),
+    # issue 22
+    ("simulate-mcbf-negative", ["simulate", "unicycle", "--mcbf", "-1"], "mpc.mcbf", "-1"),
+    ("simulate-json-dash", ["simulate", "unicycle", "--json", "-"], "json", "'-'"),
+    (
+        "simulate-json-and-plot-one-file",
+        ["simulate", "unicycle", "--json", "o.png", "--plot", "o.png"],
+        "plot",
+        "--json",
+    ),
+    (
+        "simulate-nmpc-solver",
+        ["simulate", "unicycle", "--method", "nmpc", "--solver", "osqp"],
+        "method",
+        "--solver",
+    ),
+    (
+        "simulate-nmpc-linearization",
+        ["simulate", "unicycle", "--method", "nmpc", "--linearization", "previous-iterate"],
+        "method",
+        "--linearization",
+    ),
+    (
+        "simulate-nmpc-accuracy",
+        ["simulate", "unicycle", "--method", "nmpc", "--accuracy", "high"],
+        "method",
+        "--accuracy",
+    ),
+    (
+        "simulate-impc-variant",
+        ["simulate", "unicycle", "--variant", "paper"],
+        "method",
+        "--variant",
+    ),
+    (
+        "bench-seed-huge",
+        ["bench", "unicycle", "--quick", "--seed", "1180591620717411303424"],
+        "seed",
+        "1180591620717411303424",
+    ),
+    (
+        "bench-store-mangled",
+        ["bench", "unicycle", "--quick", "--store", "mangled.sqlite"],
+        "store",
+        "mangled.sqlite",
+    ),
+    ("summary-damaged-row", ["bench", "summary", "damaged.sqlite"], "time_s", "'abc'"),
+    *(
+        (
+            f"import-{name.removesuffix('.csv')}",
+            ["bench", "import", name, "--store", "n.sqlite"],
+            column,
+            f"row 2 of {name}",
+        )
+        for name, (column, _) in CRAFTED.items()
+    ),
 ]
 
 
@@ -546,6 +689,87 @@ def test_cli_rows(scratch, capsys, row, argv, field, value):
     assert not (scratch / CANARY).exists()
 
 
+def _char_device(path: Path) -> None:
+    """A character device (the null device's numbers) at ``path``; needs root."""
+    try:
+        os.mknod(path, 0o666 | stat.S_IFCHR, os.makedev(1, 3))
+    except PermissionError:
+        pytest.skip("making a device node needs root")
+
+
+# Outputs and inputs that are not regular files: (id, what to make at NAME, argv, field, value).
+# A FIFO opened for reading (or writing) blocks: each must be refused by stat alone.
+SPECIAL_ROWS = [
+    ("json-char-device", "device", ["simulate", "unicycle", "--json", "NAME"], "json", "device"),
+    ("json-fifo", "fifo", ["simulate", "unicycle", "--json", "NAME"], "json", "FIFO"),
+    ("plot-fifo", "fifo", ["simulate", "unicycle", "--plot", "NAME"], "plot", "FIFO"),
+    (
+        "export-out-char-device",
+        "device",
+        ["bench", "export", "store.sqlite", "--out", "NAME"],
+        "out",
+        "device",
+    ),
+    ("spec-fifo", "fifo", ["simulate", "NAME"], "spec", "FIFO"),
+    ("spec-link-to-dev-zero", "link:/dev/zero", ["simulate", "NAME"], "spec", "device"),
+    ("summary-fifo", "fifo", ["bench", "summary", "NAME"], "store", "FIFO"),
+    (
+        "bench-store-fifo",
+        "fifo",
+        ["bench", "unicycle", "--quick", "--store", "NAME"],
+        "store",
+        "FIFO",
+    ),
+    ("import-fifo", "fifo", ["bench", "import", "NAME", "--store", "n.sqlite"], "file", "FIFO"),
+]
+
+
+@pytest.mark.parametrize(
+    ("row", "make", "argv", "field", "value"), SPECIAL_ROWS, ids=[r[0] for r in SPECIAL_ROWS]
+)
+def test_special_file_rows(scratch, capsys, row, make, argv, field, value):
+    _store_files(scratch)
+    name = scratch / ("special.csv" if "import" in argv else "special.yaml")
+    if make == "device":
+        _char_device(name)
+    elif make == "fifo":
+        os.mkfifo(name)
+    else:
+        name.symlink_to(make.removeprefix("link:"))
+    before = _snapshot(scratch)
+    code, _, err = _run_cli([str(name) if a == "NAME" else a for a in argv], capsys)
+    assert code == 2, err
+    _assert_one_line_error(err, field, value)
+    assert _snapshot(scratch) == before
+    kind = os.lstat(name).st_mode
+    assert stat.S_ISLNK(kind) or stat.S_ISFIFO(kind) or stat.S_ISCHR(kind)
+
+
+def test_an_output_link_is_followed_to_its_target_and_stays(scratch, capsys):
+    (scratch / "real.json").write_text("{}")
+    (scratch / "link.json").symlink_to("real.json")
+    (scratch / "dangling.json").symlink_to("later.json")
+    code, _, err = _run_cli(["simulate", "unicycle", "--steps", "1", "--json", "link.json"], capsys)
+    assert code == 0, err
+    assert (scratch / "link.json").is_symlink()
+    assert json.loads((scratch / "real.json").read_text())["steps_run"] == 1
+    code, _, err = _run_cli(
+        ["simulate", "unicycle", "--steps", "1", "--json", "dangling.json"], capsys
+    )
+    assert code == 0, err
+    assert (scratch / "dangling.json").is_symlink() and (scratch / "later.json").is_file()
+
+
+def test_two_outputs_through_a_hard_link_are_one_file(scratch, capsys):
+    (scratch / "a.json").write_text("{}")
+    os.link(scratch / "a.json", scratch / "b.gif")
+    code, _, err = _run_cli(
+        ["simulate", "unicycle", "--json", "a.json", "--animate", "b.gif"], capsys
+    )
+    assert code == 2
+    _assert_one_line_error(err, "animate", "same file as --json")
+
+
 # --- the Python API ------------------------------------------------------------------------
 
 
@@ -555,7 +779,8 @@ def controllers():
     from impc_framework.controller import IterativeMPC
 
     spec = load_spec("unicycle", horizon=4)
-    return IterativeMPC(spec), NMPC(spec)
+    moving = load_spec(EXAMPLES / "moving_obstacle.yaml", horizon=4)
+    return IterativeMPC(spec), NMPC(spec), IterativeMPC(moving)
 
 
 def _impc_step(x):
@@ -597,13 +822,45 @@ API_ROWS: list[tuple[str, Callable, str, str]] = [
         "workers",
         "True",
     ),
+    # issue 22
+    ("load-spec-mcbf-negative", lambda c: load_spec("unicycle", mcbf=-1), "mpc.mcbf", "-1"),
+    (
+        "step-time-overflows",
+        lambda c: c[2].step([-3.0, 0, 0, 0], t=1e300),
+        "barriers.crossing.center",
+        "t = 1e+300",
+    ),
+    (
+        "step-parameter-overflows",
+        lambda c: c[2].step([-3.0, 0, 0, 0], parameters={"ox": 1e308}),
+        "barriers.crossing.center",
+        "1e+308",
+    ),
+    (
+        "step-masked-array",
+        _impc_step(np.ma.masked_array([-3.0, 0, 0, 0], mask=[0, 1, 0, 0])),
+        "state",
+        "masked",
+    ),
+    (
+        "simulate-parameters-callable-none",
+        lambda c: _simulate(c[2], 1, parameters=lambda t, x: None),
+        "parameters",
+        "returned None",
+    ),
+    (
+        "sample-seed-huge",
+        lambda c: StateSet.sample(c[0].spec.model, 2, 2**70),
+        "seed",
+        str(2**70),
+    ),
 ]
 
 
-def _simulate(ctrl, steps, x0=None):
+def _simulate(ctrl, steps, x0=None, parameters=None):
     from impc_framework.simulate import simulate
 
-    return simulate(ctrl, x0, steps=steps)
+    return simulate(ctrl, x0, steps=steps, parameters=parameters)
 
 
 @pytest.mark.parametrize(("row", "call", "field", "value"), API_ROWS, ids=[r[0] for r in API_ROWS])
@@ -693,11 +950,112 @@ def test_summary_and_export_open_the_store_read_only(scratch, capsys):
     assert hashlib.sha256(store.read_bytes()).hexdigest() == before
 
 
-def test_the_store_lock_is_keyed_on_the_resolved_path(tmp_path):
+@pytest.mark.parametrize("link", [Path.symlink_to, Path.hardlink_to], ids=["symlink", "hardlink"])
+def test_the_store_lock_is_keyed_on_the_file_not_its_path(tmp_path, link):
     store = _make_store(tmp_path / "store.sqlite")
-    (tmp_path / "link.sqlite").symlink_to(store)
+    link(tmp_path / "link.sqlite", store)
     with TrialStore(store), pytest.raises(SpecError, match="another sweep"):
         TrialStore(tmp_path / "link.sqlite")
+    with TrialStore(tmp_path / "link.sqlite"):  # released on close
+        pass
+    assert sorted(p.name for p in tmp_path.iterdir() if not p.name.endswith(("-wal", "-shm"))) == [
+        "link.sqlite",
+        "store.sqlite",
+    ]
+
+
+def test_a_store_locked_by_another_connection_is_busy_after_a_bounded_wait(
+    scratch, capsys, monkeypatch
+):
+    import impc_framework.bench.store as store_module
+
+    monkeypatch.setattr(store_module, "_BUSY_WAIT_S", 0.2)
+    store = _make_store(scratch / "store.sqlite")
+    holder = sqlite3.connect(store, isolation_level=None)
+    holder.execute("PRAGMA journal_mode=DELETE")
+    holder.execute("BEGIN EXCLUSIVE")
+    try:
+        code, _, err = _run_cli(["bench", "summary", "store.sqlite"], capsys)
+    finally:
+        holder.close()
+    assert code == 2
+    _assert_one_line_error(err, "store", "busy")
+
+
+def test_a_read_only_store_is_named_as_such():
+    """As an unprivileged user (root writes anyway): a process of its own drops to nobody
+    after its imports, in a folder that user may enter."""
+    with tempfile.TemporaryDirectory() as folder:
+        os.chmod(folder, 0o755)
+        store = _make_store(Path(folder) / "store.sqlite")
+        store.chmod(0o444)
+        code = (
+            "import os\n"
+            "from impc_framework.bench import TrialStore, summarize\n"
+            "from impc_framework.errors import SpecError\n"
+            "if os.getuid() == 0:\n"
+            "    os.setgid(65534)\n"
+            "    os.setuid(65534)\n"
+            "for use in (TrialStore, summarize):\n"
+            "    try:\n"
+            f"        use({str(store)!r})\n"
+            "    except SpecError as exc:\n"
+            "        print(exc)\n"
+        )
+        proc = subprocess.run(
+            [sys.executable, "-c", code], capture_output=True, text=True, timeout=120
+        )
+    lines = proc.stdout.splitlines()
+    assert len(lines) == 2 and all("is read-only" in line for line in lines), (
+        proc.stdout + proc.stderr
+    )
+
+
+def test_ctrl_c_during_a_sweep_is_raised_between_waits_not_inside_one():
+    """The handler only notes the signal (a KeyboardInterrupt inside a lock's wait once ended
+    in ``RuntimeError: release unlocked lock``); Python's own handler is back afterwards."""
+    import signal
+
+    from impc_framework.bench.sweep import _interrupt_between_waits
+
+    before = signal.getsignal(signal.SIGINT)
+    with _interrupt_between_waits() as interrupted:
+        assert not interrupted()
+        os.kill(os.getpid(), signal.SIGINT)
+        assert interrupted()
+    assert signal.getsignal(signal.SIGINT) is before
+
+
+def _nan_later_spec(path: Path) -> Path:
+    """A run whose h turns NaN on the plant: no DHOCBF row (m_cbf 0) keeps it where
+    ``sqrt`` is defined, and the target lies beyond."""
+    doc = yaml.safe_load(_expression_barrier("sqrt(x + 3.17)", initial_state=[-3.15, 0, 0, 0]))
+    doc["mpc"].update(mcbf=0, target=[-5, 0, 0, 0])
+    path.write_text(yaml.safe_dump(doc, sort_keys=False))
+    return path
+
+
+def test_a_nan_barrier_on_the_plant_is_never_safe(scratch, capsys):
+    spec = _nan_later_spec(scratch / "s.yaml")
+    code, out, err = _run_cli(["simulate", str(spec), "--steps", "4", "--json", "r.json"], capsys)
+    assert code == 1, err
+    assert "NON-FINITE" in err and "NON-FINITE" in out and "(safe)" not in out
+    record = json.loads((scratch / "r.json").read_text())
+    assert record["safe"] is False and record["nonfinite_steps"]
+    assert "RuntimeWarning" not in err
+
+
+def test_the_verdict_reaches_stderr_when_stdout_fails(scratch, capsys, monkeypatch):
+    from rich.console import Console
+
+    import impc_framework.cli as cli
+
+    spec = _nan_later_spec(scratch / "s.yaml")
+    with open("/dev/full", "w") as full:
+        monkeypatch.setattr(cli, "console", Console(file=full))
+        code, _, err = _run_cli(["simulate", str(spec), "--steps", "4"], capsys)
+    assert code != 0
+    assert "NON-FINITE" in err and "No space left on device" in err
 
 
 def test_a_writer_refuses_a_foreign_or_corrupt_file_before_writing_anything(tmp_path):

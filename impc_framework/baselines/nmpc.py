@@ -81,6 +81,7 @@ from impc_framework.baselines.fatrop import (
 from impc_framework.baselines.stagewise import StagewiseNLP, build_stagewise, lifted_states
 from impc_framework.controller import StepResult, StepStatus, Timings, shift_guess
 from impc_framework.errors import SpecError
+from impc_framework.model.finite import check_numbers
 from impc_framework.model.spec import Spec
 from impc_framework.model.world import check_time
 
@@ -374,6 +375,14 @@ class NMPC:
         x = validate.state(x, system.n)
         t = check_time(t)
         world_params = self.model.world.resolve(parameters)
+        check_numbers(
+            self.model,
+            self.spec.reference,
+            np.vstack([x, x]),
+            np.array([t, t + self.config.horizon * system.dt]),
+            world_params,
+            varying_only=True,
+        )
         t0 = time.perf_counter()
         guess = self.initial_guess(x)
         params = np.concatenate([x, [t], world_params])

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from impc_framework import limits
 from impc_framework.errors import SpecError
 from impc_framework.model.barriers import Model
 
@@ -20,6 +21,9 @@ from impc_framework.model.barriers import Model
 # depend on how many are asked for: a sweep over 100 states is a prefix of one over 1000.
 _BATCH = 1024
 _MAX_BATCHES = 10_000
+
+
+MAX_SEED = 2**63 - 1
 
 
 def sample_states(model: Model, count: int, seed: int) -> np.ndarray:
@@ -34,8 +38,11 @@ def sample_states(model: Model, count: int, seed: int) -> np.ndarray:
     system = model.system
     if isinstance(count, bool) or not isinstance(count, int) or count < 1:
         raise SpecError("states", count, "the number of states must be an integer ≥ 1")
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise SpecError("seed", seed, "must be an integer ≥ 0")
+    limits.STATES.check(count, "states")
+    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed <= MAX_SEED:
+        # The store keeps the seed in a SQLite INTEGER (64-bit signed): refused before any trial
+        # is computed, not when the first block is stored.
+        raise SpecError("seed", seed, f"must be an integer in 0 … {MAX_SEED} (2**63 − 1)")
     lower, upper = system.x_lower, system.x_upper
     if not (np.all(np.isfinite(lower)) and np.all(np.isfinite(upper))):
         raise SpecError(

@@ -21,6 +21,7 @@ import functools
 import hashlib
 import json
 import math
+import os
 import sqlite3
 import time
 import urllib.parse
@@ -33,10 +34,11 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from impc_framework import limits
 from impc_framework.bench.sampling import StateSet
 from impc_framework.bench.worker import BlockResult
 from impc_framework.errors import SpecError
-from impc_framework.fileio import SQLITE_MAGIC, atomic_path, guard_output, is_sqlite
+from impc_framework.fileio import SQLITE_MAGIC, atomic_path, file_kind, guard_output, is_sqlite
 from impc_framework.provenance import machine, now, versions
 
 DEFAULT_STORE = Path("reports") / "bench.sqlite"
@@ -147,6 +149,21 @@ def state_json(x: np.ndarray) -> str:
 
 # The tables a store must hold; any other SQLite file is someone else's data.
 _STORE_TABLES = {"runs", "configs", "states", "compiles", "trials"}
+# How long a reader waits for a lock another connection holds (s) before calling the store busy.
+_BUSY_WAIT_S = 10.0
+
+
+def _busy(exc: sqlite3.Error) -> bool:
+    return isinstance(exc, sqlite3.OperationalError) and "locked" in str(exc)
+
+
+def _busy_error(path: Path) -> SpecError:
+    return SpecError(
+        "store",
+        str(path),
+        f"is busy: another connection has held a lock on it for {_BUSY_WAIT_S:g} s; "
+        "try again when it is done",
+    )
 
 
 def _connect(path: Path) -> sqlite3.Connection:
@@ -166,9 +183,20 @@ def _check_store(conn: sqlite3.Connection, path: Path, *, empty_ok: bool) -> Non
         problems = [row[0] for row in conn.execute("PRAGMA quick_check(5)")]
         tables = {row[0] for row in conn.execute("SELECT name FROM sqlite_master")}
     except sqlite3.DatabaseError as exc:
+        if _busy(exc):
+            raise _busy_error(path) from None
+        if "readonly" in str(exc):
+            raise SpecError(
+                "store",
+                str(path),
+                "is read-only, and SQLite writes the -shm file beside a WAL store even to read "
+                "it; make the store (and its folder) writable",
+            ) from None
         raise SpecError("store", str(path), f"is not a readable SQLite store ({exc})") from None
     if problems != ["ok"]:
-        raise SpecError("store", str(path), f"is corrupt (quick_check: {'; '.join(problems)})")
+        # quick_check's findings span lines; the error is one.
+        found = "; ".join(" ".join(str(p).split()) for p in problems)
+        raise SpecError("store", str(path), f"is corrupt (quick_check: {found})")
     tables = {t for t in tables if not t.startswith("sqlite_")}
     if empty_ok and not tables:
         return
@@ -190,13 +218,14 @@ def open_readonly(path: str | Path, *, empty_ok: bool = False) -> sqlite3.Connec
     tables passes); nothing is ever written to the file.
     """
     path = Path(path)
-    if not path.is_file():
-        raise SpecError("store", str(path), "is a directory" if path.is_dir() else "no such file")
+    kind = file_kind(path)
+    if kind is not None or not path.is_file():
+        raise SpecError("store", str(path), f"is {kind}" if kind else "no such file")
     with path.open("rb") as fh:
         if fh.read(len(SQLITE_MAGIC)) != SQLITE_MAGIC:
             raise SpecError("store", str(path), "is not a SQLite file (refusing to touch it)")
     uri = f"file:{urllib.parse.quote(str(path.resolve()))}?mode=ro"
-    conn = sqlite3.connect(uri, uri=True, timeout=60.0)
+    conn = sqlite3.connect(uri, uri=True, timeout=_BUSY_WAIT_S)
     try:
         _check_store(conn, path, empty_ok=empty_ok)
     except BaseException:
@@ -208,20 +237,32 @@ def open_readonly(path: str | Path, *, empty_ok: bool = False) -> sqlite3.Connec
 class TrialStore:
     """The writer of a store file (the sweep's client); holds an exclusive lock while open.
 
-    Raises :class:`SpecError` (field ``store``) when another sweep holds the lock.
+    Raises :class:`SpecError` (field ``store``) when another sweep holds the lock, or when the
+    path is not a regular file, or a read-only one.
+
+    The lock is an ``flock`` on the store file itself, so it belongs to the file's identity
+    (device and inode), not to a path: through a symbolic link or a hard link the same store
+    takes the same lock. (SQLite's own locks are POSIX record locks, which ``flock`` leaves
+    alone on a local file system.)
     """
 
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
-        if self.path.is_dir():
-            raise SpecError("store", str(self.path), "is a directory; give a file path")
-        # An existing file is checked before anything (a lock file included) is written.
+        kind = file_kind(self.path)
+        if kind is not None:
+            raise SpecError("store", str(self.path), f"is {kind}; give a file path")
+        if self.path.exists() and not os.access(self.path, os.W_OK):
+            raise SpecError(
+                "store",
+                str(self.path),
+                "is read-only; a sweep writes to its store: pass another --store or make it "
+                "writable",
+            )
+        # An existing file is checked before anything is written.
         if self.path.exists() and self.path.stat().st_size:
             open_readonly(self.path, empty_ok=True).close()
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        # Keyed on the resolved file: through a symlink the same store takes the same lock.
-        real = self.path.resolve()
-        self._lock = open(real.with_name(real.name + ".lock"), "w")
+        self._lock = open(self.path, "ab")
         try:
             fcntl.flock(self._lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError as exc:
@@ -363,6 +404,10 @@ def _read_table(store: str | Path, query: str) -> pd.DataFrame:
     conn = open_readonly(store)
     try:
         return pd.read_sql_query(query, conn)
+    except sqlite3.OperationalError as exc:
+        if _busy(exc):
+            raise _busy_error(Path(store)) from None
+        raise
     finally:
         conn.close()
 
@@ -522,8 +567,9 @@ def _import_format(path: Path, store: Path) -> str:
     """The export format of ``path`` ("csv" or "parquet"), after refusing what is none."""
     if store.resolve() == path.resolve():
         raise SpecError("store", str(store), "is the file being imported; pass another --store")
-    if not path.is_file():
-        raise SpecError("file", str(path), "is a directory" if path.is_dir() else "no such file")
+    kind = file_kind(path)
+    if kind is not None or not path.is_file():
+        raise SpecError("file", str(path), f"is {kind}" if kind else "no such file")
     if is_sqlite(path):
         raise SpecError(
             "file",
@@ -593,6 +639,76 @@ def _trial_rows(df: pd.DataFrame, path: Path) -> list[tuple[Any, ...]]:
                 raise SpecError(column, value, f"is empty, and must not be (row {row} of {path})")
         converted.append(values)
     return list(zip(*converted, strict=True))
+
+
+# What a sweep can write, column by column (statuses: StepStatus's and the worker's ERROR).
+_STATUSES = ("converged", "max_iterations", "infeasible", "solver_error", "error")
+_METHODS = ("impc", "nmpc")
+# ≥ 0 in every row a sweep writes; ``run_id`` ≥ 1 (SQLite's AUTOINCREMENT starts there).
+_MINIMUM = {
+    "state_index": 0,
+    "iterations": 0,
+    "qp_iterations": 0,
+    "horizon": 1,
+    "mcbf": 0,
+    "run_id": 1,
+    "seed": 0,
+}
+_NONNEGATIVE = ("time_s", "solver_time_s", "gamma")
+
+
+def _row_problem(
+    row: tuple[Any, ...], index: Mapping[str, int], lengths: dict[str, int]
+) -> tuple[str, str] | None:
+    """``(column, what is wrong)`` for the first value of ``row`` no sweep writes, else None.
+
+    ``lengths`` holds the length of ``x0`` and ``u0`` the rows before had (set by the first).
+    """
+    status = row[index["status"]]
+    if status not in _STATUSES:
+        return "status", f"is not a trial status ({', '.join(_STATUSES)})"
+    if row[index["method"]] not in _METHODS:
+        return "method", f"is not a method ({', '.join(_METHODS)})"
+    for column, minimum in _MINIMUM.items():
+        value = row[index[column]]
+        if value is not None and value < minimum:
+            return column, f"must be ≥ {minimum}"
+    if row[index["state_index"]] >= limits.STATES.value:
+        return "state_index", (
+            f"exceeds the limit of {limits.STATES.value} states ({limits.STATES.variable})"
+        )
+    for column in (*_NONNEGATIVE, "h_min"):
+        value = row[index[column]]
+        if value is not None and not math.isfinite(value):
+            return column, "must be finite"
+        if value is not None and column in _NONNEGATIVE and value < 0:
+            return column, "must be ≥ 0"
+    for column in _VECTORS:
+        text = row[index[column]]
+        if text is None:
+            if column == "u0" and status in ("converged", "max_iterations"):
+                return column, "is missing on a trial whose step yields an input"
+            continue
+        vector = json.loads(text)
+        if not all(math.isfinite(v) for v in vector):
+            return column, "must hold finite numbers"
+        if len(vector) != lengths.setdefault(column, len(vector)):
+            return column, f"has {len(vector)} entries, the rows before {lengths[column]}"
+    return None
+
+
+def _check_values(rows: Sequence[tuple[Any, ...]], path: Path) -> None:
+    """Refuse values no sweep writes (the store's schema takes any of them), naming the first
+    bad row: statuses and methods known, integers in range (``state_index`` below the limit of
+    states), times and γ finite and ≥ 0, ``h_min`` finite, ``x0`` finite and of one length,
+    ``u0`` finite, of one length, and present on every row whose step yields an input."""
+    index = {c: i for i, c in enumerate(_schema_columns("trials"))}
+    lengths: dict[str, int] = {}
+    for number, row in enumerate(rows, start=1):
+        problem = _row_problem(row, index, lengths)
+        if problem is not None:
+            column, message = problem
+            raise SpecError(column, row[index[column]], f"{message} (row {number} of {path})")
 
 
 def _first_clash(pairs: Iterable[tuple[Any, Any]]) -> tuple[Any, Any, Any] | None:
@@ -727,6 +843,7 @@ def import_trials(file: str | Path, store: str | Path = DEFAULT_STORE) -> Import
     file, store = Path(file), Path(store)
     fmt = _import_format(file, store)
     rows = _trial_rows(_read_export(file, fmt), file)
+    _check_values(rows, file)
     configs, states = _configs_and_states(rows, file)
     digest = _sha256(file)
     trial_columns = list(_schema_columns("trials"))

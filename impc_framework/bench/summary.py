@@ -9,12 +9,36 @@ import pandas as pd
 
 from impc_framework.bench.store import load_trials
 from impc_framework.bench.worker import ERROR
+from impc_framework.errors import SpecError
 
 CELL = ("spec", "method", "solver", "horizon", "mcbf", "gamma", "policy", "accuracy")
 # Statuses whose step yields an input (reaching j_max included, as the paper counted it).
 APPLIED = ("converged", "max_iterations")
 # The solver's claim that the step yields no input; ``error`` trials are counted apart.
 NOT_APPLIED = ("infeasible", "solver_error")
+
+
+# The columns the statistics compute with; SQLite's columns take text as readily as numbers.
+_NUMERIC = ("horizon", "mcbf", "gamma", "iterations", "time_s", "solver_time_s")
+
+
+def _numeric(df: pd.DataFrame, origin: str) -> pd.DataFrame:
+    """``df`` with :data:`_NUMERIC` as numbers; a damaged row (text in ``time_s``) is named."""
+    df = df.copy()
+    for column in _NUMERIC:
+        numbers = pd.to_numeric(df[column], errors="coerce")
+        damaged = numbers.isna() & df[column].notna()
+        if damaged.any():
+            row = df[damaged].iloc[0]
+            raise SpecError(
+                column,
+                row[column],
+                f"is not a number in the trial of {row['config_id']}, state "
+                f"{row['state_index']} ({origin}, {int(damaged.sum())} such row(s)); "
+                "the store is damaged",
+            )
+        df[column] = numbers
+    return df
 
 
 def summarize(
@@ -45,6 +69,7 @@ def summarize(
         solver's own time summed over a step, over feasible trials.
     """
     df = trials if isinstance(trials, pd.DataFrame) else load_trials(trials, decode=False)
+    df = _numeric(df, "the frame" if isinstance(trials, pd.DataFrame) else str(trials))
     if config_ids is not None:
         df = df[df["config_id"].isin(list(config_ids))]
     by = list(by)

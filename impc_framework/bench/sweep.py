@@ -8,12 +8,15 @@ skips, when started again, every pair it already holds.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import multiprocessing
 import os
+import signal
+import threading
 import time
-from collections.abc import Iterator, Mapping, Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -134,12 +137,37 @@ def _local_pool(tasks: Sequence[Task], workers: int) -> Iterator[BlockResult]:
         mp_context=multiprocessing.get_context("spawn"),
     )
     try:
-        futures = [pool.submit(run_block, task) for task in tasks]
-        for future in as_completed(futures):
-            yield future.result()
+        with _interrupt_between_waits() as interrupted:
+            pending = {pool.submit(run_block, task) for task in tasks}
+            while pending:
+                done, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
+                for future in done:
+                    yield future.result()
+                if interrupted():
+                    raise KeyboardInterrupt
     finally:
         # Interrupted or failed: drop what has not started, let the running blocks end.
         pool.shutdown(wait=True, cancel_futures=True)
+
+
+@contextlib.contextmanager
+def _interrupt_between_waits() -> Iterator[Callable[[], bool]]:
+    """Ctrl-C noted, and raised by the caller between waits, not wherever it lands.
+
+    A ``KeyboardInterrupt`` raised inside ``as_completed``'s wait (between a condition's
+    release and re-acquire) ended 2 of 7 interrupted sweeps in ``RuntimeError: release
+    unlocked lock``; one raised between two statements of a block's commit is as unwelcome.
+    Outside the main thread signals cannot be handled, and Ctrl-C stays Python's.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield lambda: False
+        return
+    noted = threading.Event()
+    previous = signal.signal(signal.SIGINT, lambda *_: noted.set())
+    try:
+        yield noted.is_set
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def _dask(tasks: Sequence[Task], scheduler: str) -> Iterator[BlockResult]:

@@ -16,6 +16,7 @@ import casadi as ca
 import numpy as np
 
 from impc_framework.errors import SpecError
+from impc_framework.model.finite import MAX_MAGNITUDE
 from impc_framework.model.system import System
 from impc_framework.model.world import World, evaluate_over_time
 
@@ -273,9 +274,16 @@ class Shape(Barrier):
             out[key] = self._shape_field(key, flat[:, start : start + size])
             start += size
         bad, key, message = self._invalid(out)
+        for field, values in out.items():
+            # A centre at 1e200 squares to h = inf, which every comparison then called safe.
+            huge = ~(np.abs(values.reshape(K, -1)) <= MAX_MAGNITUDE).all(axis=1)
+            if huge.any() and not np.any(bad):
+                bad, key, message = huge, field, f"must be finite and within ±{MAX_MAGNITUDE:g}"
         if np.any(bad):
             # At construction (the static geometry) no time is named: the spec is wrong as is.
-            when = f" at t = {times[np.argmax(bad)]:g}" if hasattr(self, "_static") else ""
+            when = (f" at t = {times[np.argmax(bad)]:g}" if hasattr(self, "_static") else "") + (
+                f" with parameters {params.tolist()}" if params.size else ""
+            )
             raise self._fail(key, self._raw[key], message + when)
         self._last = (memo, out)
         return out

@@ -59,6 +59,22 @@ _StrictLoader.add_implicit_resolver(
 )
 
 
+def _not_plain_data(loader: yaml.SafeLoader, node: yaml.Node) -> None:
+    raise yaml.constructor.ConstructorError(
+        None,
+        None,
+        f"the tag {node.tag.replace('tag:yaml.org,2002:', '!!')} is not plain data; a spec "
+        "holds text, numbers, booleans, lists and mappings only",
+        node.start_mark,
+    )
+
+
+# SafeLoader also builds bytes (!!binary), sets, ordered pairs and dates: none is spec data
+# (``name: !!binary aGVsbG8=`` became the title "b'hello'").
+for _tag in ("binary", "set", "omap", "pairs", "timestamp"):
+    _StrictLoader.add_constructor(f"tag:yaml.org,2002:{_tag}", _not_plain_data)
+
+
 def _measure(data: Any, origin: str) -> None:
     """Count values with aliases expanded and check the depth, in time linear in the distinct
     objects (each shared object is measured once)."""

@@ -137,6 +137,16 @@ def parse_expression(
         piece = ast.get_source_segment(source, node) or ast.unparse(node)
         return repr(piece if len(piece) <= 80 else piece[:77] + "...")
 
+    def finite(node: ast.AST, result: ca.SX) -> ca.SX:
+        # A literal 1e400 is refused above; the same overflow written as 10**400 (or 1/0, or
+        # log(0)) is refused here, where its value first appears.
+        result = ca.SX(result)
+        if result.is_constant():
+            value = float(ca.evalf(result))
+            if not math.isfinite(value):
+                raise fail(f"{show(node)} evaluates to {value}, not a finite number")
+        return result
+
     def build(node: ast.AST, depth: int) -> ca.SX:
         if depth > _MAX_DEPTH:
             raise fail(
@@ -154,7 +164,7 @@ def parse_expression(
             if not math.isfinite(number):
                 raise fail(f"number {show(node)} is not finite")
             # Constants become SX at once so that e.g. 1/0 and (-8)^(1/3) follow CasADi
-            # semantics (inf, nan) instead of raising or turning complex in Python.
+            # semantics (inf, nan, then refused) instead of raising or turning complex in Python.
             return ca.SX(number)
         if isinstance(node, ast.Name):
             if node.id in FUNCTIONS:
@@ -168,9 +178,9 @@ def parse_expression(
             return value if isinstance(value, ca.SX) else ca.SX(float(value))
         if isinstance(node, ast.BinOp) and type(node.op) in _BINOPS:
             left = build(node.left, depth + 1)
-            return _BINOPS[type(node.op)](left, build(node.right, depth + 1))
+            return finite(node, _BINOPS[type(node.op)](left, build(node.right, depth + 1)))
         if isinstance(node, ast.UnaryOp) and type(node.op) in _UNARYOPS:
-            return _UNARYOPS[type(node.op)](build(node.operand, depth + 1))
+            return finite(node, _UNARYOPS[type(node.op)](build(node.operand, depth + 1)))
         if isinstance(node, ast.Call):
             if not isinstance(node.func, ast.Name):
                 raise fail(f"only calls of the functions {functions} are allowed, not {show(node)}")
@@ -187,7 +197,7 @@ def parse_expression(
             args = []  # a loop, not a comprehension: one stack frame per nesting level
             for arg in node.args:
                 args.append(build(arg, depth + 1))
-            return FUNCTIONS[name](*args)
+            return finite(node, FUNCTIONS[name](*args))
         if isinstance(node, ast.BinOp | ast.UnaryOp):
             raise fail(f"operator {type(node.op).__name__} is not allowed: {show(node)}")
         raise fail(f"{type(node).__name__} syntax is not allowed: {show(node)}")

@@ -26,9 +26,11 @@ from impc_framework.config import (
     weight_matrix,
 )
 from impc_framework.errors import SpecError
+from impc_framework.fileio import file_kind
 from impc_framework.model.barriers import Barrier, Circle, Ellipse, Halfspace, Model, Polygon
 from impc_framework.model.documents import load_document
 from impc_framework.model.expressions import parse_expression
+from impc_framework.model.finite import check_spec_numbers
 from impc_framework.model.system import System
 from impc_framework.model.world import Reference, World
 
@@ -191,8 +193,9 @@ def read_spec(source: str | Path | Mapping[str, Any]) -> tuple[dict[str, Any], s
                 "is neither a .yaml/.yml/.toml file nor a built-in spec "
                 f"({', '.join(builtin_specs())})",
             )
-    if not path.is_file():
-        raise SpecError("spec", str(source), "is a directory" if path.is_dir() else "no such file")
+    kind = file_kind(path)
+    if kind is not None or not path.is_file():
+        raise SpecError("spec", str(source), f"is {kind}" if kind else "no such file")
     data = load_document(path)
     if not isinstance(data, dict):
         raise SpecError("spec", str(path), "must be a mapping of keys (name, system, barriers, …)")
@@ -223,6 +226,23 @@ def _number(value: Any, field: str) -> float:
 
 def _vector(value: Any, size: int, field: str, *, finite: bool = True) -> np.ndarray:
     return validate.vector(value, size, field, finite=finite)
+
+
+# Below this the inputs' effect over m steps (∝ Δt^m) vanishes in floating point, and the
+# relative degree of every barrier looks infinite (dt: 1.0e-300 blamed the barrier).
+_MIN_DT = 1e-6
+
+
+def _time_step(value: Any) -> float:
+    dt = validate.number(value, "system.dt", positive=True)
+    if dt < _MIN_DT:
+        raise SpecError(
+            "system.dt",
+            value,
+            f"must be ≥ {_MIN_DT:g} s: below it the inputs' effect over a step vanishes in "
+            "floating point",
+        )
+    return dt
 
 
 def _system(data: Any) -> tuple[System, dict[str, Any]]:
@@ -267,7 +287,7 @@ def _system(data: Any) -> tuple[System, dict[str, Any]]:
         inputs,
         exprs,
         symbols=symbols,
-        dt=validate.number(d.get("dt", 0.1), "system.dt", positive=True),
+        dt=_time_step(d.get("dt", 0.1)),
         integrator=d.get("integrator", "euler"),
         state_bounds=bounds[0],
         input_bounds=bounds[1],
@@ -392,6 +412,8 @@ def _mpc(
     for key, value in (("horizon", horizon), ("mcbf", mcbf)):
         if isinstance(value, bool) or not isinstance(value, int):
             raise SpecError(f"mpc.{key}", value, "must be an integer")
+    if mcbf < 0:
+        raise SpecError("mpc.mcbf", mcbf, "must be an integer ≥ 0 (0: no DHOCBF constraint)")
     if model.barriers and mcbf > model.min_relative_degree:
         raise SpecError(
             "mpc.mcbf",
@@ -545,6 +567,7 @@ def load_spec(
     mpc, reference = _mpc(d.get("mpc"), system, model, overrides, names)
     sim = _check_keys(d.get("simulation") or {}, {"initial_state", "steps"}, "simulation")
     x0 = _vector(sim.get("initial_state", [0.0] * system.n), system.n, "simulation.initial_state")
+    check_spec_numbers(model, reference, x0, mpc.horizon)
     h0 = model.barrier_values(x0)[0]
     labels = [b.name for b in model.barriers]
     duplicate = next((n for i, n in enumerate(labels) if n in labels[:i]), None)
