@@ -371,6 +371,15 @@ def _store_files(root: Path) -> None:
     (root / "trials-short.csv").write_text("config_id,state_index\nc,0\n")
     for name, (column, value) in CRAFTED.items():
         _craft(root / "trials.csv", root / name, column, value)
+    pages = sqlite3.connect(root / "pages.sqlite")
+    pages.execute("CREATE TABLE t (a TEXT)")
+    pages.executemany("INSERT INTO t VALUES (?)", [("x" * 500,)] * 200)
+    pages.commit()
+    pages.close()
+    broken = bytearray((root / "pages.sqlite").read_bytes())
+    for page in (3, 6):  # two leaf pages: quick_check reports their cells on many lines
+        broken[4096 * page + 10 : 4096 * page + 210] = b"\xff" * 200
+    (root / "pages.sqlite").write_bytes(bytes(broken))
     damaged = _make_store(root / "damaged.sqlite")
     with sqlite3.connect(damaged) as conn:
         conn.execute("UPDATE trials SET time_s = 'abc' WHERE state_index = 1")
@@ -666,6 +675,7 @@ CLI_ROWS = [
         "mangled.sqlite",
     ),
     ("summary-damaged-row", ["bench", "summary", "damaged.sqlite"], "time_s", "'abc'"),
+    ("summary-corrupt-pages", ["bench", "summary", "pages.sqlite"], "store", "corrupt"),
     *(
         (
             f"import-{name.removesuffix('.csv')}",
@@ -1169,3 +1179,31 @@ def test_a_sweep_records_the_processes_it_started_not_the_ones_asked_for(tmp_pat
     assert result.inserted == 2 and result.executor == "local pool, 1 processes"
     settings = json.loads(load_runs(store)["settings"].iloc[-1])
     assert settings["workers"] == 1 and settings["executor"] == result.executor
+
+
+@pytest.mark.parametrize("interrupted", [True, False], ids=["interrupted", "finished"])
+def test_a_report_moves_a_notebook_into_its_folder_only_when_executed(
+    tmp_path, monkeypatch, interrupted
+):
+    """papermill stands in for the kernel here: it writes its output notebook cell by cell, so
+    a run stopped halfway leaves a notebook with a cell still running wherever it writes."""
+    import papermill as pm
+
+    import impc_framework.report as report
+
+    def execute(source, output, **_):
+        Path(output).write_text('{"cells": [{"metadata": {"execution": "running"}}]}')
+        if interrupted:
+            raise KeyboardInterrupt
+        Path(output).write_text('{"cells": []}')
+
+    monkeypatch.setattr(pm, "execute_notebook", execute)
+    notebook = tmp_path / "notebooks" / "speed_benchmark.ipynb"
+    if interrupted:
+        with pytest.raises(KeyboardInterrupt):
+            report.run_report(tmp_path, only=["speed_benchmark"], log=lambda _: None)
+        assert not notebook.exists()
+        assert not any((tmp_path / "notebooks").iterdir())
+    else:
+        report.run_report(tmp_path, only=["speed_benchmark"], log=lambda _: None)
+        assert notebook.read_text() == '{"cells": []}'
