@@ -572,6 +572,7 @@ def bench_speed(
     if quick:
         values, count, repeats = list(QUICK_HORIZONS), min(count, QUICK_COUNT), QUICK_REPEATS
     try:
+        _outputs(spec, json=json_path)
         record = run(
             spec,
             values,
@@ -586,8 +587,7 @@ def bench_speed(
     except (SpecError, SolverNotFound) as exc:
         _fail(str(exc))
     if json_path is not None:
-        json_path.parent.mkdir(parents=True, exist_ok=True)
-        json_path.write_text(json.dumps(record, indent=1, default=float))
+        atomic_write(json_path, json.dumps(record, indent=1, default=float))
         console.print(f"wrote {json_path}")
 
 

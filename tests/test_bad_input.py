@@ -731,6 +731,8 @@ SPECIAL_ROWS = [
         "FIFO",
     ),
     ("import-fifo", "fifo", ["bench", "import", "NAME", "--store", "n.sqlite"], "file", "FIFO"),
+    ("speed-json-fifo", "fifo", ["bench-speed", "--quick", "--json", "NAME"], "json", "FIFO"),
+    ("overhead-json-fifo", "fifo", ["bench-overhead", "--json", "NAME"], "json", "FIFO"),
 ]
 
 

@@ -138,7 +138,11 @@ def _local_pool(tasks: Sequence[Task], workers: int) -> Iterator[BlockResult]:
     )
     try:
         with _interrupt_between_waits() as interrupted:
-            pending = {pool.submit(run_block, task) for task in tasks}
+            with _ignoring_interrupts():
+                # The workers start here: they ignore Ctrl-C from their first instruction, not
+                # only from their initializer on (one interrupted while importing printed its
+                # traceback).
+                pending = {pool.submit(run_block, task) for task in tasks}
             while pending:
                 done, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
                 for future in done:
@@ -148,6 +152,20 @@ def _local_pool(tasks: Sequence[Task], workers: int) -> Iterator[BlockResult]:
     finally:
         # Interrupted or failed: drop what has not started, let the running blocks end.
         pool.shutdown(wait=True, cancel_futures=True)
+
+
+@contextlib.contextmanager
+def _ignoring_interrupts() -> Iterator[None]:
+    """Ctrl-C ignored for a moment, and for good in every process started in it (``SIG_IGN``
+    survives exec, and Python then installs no handler of its own)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 @contextlib.contextmanager
