@@ -9,6 +9,7 @@ the :class:`SpecError`'s field and one-line message.
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import csv
 import hashlib
@@ -1063,9 +1064,13 @@ def test_the_verdict_reaches_stderr_when_stdout_fails(scratch, capsys, monkeypat
     import impc_framework.cli as cli
 
     spec = _nan_later_spec(scratch / "s.yaml")
-    with open("/dev/full", "w") as full:
+    full = open("/dev/full", "w", buffering=1)
+    try:
         monkeypatch.setattr(cli, "console", Console(file=full))
         code, _, err = _run_cli(["simulate", str(spec), "--steps", "4"], capsys)
+    finally:
+        with contextlib.suppress(OSError):  # what is still buffered cannot be written either
+            full.close()
     assert code != 0
     assert "NON-FINITE" in err and "No space left on device" in err
 
