@@ -135,8 +135,11 @@ def test_residual_check_accepts_what_the_tier_allows(name, unicycle):
     assert solver.solve().status is QPStatus.SOLVED
 
 
-# h goes NaN (sqrt of a negative x, the whole left half-plane) or overflows to inf.
+# h goes NaN (sqrt of a negative x, the whole left half-plane) or overflows to inf. The spec
+# starts at x = 3, where h is finite (a spec whose h is not, at its initial state or along the
+# horizon, is refused when loaded: tests/test_bad_input.py); the steps start at LEFT.
 NON_FINITE = {"nan": "x^2 + y^2 - 1 + 1e-9*sqrt(x)", "inf": "x^2 + y^2 - 1 + exp(900 - 300*x)"}
+LEFT = np.array([-3.0, 0, 0, 0])
 
 
 def _non_finite_spec(tmp_path: Path, h: str) -> Path:
@@ -156,7 +159,7 @@ system:
 barriers:
   - {{type: expression, name: obstacle, h: "{h}"}}
 mpc: {{horizon: 8, mcbf: 2, gamma: [0.4, 0.4], target: [3, 0.01, 0, 0]}}
-simulation: {{initial_state: [-3, 0, 0, 0], steps: 5}}
+simulation: {{initial_state: [3, 3, 0, 0], steps: 5}}
 """
     )
     return path
@@ -168,11 +171,11 @@ simulation: {{initial_state: [-3, 0, 0, 0], steps: 5}}
 def test_non_finite_qp_data_is_a_solver_error_and_never_applied(name, kind, tmp_path):
     spec = load_spec(_non_finite_spec(tmp_path, NON_FINITE[kind]), solver=name)
     controller = IterativeMPC(spec)
-    result = controller.step(np.asarray(spec.initial_state, dtype=float))
+    result = controller.step(LEFT)
     assert result.status is StepStatus.SOLVER_ERROR
     assert name in result.message and "non-finite QP data" in result.message
     assert np.isnan(result.u).all()
-    trajectory = simulate(controller, steps=3)
+    trajectory = simulate(controller, LEFT, steps=3)
     assert trajectory.status == "solver_error"
     assert len(trajectory.states) == 1  # nothing applied
 
