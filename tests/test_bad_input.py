@@ -257,6 +257,14 @@ SPEC_ROWS = [
     ("h-nan-at-x0", "s.yaml", _expression_barrier("sqrt(x) + 1"), "barriers[0]", "nan"),
     ("h-inf-at-x0", "s.yaml", _expression_barrier("1/(x + 3)"), "barriers[0]", "inf"),
     ("dt-1e-300", "s.yaml", _edit("system.dt", 1.0e-300), "system.dt", "1e-300"),
+    ("state-overflows", "s.yaml", _edit("system.dynamics.v", "a + 1e300"), "dynamics", "1e+299"),
+    (
+        "jacobian-overflows",
+        "s.yaml",
+        _edit("system.dynamics.v", "a*1e300"),
+        "dynamics",
+        "Jacobians",
+    ),
     (
         "target-overflows-over-horizon",
         "s.yaml",

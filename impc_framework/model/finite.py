@@ -71,16 +71,18 @@ def check_numbers(
             f"±{MAX_MAGNITUDE:g}: a number in the dynamics or system.dt is too large",
         )
     if U is not None:
-        system = model.system
-        for k in range(len(U)):
-            A, B = system.jacobians(X[k], U[k])
-            if _bad(np.concatenate([A.ravel(), B.ravel()])[None, :]).any():
-                raise SpecError(
-                    "system.dynamics",
-                    {"A": A.tolist(), "B": B.tolist()},
-                    f"their Jacobians {_where(times, X, k)} are not finite or beyond "
-                    f"±{MAX_MAGNITUDE:g}: a number in the dynamics is too large",
-                )
+        # The Jacobians' structural nonzeros at every (x_k, u_k), in one mapped call.
+        _, a_nz, b_nz = model.system.linearization.map(len(U))(X[: len(U)].T, U.T)
+        bad = _bad(np.vstack([np.asarray(a_nz), np.asarray(b_nz)]).T)
+        if bad.any():
+            k = int(np.flatnonzero(bad)[0])
+            A, B = model.system.jacobians(X[k], U[k])
+            raise SpecError(
+                "system.dynamics",
+                {"A": A.tolist(), "B": B.tolist()},
+                f"their Jacobians {_where(times, X, k)} are not finite or beyond "
+                f"±{MAX_MAGNITUDE:g}: a number in the dynamics is too large",
+            )
     for i, barrier in enumerate(model.barriers):
         # A step checks only what moves, and not a shape: its geometry is checked wherever it
         # is evaluated (Shape.geometry), the step's linearization included.
