@@ -20,19 +20,21 @@ SPEC_SUFFIXES = (".yaml", ".yml", ".toml")
 # The paper's case study opens the gallery; the rest follow by name.
 FIRST = ("unicycle",)
 
-CLI_COMMANDS = (
-    (),
-    ("simulate",),
-    ("solvers",),
-    ("bench",),
-    ("bench", "run"),
-    ("bench", "summary"),
-    ("bench", "export"),
-    ("bench", "import"),
-    ("bench-overhead",),
-    ("report",),
-)
 _ANSI = re.compile(r"\x1b\[[0-9;]*m")
+
+
+def cli_commands() -> list[tuple[str, ...]]:
+    """Every command and group of ``impc``, as argument paths (``()`` is ``impc`` itself),
+    walked from the Typer app so a new command appears on the page without an edit here."""
+    import typer
+
+    from impc_framework.cli import app
+
+    def walk(command, path: tuple[str, ...]) -> list[tuple[str, ...]]:
+        children = getattr(command, "commands", {})
+        return [path] + [p for name in children for p in walk(children[name], (*path, name))]
+
+    return walk(typer.main.get_command(app), ())
 
 
 def _cli_help(args: tuple[str, ...]) -> str:
@@ -84,7 +86,7 @@ def cli_page() -> str:
         f" least {stall.far_abs:g}: the robot stopped short, e.g. in front of an obstacle"
         " ([`StallTest`][impc_framework.summary.StallTest]).",
     ]
-    for args in CLI_COMMANDS:
+    for args in cli_commands():
         heading = " ".join(("impc", *args))
         parts += ["", f"## `{heading}`", "", "```text", _cli_help(args), "```"]
     return "\n".join(parts) + "\n"

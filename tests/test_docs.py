@@ -72,6 +72,31 @@ def test_yaml_and_toml_blocks_of_the_reference_agree(tmp_path):
     assert resolved["yaml"] == resolved["toml"]
 
 
+def _typer_names(app, prefix: str = "") -> list[str]:
+    """Command names as Typer registered them (independent of the page's own walk)."""
+    names = [
+        prefix + (c.name or c.callback.__name__.replace("_", "-")) for c in app.registered_commands
+    ]
+    for group in app.registered_groups:
+        names += [prefix + group.name, *_typer_names(group.typer_instance, f"{group.name} ")]
+    return names
+
+
+def test_cli_reference_lists_every_command():
+    import importlib.util
+
+    from impc_framework.cli import app
+
+    spec = importlib.util.spec_from_file_location("hooks", ROOT / "docs" / "hooks.py")
+    hooks = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(hooks)
+    page = hooks.cli_page()
+    names = _typer_names(app)
+    assert "bench-speed" in names and "bench summary" in names
+    for name in names:
+        assert f"## `impc {name}`" in page, name
+
+
 @pytest.mark.slow
 def test_site_builds_strict_with_cli_reference_and_gallery(docs_root):
     for page in ("index", "getting-started", "spec-reference", "gallery", "choices", "cli", "api"):
