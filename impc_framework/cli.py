@@ -22,8 +22,18 @@ app = typer.Typer(
     no_args_is_help=True,
     help="Iterative convex MPC with discrete-time high-order CBFs.",
 )
-console = Console()
-err_console = Console(stderr=True)
+# Off a terminal (a pipe, a file) a table keeps its natural width: no column is truncated or
+# wrapped to the 80 columns rich assumes there (or to the width of a terminal on stdin).
+_PIPE_WIDTH = 100_000
+
+
+def _console(stderr: bool = False) -> Console:
+    stream = sys.stderr if stderr else sys.stdout
+    return Console(stderr=stderr, width=None if stream.isatty() else _PIPE_WIDTH)
+
+
+console = _console()
+err_console = _console(stderr=True)
 
 # Options that take several numbers after one flag (``--gamma 0.4 0.4``).
 _MULTI_VALUE = ("--gamma",)

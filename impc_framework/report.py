@@ -18,7 +18,6 @@ report with a missing figure or table is an error, not a silent gap.
 from __future__ import annotations
 
 import base64
-import fcntl
 import html
 import json
 import re
@@ -375,7 +374,6 @@ def run_report(
         command=command,
     )
     write_html(out)
-    _remove_idle_lock(store)
     return ReportResult(out, readme, tuple(runs))
 
 
@@ -389,22 +387,6 @@ def _previous_runs(out: Path) -> dict[str, StudyRun]:
         e["study"]: StudyRun(e["study"], e["status"], e["seconds"], e["error"], tuple(e["missing"]))
         for e in entries
     }
-
-
-def _remove_idle_lock(store: Path) -> None:
-    """Delete the store's writer lock file when no sweep holds it (it is left behind on close).
-
-    Taken without waiting first: a sweep still writing keeps its lock file.
-    """
-    lock = store.with_name(store.name + ".lock")
-    if not lock.is_file():
-        return
-    with open(lock, "a") as handle:
-        try:
-            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            return
-        lock.unlink(missing_ok=True)
 
 
 # --------------------------------------------------------------------------- README

@@ -31,6 +31,7 @@ from impc_framework.bench import (
     summarize,
 )
 from impc_framework.bench.grid import NMPC_SOLVER
+from impc_framework.bench.store import open_readonly
 from impc_framework.bench.worker import run_trial
 from impc_framework.cli import app
 from impc_framework.data import data_path
@@ -204,6 +205,22 @@ def test_store_writes_each_pair_once_and_keeps_x0_exact(tmp_path):
     runs = load_runs(path)
     assert runs["status"].tolist() == ["completed"]
     assert "numpy" in json.loads(runs["versions"][0]) and "cpu" in json.loads(runs["machine"][0])
+    # Closed, then read: no -wal, -shm or .lock beside the store.
+    assert [p.name for p in tmp_path.iterdir()] == ["s.sqlite"]
+
+
+def test_a_writer_closing_under_a_reader_leaves_the_cleanup_to_the_next(tmp_path):
+    path = tmp_path / "s.sqlite"
+    with TrialStore(path) as db:
+        db.add_configs([config_row("c")])
+        reader = open_readonly(path)
+        reader.execute("SELECT count(*) FROM configs").fetchall()
+    reader.close()
+    with TrialStore(path):
+        pass
+    assert [p.name for p in tmp_path.iterdir()] == ["s.sqlite"]
+    assert len(load_trials(path)) == 0
+    assert [p.name for p in tmp_path.iterdir()] == ["s.sqlite"]
 
 
 def test_summary_leaves_infeasible_trials_out_of_the_times():
@@ -455,3 +472,5 @@ def test_cli_bench_run_summary_and_export(tmp_path):
     assert bad.exit_code == 2 and "states" in bad.output
     bad = runner.invoke(app, ["bench", "export", str(store), "--format", "xlsx"])
     assert bad.exit_code == 2
+    # Every command has ended: nothing but the store and the exports in the folder.
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["cli.sqlite", "t.csv", "t.parquet"]

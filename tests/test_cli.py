@@ -112,3 +112,31 @@ def test_malformed_files_in_the_cli(tmp_path, name, text):
 def test_unknown_solver_flag():
     proc = _impc("simulate", "unicycle", "--solver", "nosuch", "--steps", "1")
     assert proc.returncode == 2 and "registered:" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_tables_keep_every_column_whole_in_a_pipe(tmp_path):
+    """Off a terminal rich would fit tables to 80 columns, folding or cutting cells."""
+    import numpy as np
+
+    from impc_framework.bench import StateSet, TrialStore
+    from impc_framework.solvers import registry
+    from tests.benchrows import block_result, config_row
+
+    proc = _impc("solvers")
+    assert proc.returncode == 0, proc.stderr
+    lines = proc.stdout.splitlines()
+    for name in registry.solver_names():
+        for opts in registry.describe(name).get("settings", {}).values():
+            for key, value in opts.items():
+                assert any(f"{key}={value}" in line for line in lines), (name, key)
+    store = tmp_path / "s.sqlite"
+    with TrialStore(store) as db:
+        x0 = db.add_states(StateSet(np.zeros((2, 4)), "test"))
+        row = config_row("c", solver="a-solver-with-a-long-name")
+        db.add_configs([row])
+        db.add_block(db.begin_run("s", {}, {}, 2), block_result("c", [0, 1]), row, x0, None)
+    proc = _impc("bench", "summary", str(store))
+    assert proc.returncode == 0, proc.stderr
+    assert "impc/a-solver-with-a-long-name" in proc.stdout and "…" not in proc.stdout
+    header = next(line for line in proc.stdout.splitlines() if "method" in line)
+    assert header.split() == "method N m γ n mean std p50 p90 infeas error j_max iters".split()

@@ -21,6 +21,7 @@ import functools
 import hashlib
 import json
 import math
+import os
 import sqlite3
 import time
 import urllib.parse
@@ -205,6 +206,34 @@ def open_readonly(path: str | Path, *, empty_ok: bool = False) -> sqlite3.Connec
     return conn
 
 
+def _take_lock(lock_path: Path, store: Path):
+    """Open and exclusively lock ``lock_path``; the open file is returned.
+
+    A writer removes its lock file on close while holding the lock, so a file opened just
+    before that removal may be locked after it: only a lock on the file that is still at
+    ``lock_path`` counts, otherwise it is taken again on the new one.
+    """
+    while True:
+        handle = open(lock_path, "a")
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError as exc:
+            handle.close()
+            raise SpecError(
+                "store",
+                str(store),
+                "another sweep is writing to this store; wait for it or pass another --store",
+            ) from exc
+        try:
+            current = os.stat(lock_path)
+        except FileNotFoundError:
+            current = None
+        held = os.fstat(handle.fileno())
+        if current is not None and (current.st_dev, current.st_ino) == (held.st_dev, held.st_ino):
+            return handle
+        handle.close()
+
+
 class TrialStore:
     """The writer of a store file (the sweep's client); holds an exclusive lock while open.
 
@@ -221,16 +250,8 @@ class TrialStore:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         # Keyed on the resolved file: through a symlink the same store takes the same lock.
         real = self.path.resolve()
-        self._lock = open(real.with_name(real.name + ".lock"), "w")
-        try:
-            fcntl.flock(self._lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError as exc:
-            self._lock.close()
-            raise SpecError(
-                "store",
-                str(self.path),
-                "another sweep is writing to this store; wait for it or pass another --store",
-            ) from exc
+        self._lock_path = real.with_name(real.name + ".lock")
+        self._lock = _take_lock(self._lock_path, self.path)
         self.conn = _connect(self.path)
         with self.conn:
             self.conn.executescript(_SCHEMA)
@@ -245,8 +266,20 @@ class TrialStore:
         self.close()
 
     def close(self) -> None:
-        """Close the connection and release the lock."""
+        """Close the connection and release the lock, leaving no file beside the store.
+
+        The WAL is checkpointed into the store and the journal mode set back to ``DELETE``,
+        so a reader opened later (read-only, which could not remove them) creates no
+        ``-wal``/``-shm`` files; a reader still open keeps WAL mode, and the next writer
+        cleans up. The lock file is removed while still held (see :func:`_take_lock`).
+        """
+        try:
+            self.conn.execute("PRAGMA wal_checkpoint(TRUNCATE)")
+            self.conn.execute("PRAGMA journal_mode=DELETE")
+        except sqlite3.OperationalError:
+            pass  # a reader holds the database: it stays in WAL mode until the next close
         self.conn.close()
+        self._lock_path.unlink(missing_ok=True)
         self._lock.close()
 
     def trial_count(self) -> int:
