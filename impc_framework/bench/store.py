@@ -184,7 +184,7 @@ def _check_store(conn: sqlite3.Connection, path: Path, *, empty_ok: bool) -> Non
 
 
 def open_readonly(path: str | Path, *, empty_ok: bool = False) -> sqlite3.Connection:
-    """A read-only connection to an existing, intact store (schema and ``quick_check`` tested).
+    """A query-only connection to an existing, intact store (schema and ``quick_check`` tested).
 
     Raises :class:`SpecError` (field ``store``) for a missing path, a directory, a file that
     is not SQLite, a corrupt file or a foreign schema (``empty_ok``: a database without
@@ -196,9 +196,13 @@ def open_readonly(path: str | Path, *, empty_ok: bool = False) -> sqlite3.Connec
     with path.open("rb") as fh:
         if fh.read(len(SQLITE_MAGIC)) != SQLITE_MAGIC:
             raise SpecError("store", str(path), "is not a SQLite file (refusing to touch it)")
-    uri = f"file:{urllib.parse.quote(str(path.resolve()))}?mode=ro"
+    # Opened for writing but refusing every write (query_only): a read-only connection
+    # cannot remove the WAL's -wal and -shm files when it is the last to close, this one does
+    # (having nothing to checkpoint after the writer's close, it leaves the store unchanged).
+    uri = f"file:{urllib.parse.quote(str(path.resolve()))}?mode=rw"
     conn = sqlite3.connect(uri, uri=True, timeout=60.0)
     try:
+        conn.execute("PRAGMA query_only=ON")
         _check_store(conn, path, empty_ok=empty_ok)
     except BaseException:
         conn.close()
@@ -268,16 +272,10 @@ class TrialStore:
     def close(self) -> None:
         """Close the connection and release the lock, leaving no file beside the store.
 
-        The WAL is checkpointed into the store and the journal mode set back to ``DELETE``,
-        so a reader opened later (read-only, which could not remove them) creates no
-        ``-wal``/``-shm`` files; a reader still open keeps WAL mode, and the next writer
-        cleans up. The lock file is removed while still held (see :func:`_take_lock`).
+        SQLite removes ``-wal``/``-shm`` when the last connection closes (a reader still
+        open does it, see :func:`open_readonly`); the lock file is removed while still held
+        (see :func:`_take_lock`).
         """
-        try:
-            self.conn.execute("PRAGMA wal_checkpoint(TRUNCATE)")
-            self.conn.execute("PRAGMA journal_mode=DELETE")
-        except sqlite3.OperationalError:
-            pass  # a reader holds the database: it stays in WAL mode until the next close
         self.conn.close()
         self._lock_path.unlink(missing_ok=True)
         self._lock.close()
