@@ -15,7 +15,8 @@ from typing import Any
 
 import numpy as np
 
-from impc_framework.model.barriers import Barrier, Circle, Ellipse, Halfspace, Polygon, Shape
+from impc_framework.errors import SpecError
+from impc_framework.model.barriers import Barrier, Circle, Ellipse, Polygon, Shape
 from impc_framework.model.spec import Spec
 from impc_framework.simulate import Trajectory
 
@@ -37,6 +38,37 @@ def position_plane(spec: Spec) -> tuple[int, int]:
         if getattr(barrier, "position", None) and len(barrier.index) == 2:
             return int(barrier.index[0]), int(barrier.index[1])
     return 0, min(1, spec.model.system.n - 1)
+
+
+def resolve_plane(spec: Spec, plane: Sequence[str] | Sequence[int] | None) -> tuple[int, int]:
+    """State indices ``(i, j)`` of the drawn plane: ``plane`` as two distinct state names (or
+    state indices), or :func:`position_plane` for ``None``.
+
+    Raises
+    ------
+    SpecError
+        Field ``plane``, for anything but two distinct states of ``spec``.
+    """
+    if plane is None:
+        return position_plane(spec)
+    names = spec.model.system.states
+    shown = ",".join(map(str, plane)) if isinstance(plane, Sequence) else repr(plane)
+    problem = f"must be two distinct states among {', '.join(names)}, e.g. {names[0]},{names[-1]}"
+    if isinstance(plane, str) or not isinstance(plane, Sequence) or len(plane) != 2:
+        raise SpecError("plane", shown, problem)
+    out = []
+    for item in plane:
+        if isinstance(item, str) and item.strip() in names:
+            out.append(names.index(item.strip()))
+        elif isinstance(item, int | np.integer) and not isinstance(item, bool):
+            if not 0 <= item < len(names):
+                raise SpecError("plane", shown, problem)
+            out.append(int(item))
+        else:
+            raise SpecError("plane", shown, problem)
+    if out[0] == out[1]:
+        raise SpecError("plane", shown, problem)
+    return out[0], out[1]
 
 
 def view_box(points: np.ndarray, margin: float = MARGIN) -> Box:
@@ -86,21 +118,6 @@ def _clip_halfplane(box: Box, normal: np.ndarray, offset: float) -> np.ndarray:
     return np.array(out).reshape(-1, 2)
 
 
-def _contour(ax, barrier: Barrier, plane: tuple[int, int], box: Box, spec: Spec, edge: str) -> None:
-    """Shade ``h < 0`` and draw ``h = 0`` of a barrier of the two plotted states on a grid."""
-    xs = np.linspace(box[0], box[1], _GRID)
-    ys = np.linspace(box[2], box[3], _GRID)
-    gx, gy = np.meshgrid(xs, ys)
-    # h depends on the plane's states only, so the others may take any value (the target's).
-    X = np.tile(spec.mpc.target, (gx.size, 1))
-    X[:, plane[0]], X[:, plane[1]] = gx.ravel(), gy.ravel()
-    H = barrier.values(X).reshape(gx.shape)
-    if H.min() < 0:
-        ax.contourf(gx, gy, H, levels=[H.min() - 1.0, 0.0], colors=[_FACE], zorder=1)
-    if H.min() < 0 < H.max():
-        ax.contour(gx, gy, H, levels=[0.0], colors=[edge], linewidths=1.2, zorder=2)
-
-
 def draw_barrier(
     ax, barrier: Barrier, plane: tuple[int, int], box: Box, spec: Spec, edge: str = _EDGES[0]
 ) -> str:
@@ -112,30 +129,12 @@ def draw_barrier(
     index = tuple(int(k) for k in barrier.index)
     style = {"facecolor": _FACE, "edgecolor": edge, "lw": 1.2, "zorder": 1}
     label = f"{barrier.name} ({barrier.kind})"
-    if isinstance(barrier, Circle | Ellipse) and index == plane:
-        if isinstance(barrier, Circle):
-            shape = patches.Circle(barrier.center, barrier.radius, **style)
-        else:
-            shape = patches.Ellipse(
-                barrier.center,
-                2 * barrier.semi_axes[0],
-                2 * barrier.semi_axes[1],
-                angle=np.degrees(barrier.angle),
-                **style,
-            )
-        ax.add_patch(shape)
-        shape.set_clip_path(
-            patches.Rectangle(
-                (box[0], box[2]), box[1] - box[0], box[3] - box[2], transform=ax.transData
-            )
-        )
-    elif isinstance(barrier, Halfspace) and index == plane:
-        polygon = _clip_halfplane(box, barrier.normal, barrier.offset)
-        if len(polygon) >= 3:
-            ax.add_patch(patches.Polygon(polygon, closed=True, **style))
-    elif set(index) <= set(plane):
-        _contour(ax, barrier, plane, box, spec, edge)
-        label = f"{barrier.name} ({barrier.kind}, h = 0)"
+    if set(index) <= set(plane):
+        # h depends on the plane's states only, so the others may take any value (the target's).
+        world = spec.model.world
+        draw_section(ax, barrier, plane, box, 0.0, world.defaults, spec.mpc.target, style)
+        if not isinstance(barrier, Shape) or index != plane:
+            label = f"{barrier.name} ({barrier.kind}, h = 0)"
     else:
         names = spec.model.system.states
         others = ", ".join(names[k] for k in index if k not in plane)
@@ -146,53 +145,143 @@ def draw_barrier(
     return label
 
 
-def draw_changing_barrier(
+def draw_section(
     ax,
     barrier: Barrier,
     plane: tuple[int, int],
-    times: np.ndarray,
-    params: np.ndarray,
-    instants: int = 4,
-    positions: np.ndarray | None = None,
-    focus: int | None = None,
-) -> bool:
-    """Draw a polygon, or a circle, ellipse or polygon that moves, on ``ax``.
+    box: Box,
+    time: float,
+    params: np.ndarray | None,
+    state: np.ndarray,
+    style: Mapping[str, Any],
+    grid: int = _GRID,
+) -> list:
+    """Draw one barrier's unsafe set ``h(x, t, p) < 0`` at one instant on ``ax``; returns the
+    artists drawn (none when nothing of it lies in ``box``).
 
-    A moving obstacle is drawn where it is at ``instants`` times spread over ``times: (T,)``
-    (with the run-time parameters ``params: (T, n_p)`` in force then), fainter the earlier,
-    each labelled with its time; ``positions: (T, 2)`` (a run's path in the plane) are marked
-    at the same instants. With ``focus`` (an index of ``times``, e.g. the closest approach)
-    the instants span twice that stretch, centred on it, instead of the whole run.
-    Returns ``False`` (and draws nothing) for any other barrier.
+    A circle, ellipse, half-space or polygon of the plotted pair of states is drawn exactly,
+    with its geometry at ``time`` and ``params: (n_p,)``; any other barrier is shaded where
+    ``h < 0`` on a ``grid × grid`` raster of ``box`` and outlined at ``h = 0``, with the
+    states off the plane at ``state: (n,)`` (its section through that state). Everything is
+    clipped to ``box``.
     """
     from matplotlib import patches
 
-    moving = isinstance(barrier, Shape) and barrier.geometry_varies
-    if not isinstance(barrier, Circle | Ellipse | Polygon) or tuple(barrier.index) != plane:
-        return False
-    if not moving and not isinstance(barrier, Polygon):
-        return False
-    last = len(times) - 1 if focus is None else min(2 * focus, len(times) - 1)
-    picks = np.unique(np.linspace(0, last, instants if moving else 1).round().astype(int))
-    for rank, k in enumerate(picks):
-        own = params[k] if barrier.world.size else None
-        g = {key: value[0] for key, value in barrier.geometry(times[k : k + 1], own).items()}
-        alpha = 0.25 + 0.75 * (rank + 1) / len(picks) if moving else 1.0
-        style = {"facecolor": "0.75", "edgecolor": "0.25", "zorder": 1, "alpha": alpha}
+    index = tuple(int(k) for k in barrier.index)
+    clip = patches.Rectangle(
+        (box[0], box[2]), box[1] - box[0], box[3] - box[2], transform=ax.transData
+    )
+    own = params if barrier.world.size else None
+    if isinstance(barrier, Shape) and index == plane:
+        g = {key: value[0] for key, value in barrier.geometry(np.array([time]), own).items()}
         if isinstance(barrier, Circle):
             shape = patches.Circle(g["center"], g["radius"], **style)
         elif isinstance(barrier, Ellipse):
             shape = patches.Ellipse(
                 g["center"], *(2 * g["semi_axes"]), angle=np.degrees(g["angle"]), **style
             )
-        else:
+        elif isinstance(barrier, Polygon):
             shape = patches.Polygon(g["vertices"], closed=True, **style)
+        else:
+            polygon = _clip_halfplane(box, g["normal"], g["offset"])
+            if len(polygon) < 3:
+                return []
+            shape = patches.Polygon(polygon, closed=True, **style)
         ax.add_patch(shape)
-        if moving:
-            centre = g["vertices"].mean(axis=0) if isinstance(barrier, Polygon) else g["center"]
-            ax.annotate(f"t = {times[k]:g} s", centre, ha="center", fontsize=7, zorder=2)
-            if positions is not None:
-                ax.plot(*positions[k], "o", color="k", ms=4, alpha=alpha, zorder=4)
+        shape.set_clip_path(clip)
+        return [shape]
+    xs = np.linspace(box[0], box[1], grid)
+    ys = np.linspace(box[2], box[3], grid)
+    gx, gy = np.meshgrid(xs, ys)
+    X = np.tile(np.asarray(state, dtype=float), (gx.size, 1))
+    X[:, plane[0]], X[:, plane[1]] = gx.ravel(), gy.ravel()
+    H = barrier.values(X, time, own).reshape(gx.shape)
+    drawn = []
+    zorder = style.get("zorder", 1)
+    if H.min() < 0:
+        face = {"colors": [style.get("facecolor", _FACE)], "alpha": style.get("alpha")}
+        drawn.append(ax.contourf(gx, gy, H, levels=[H.min() - 1.0, 0.0], zorder=zorder, **face))
+    if H.min() < 0 < H.max():
+        edge = {"colors": [style.get("edgecolor", _EDGES[0])], "alpha": style.get("alpha")}
+        drawn.append(ax.contour(gx, gy, H, levels=[0.0], linewidths=1.2, zorder=zorder, **edge))
+    for artist in drawn:
+        artist.set_clip_path(clip)
+    return drawn
+
+
+def changes_along_a_run(barrier: Barrier, plane: tuple[int, int]) -> bool:
+    """Whether a barrier's drawing in ``plane`` changes along a run: it moves (its ``h``
+    depends on time or a run-time parameter) or it depends on states off the plane."""
+    return bool(barrier.time_varying) or not {int(k) for k in barrier.index} <= set(plane)
+
+
+def _label_anchor(point: np.ndarray, box: Box, inset: float = 0.12) -> np.ndarray:
+    """``point`` moved into ``box`` shrunk by ``inset`` of its spans, where a label centred
+    on it stays inside the axes."""
+    dx, dy = inset * (box[1] - box[0]), inset * (box[3] - box[2]) / 2
+    return np.array(
+        [np.clip(point[0], box[0] + dx, box[1] - dx), np.clip(point[1], box[2] + dy, box[3] - dy)]
+    )
+
+
+def draw_changing_barrier(
+    ax,
+    barrier: Barrier,
+    plane: tuple[int, int],
+    box: Box,
+    times: np.ndarray,
+    params: np.ndarray,
+    states: np.ndarray,
+    instants: int = 4,
+    focus: int | None = None,
+    marker_label: str | None = None,
+) -> bool:
+    """Draw a polygon, or any barrier whose drawing changes along a run, on ``ax``.
+
+    A barrier that changes (:func:`changes_along_a_run`) is drawn as it is at ``instants``
+    times spread over ``times: (T,)``, with the run-time parameters ``params: (T, n_p)`` in
+    force then and, for the states off the plane, the run's ``states: (T, n)`` then
+    (:func:`draw_section`); fainter the earlier, each labelled with its time (inside the
+    axes), and the run's position marked at the same instants (legend: ``marker_label``).
+    With ``focus`` (an index of ``times``, e.g. the closest approach) the instants span twice
+    that stretch, centred on it, instead of the whole run. Returns ``False`` (and draws
+    nothing) for any other barrier.
+    """
+    changing = changes_along_a_run(barrier, plane)
+    if not changing and not isinstance(barrier, Polygon):
+        return False
+    last = len(times) - 1 if focus is None else min(2 * focus, len(times) - 1)
+    picks = np.unique(np.linspace(0, last, instants if changing else 1).round().astype(int))
+    for rank, k in enumerate(picks):
+        alpha = 0.25 + 0.75 * (rank + 1) / len(picks) if changing else 1.0
+        style = {"facecolor": "0.75", "edgecolor": "0.25", "zorder": 1, "alpha": alpha}
+        drawn = draw_section(ax, barrier, plane, box, times[k], params[k], states[k], style)
+        if changing and drawn:
+            where = states[k, list(plane)]
+            if isinstance(barrier, Circle | Ellipse | Polygon) and tuple(barrier.index) == plane:
+                own = params[k] if barrier.world.size else None
+                g = barrier.geometry(times[k : k + 1], own)
+                where = g["vertices"][0].mean(axis=0) if "vertices" in g else g["center"][0]
+            ax.annotate(
+                f"t = {times[k]:g} s",
+                _label_anchor(where, box),
+                ha="center",
+                va="center",
+                fontsize=7,
+                zorder=2,
+                annotation_clip=False,
+                clip_on=True,
+            )
+        if changing:
+            ax.plot(
+                *states[k, list(plane)],
+                "o",
+                color="k",
+                ms=4,
+                alpha=alpha,
+                zorder=4,
+                label=marker_label if rank == len(picks) - 1 else None,
+            )
     return True
 
 
@@ -203,19 +292,25 @@ def draw_closed_loops(
     *,
     unit: str | None = None,
     predictions: Sequence[int] = (),
+    plane: tuple[str, str] | tuple[int, int] | None = None,
+    instants: int = 4,
 ) -> Box:
     """Closed-loop paths in the position plane on ``ax``: every barrier, start, target, a
     cross with its time index where a run stopped on an infeasible or failed step, and the
     predicted horizon ``X`` of the first run at the time steps in ``predictions``.
 
     ``runs``: ``(label, Trajectory)`` or ``(label, Trajectory, matplotlib line style)``;
-    ``unit`` labels the axes (``"m"``). The axes are limited to :func:`view_box` of the
-    paths, start, target, the predictions drawn and the circles and ellipses the path passes;
-    every barrier is clipped to that box, which is returned.
+    ``unit`` labels the axes (``"m"``); ``plane`` names the two states drawn
+    (:func:`resolve_plane`; default :func:`position_plane`). The axes are limited to
+    :func:`view_box` of the paths, start, target, the predictions drawn and the circles and
+    ellipses the path passes; every barrier is clipped to that box, which is returned. A
+    barrier that moves, or depends on states off the plane, is drawn at ``instants`` times of
+    the first run (its section through the run's other states then; ``0``: not drawn, only
+    its legend entry, as the animation does, which draws it in every frame).
     """
     from matplotlib import patches
 
-    i, j = position_plane(spec)
+    i, j = resolve_plane(spec, plane)
     first = runs[0][1]
     shown = [
         t
@@ -239,13 +334,22 @@ def draw_closed_loops(
         if first.parameters.size
         else np.tile(spec.model.world.defaults, (times.size, 1))
     )
+    names = spec.model.system.states
+    marker = f"{runs[0][0]} at the drawn instants"
     for k, barrier in enumerate(spec.model.barriers):
         # The instants of a moving obstacle are spread around the first run's closest approach.
         h = first.h
         focus = int(np.argmin(h[:, k])) if h.shape[0] == times.size and h.size else None
-        if draw_changing_barrier(
-            ax, barrier, (i, j), times, params, positions=first.states[:, [i, j]], focus=focus
-        ):
+        states = first.states[: times.size]
+        if instants == 0 and changes_along_a_run(barrier, (i, j)):
+            drawn = True
+        else:
+            drawn = draw_changing_barrier(
+                ax, barrier, (i, j), box, times, params, states, max(instants, 1), focus, marker
+            )
+        if drawn:
+            off = [names[m] for m in barrier.index if m not in (i, j)]
+            section = f", section at the run's {', '.join(off)}" if off else ""
             ax.add_patch(
                 patches.Rectangle(
                     (box[0], box[2]),
@@ -253,7 +357,7 @@ def draw_closed_loops(
                     0,
                     facecolor="0.75",
                     edgecolor="0.25",
-                    label=f"{barrier.name} ({barrier.kind})",
+                    label=f"{barrier.name} ({barrier.kind}{section})",
                 )
             )
         else:
@@ -296,7 +400,6 @@ def draw_closed_loops(
         path = spec.reference.evaluate(times, params)[0]
         ax.plot(path[:, i], path[:, j], ":", color="tab:red", lw=1.2, zorder=2, label="reference")
     ax.plot(*target[[i, j]], "*", color="tab:red", ms=12, zorder=4, label="target")
-    names = spec.model.system.states
     suffix = f" ({unit})" if unit else ""
     ax.set_xlabel(f"{names[i]}{suffix}")
     ax.set_ylabel(f"{names[j]}{suffix}")
@@ -314,11 +417,13 @@ def plot_trajectories(
     *,
     title: str | None = None,
     predictions: Sequence[int] | None = None,
+    plane: tuple[str, str] | tuple[int, int] | None = None,
 ):
     """A figure of :func:`draw_closed_loops`; written to ``path`` (PNG, SVG, … by suffix).
 
     ``predictions``: time steps whose predicted horizon is drawn (default: four, evenly
-    spaced over the first run). Returns the matplotlib figure.
+    spaced over the first run); ``plane``: the two states drawn (:func:`resolve_plane`).
+    Returns the matplotlib figure.
     """
     import matplotlib
 
@@ -329,7 +434,7 @@ def plot_trajectories(
         T = len(trajectories[0][1].results)
         predictions = sorted({int(t) for t in np.linspace(0, max(T - 1, 0), 4)}) if T else ()
     fig, ax = plt.subplots(figsize=(8.0, 4.6))
-    box = draw_closed_loops(ax, spec, trajectories, predictions=predictions)
+    box = draw_closed_loops(ax, spec, trajectories, predictions=predictions, plane=plane)
     # Equal aspect: size the figure to the box so the plot is not a strip in white space.
     ratio = (box[3] - box[2]) / (box[1] - box[0])
     fig.set_size_inches(8.0, float(np.clip(4.6 * ratio + 1.2, 3.0, 7.0)))

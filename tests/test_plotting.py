@@ -73,7 +73,7 @@ def test_halfspace_is_clipped_to_the_trajectory_extent_plus_margin():
     assert {"start", "target"} <= set(_legend(ax))
 
 
-def test_expression_barrier_gets_its_contour_and_the_rest_say_why_not():
+def test_expression_barrier_gets_its_contour_and_one_off_the_plane_its_sections():
     spec = load_spec(
         {
             "name": "mixed",
@@ -89,7 +89,8 @@ def test_expression_barrier_gets_its_contour_and_the_rest_say_why_not():
     traj = _run(spec, 4)
     ax = plot_trajectories(spec, [("run", traj)]).axes[0]
     contours = [c for c in ax.collections if isinstance(c, ContourSet)]
-    # The filled unsafe side and the h = 0 line of the one barrier of (x, y) only.
+    # The filled unsafe side and the h = 0 line of the one barrier of (x, y) only; speed's
+    # sections (|y| ≥ √(4 − vx²) at the run's vx) lie outside the view.
     assert len(contours) == 2
     (line,) = [c for c in contours if not c.filled]
     assert list(line.levels) == [0.0] and len(line.allsegs[0]) >= 1
@@ -98,7 +99,7 @@ def test_expression_barrier_gets_its_contour_and_the_rest_say_why_not():
     assert np.abs(h).max() < 0.05
     labels = _legend(ax)
     assert "blob (expression, h = 0)" in labels
-    assert "speed: not drawn (h depends on vx, off this plane)" in labels
+    assert "speed (expression, section at the run's vx)" in labels
 
 
 def test_every_barrier_of_a_spec_has_a_legend_entry(tmp_path):
@@ -148,3 +149,32 @@ def test_cli_animate_writes_a_non_empty_gif(tmp_path):
     )
     assert proc.returncode == 0, proc.stderr
     assert out.stat().st_size > 1_000
+
+
+def test_animation_moves_a_moving_obstacle_in_every_frame(tmp_path):
+    """The disc's grey pixels (face 0.75) of each GIF frame: their centre rises by the
+    disc's speed (0.8 m/s) every frame while the disc is in view; nothing grey stays put
+    but the legend's swatch."""
+    from PIL import Image
+
+    from tests.conftest import SPECS
+
+    spec = load_spec(SPECS.parent.parent / "examples" / "moving_obstacle.yaml")
+    traj = _run(spec, 30)
+    path = animate_closed_loop(spec, traj, tmp_path / "moving.gif", dpi=60)
+    with Image.open(path) as gif:
+        frames = []
+        for k in range(gif.n_frames):
+            gif.seek(k)
+            frames.append(np.asarray(gif.convert("RGB"), dtype=int))
+    grey = [(np.abs(f - 191).max(axis=2) <= 8) for f in frames]
+    still = np.logical_and.reduce(grey)
+    rows = np.array([np.nonzero(g & ~still)[0].mean() for g in grey])
+    sizes = np.array([(g & ~still).sum() for g in grey])
+    whole = sizes >= 0.95 * sizes.max()
+    assert whole.sum() >= 10
+    # Image rows grow downwards: the disc rises at a constant number of pixels per frame.
+    pairs = whole[:-1] & whole[1:]
+    steps = np.diff(rows)[pairs]
+    assert pairs.sum() >= 8 and np.all(steps < 0)
+    np.testing.assert_allclose(steps, np.median(steps), atol=1.5)
