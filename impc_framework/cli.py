@@ -110,6 +110,15 @@ def simulate(
     animate: Path = typer.Option(
         None, help="Write the closed loop with every step's prediction as .gif or .mp4."
     ),
+    plane: str = typer.Option(
+        None, help="The two states drawn by --plot/--animate: --plane x,z (default: positions)."
+    ),
+    param: list[str] = typer.Option(
+        None, help="A run-time parameter of the spec, NAME=VALUE (repeatable)."
+    ),
+    params: Path = typer.Option(
+        None, help="Run-time parameters from a YAML/TOML/JSON mapping (--param overrides)."
+    ),
     fail_on_unsafe: bool = typer.Option(
         False,
         "--fail-on-unsafe",
@@ -127,6 +136,8 @@ def simulate(
     """Run a closed loop on the true nonlinear plant and report safety and convergence."""
     from impc_framework.methods import make_controller
     from impc_framework.model.spec import load_spec
+    from impc_framework.model.world import read_parameters
+    from impc_framework.plotting import resolve_plane
     from impc_framework.simulate import simulate as run
     from impc_framework.summary import summarize_run, summary_table, trajectory_record
 
@@ -161,8 +172,12 @@ def simulate(
             raise SpecError(
                 "method", method, "--variant, --initial-guess and --nlp-solver need --method nmpc"
             )
+        drawn = resolve_plane(loaded, plane.split(",")) if plane is not None else None
+        world = loaded.model.world
+        given = read_parameters(param or (), params)
+        world.resolve(given)  # names and values checked before the loop runs
         controller = make_controller(loaded, method, solver, **nmpc_options)
-        traj = run(controller, steps=steps)
+        traj = run(controller, steps=steps, parameters=given or None)
     except (SpecError, SolverNotFound) as exc:
         _fail(str(exc))
     summary = summarize_run(loaded, traj)
@@ -176,7 +191,11 @@ def simulate(
     for line in summary.problems:
         err_console.print(f"[bold yellow]{escape(line)}[/]", highlight=False, soft_wrap=True)
     if json_path is not None:
-        atomic_write(json_path, json.dumps(trajectory_record(loaded, traj, summary), indent=2))
+        record = trajectory_record(loaded, traj, summary)
+        if given:
+            values = world.resolve(given).tolist()
+            record["parameters"] = dict(zip(world.names, values, strict=True))
+        atomic_write(json_path, json.dumps(record, indent=2))
         console.print(f"wrote {json_path}")
     if plot is not None:
         from impc_framework.plotting import plot_trajectories
@@ -187,13 +206,14 @@ def simulate(
                 [(f"{method} ({traj.solver})", traj)],
                 tmp,
                 title=f"{loaded.name}, N = {loaded.mpc.horizon}",
+                plane=drawn,
             )
         console.print(f"wrote {plot}")
     if animate is not None:
         from impc_framework.animation import animate_closed_loop
 
         with atomic_path(animate) as tmp:
-            animate_closed_loop(loaded, traj, tmp)
+            animate_closed_loop(loaded, traj, tmp, plane=drawn)
         console.print(f"wrote {animate}")
     if (
         traj.status != "completed"

@@ -140,3 +140,51 @@ def test_tables_keep_every_column_whole_in_a_pipe(tmp_path):
     assert "impc/a-solver-with-a-long-name" in proc.stdout and "…" not in proc.stdout
     header = next(line for line in proc.stdout.splitlines() if "method" in line)
     assert header.split() == "method N m γ n mean std p50 p90 infeas error j_max iters".split()
+
+
+MOVING = SPECS.parent.parent / "examples" / "moving_obstacle.yaml"
+
+
+def test_run_time_parameters_from_the_command_line_reach_every_step(tmp_path):
+    (tmp_path / "p.json").write_text('{"ox": 0.2}')
+    out, png = tmp_path / "run.json", tmp_path / "run.png"
+    args = ("simulate", str(MOVING), "--steps", "3", "--json", str(out))
+    proc = _impc(*args, "--params", str(tmp_path / "p.json"), "--param", "ox=0.4")
+    assert proc.returncode == 0, proc.stderr
+    data = json.loads(out.read_text())
+    assert data["parameters"] == {"ox": 0.4}
+    assert [s["parameters"] for s in data["steps"]] == [{"ox": 0.4}] * 3
+    proc = _impc(
+        *args, "--params", str(tmp_path / "p.json"), "--plot", str(png), "--plane", "px,vx"
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads(out.read_text())["steps"][0]["parameters"] == {"ox": 0.2}
+    assert png.stat().st_size > 10_000
+
+
+@pytest.mark.parametrize(
+    ("extra", "needle"),
+    [
+        (["--param", "oy=1"], "parameters: is not declared; declared parameters: ox (got 'oy')"),
+        (["--param", "ox=abc"], "parameters.ox: must be a finite number (got 'abc')"),
+        (["--param", "ox=inf"], "parameters.ox: must be a finite number (got inf)"),
+        (["--param", "ox"], "param: must be NAME=VALUE"),
+        (["--params", "missing.yaml"], "params: cannot read"),
+        (["--params", "list.yaml"], "params: must hold a mapping of name: number"),
+        (["--plane", "px,px"], "plane: must be two distinct states among px, py, vx, vy"),
+        (["--plane", "px"], "plane: must be two distinct states"),
+        (["--plane", "px,theta"], "plane: must be two distinct states"),
+    ],
+)
+def test_bad_parameters_and_planes_are_one_line_before_the_run(
+    tmp_path, capsys, monkeypatch, extra, needle
+):
+    from impc_framework.cli import main
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "list.yaml").write_text("- 1\n")
+    with pytest.raises(SystemExit) as done:
+        main(["simulate", str(MOVING), "--steps", "2", "--json", "out.json", *extra])
+    err = capsys.readouterr().err
+    assert done.value.code == 2 and len(err.strip().splitlines()) == 1, err
+    assert needle in err and not (tmp_path / "out.json").exists()

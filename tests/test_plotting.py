@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from matplotlib.contour import ContourSet
 from matplotlib.patches import Polygon
+from matplotlib.transforms import Bbox
 
 from impc_framework import IterativeMPC, load_spec, simulate
 from impc_framework.animation import animate_closed_loop
@@ -178,3 +179,109 @@ def test_animation_moves_a_moving_obstacle_in_every_frame(tmp_path):
     steps = np.diff(rows)[pairs]
     assert pairs.sum() >= 8 and np.all(steps < 0)
     np.testing.assert_allclose(steps, np.median(steps), atol=1.5)
+
+
+POINT3 = {
+    "states": ["x", "y", "z", "vx", "vy", "vz"],
+    "inputs": ["ax", "ay", "az"],
+    "dt": 0.1,
+    "integrator": "euler",
+    "dynamics": {"x": "vx", "y": "vy", "z": "vz", "vx": "ax", "vy": "ay", "vz": "az"},
+    "input_bounds": {"lower": [-2, -2, -2], "upper": [2, 2, 2]},
+}
+
+
+def _sphere_run():
+    spec = load_spec(
+        {
+            "name": "sphere",
+            "system": POINT3,
+            "barriers": [{"type": "expression", "name": "ball", "h": "x^2 + y^2 + z^2 - 0.64"}],
+            "mpc": {"horizon": 8, "mcbf": 2, "target": [1.5, 0.3, -0.6, 0, 0, 0]},
+            "simulation": {"initial_state": [-1.5, -0.2, 0.45, 0, 0, 0], "steps": 10},
+        }
+    )
+    return spec, _run(spec, 10)
+
+
+def test_a_sphere_is_drawn_on_x_y_as_its_circles_at_the_runs_z():
+    spec, traj = _sphere_run()
+    ax = plot_trajectories(spec, [("run", traj)]).axes[0]
+    assert "ball (expression, section at the run's z)" in _legend(ax)
+    lines = [c for c in ax.collections if isinstance(c, ContourSet) and not c.filled]
+    assert len(lines) >= 2
+    zs = traj.states[:, 2]
+    radii = []
+    for line in lines:
+        points = np.vstack(line.allsegs[0])
+        r = np.hypot(points[:, 0], points[:, 1])
+        assert r.std() < 0.02  # one circle per instant ...
+        radii.append(r.mean())
+    # ... of radius √(0.64 − z²) at the z of a state of the run.
+    for r in radii:
+        assert np.min(np.abs(np.sqrt(0.64 - zs**2) - r)) < 0.02
+    assert np.ptp(radii) > 0.01  # the run climbs: the sections shrink
+
+
+def test_plane_chooses_the_drawn_states_and_refuses_anything_else():
+    from impc_framework.plotting import position_plane, resolve_plane
+
+    spec, traj = _sphere_run()
+    assert resolve_plane(spec, None) == position_plane(spec) == (0, 1)
+    assert resolve_plane(spec, ("x", "z")) == resolve_plane(spec, (0, 2)) == (0, 2)
+    ax = plot_trajectories(spec, [("run", traj)], plane=("z", "vx")).axes[0]
+    assert (ax.get_xlabel(), ax.get_ylabel()) == ("z", "vx")
+    (path,) = [line for line in ax.lines if line.get_label() == "run"]
+    np.testing.assert_allclose(path.get_xydata(), traj.states[:, [2, 3]])
+    for bad in (("x", "x"), ("x",), ("x", "w"), (0, 6), (True, 1), "x,z", ("x", "y", "z")):
+        with pytest.raises(SpecError, match="^plane: must be two distinct states"):
+            resolve_plane(spec, bad)
+
+
+def _inside(ax, artist) -> bool:
+    """Whether what ``artist`` draws lies inside ``ax`` (its extent, or its clip region)."""
+    renderer = ax.figure.canvas.get_renderer()
+    box = ax.get_window_extent(renderer)
+    extent = artist.get_window_extent(renderer)
+    if artist.get_clip_on():
+        clip = artist.get_clip_path()
+        if clip is not None:
+            path, transform = clip.get_transformed_path_and_affine()
+            extent = Bbox.intersection(extent, path.get_extents(transform))
+        if extent is not None and artist.get_clip_box() is not None:
+            extent = Bbox.intersection(extent, artist.get_clip_box())
+        if extent is None:
+            return True  # clipped away whole: nothing of it is drawn
+    tol = 1.0  # pixels: antialiasing of an edge on the frame
+    return (
+        extent.x0 >= box.x0 - tol
+        and extent.x1 <= box.x1 + tol
+        and extent.y0 >= box.y0 - tol
+        and extent.y1 <= box.y1 + tol
+    )
+
+
+def assert_inside_axes(fig) -> None:
+    """Every text and patch of every axes of ``fig`` stays inside that axes."""
+    fig.canvas.draw()
+    for ax in fig.axes:
+        for artist in [*ax.texts, *ax.patches]:
+            if artist.get_visible() and not (
+                hasattr(artist, "get_width") and artist.get_width() == 0
+            ):
+                assert _inside(ax, artist), (ax.get_title(), artist)
+
+
+def test_a_moving_obstacles_labels_stay_in_the_axes_and_its_markers_in_the_legend():
+    from tests.conftest import SPECS
+
+    spec = load_spec(SPECS.parent.parent / "examples" / "moving_obstacle.yaml")
+    traj = _run(spec, 40)
+    fig = plot_trajectories(spec, [("run", traj)])
+    ax = fig.axes[0]
+    labels = [t for t in ax.texts if t.get_text().startswith("t = ")]
+    assert len(labels) == 4
+    assert_inside_axes(fig)
+    # The black dots: one legend entry for all four.
+    dots = [line for line in ax.lines if line.get_marker() == "o"]
+    assert len(dots) == 4 and "run at the drawn instants" in _legend(ax)

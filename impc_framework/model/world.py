@@ -13,13 +13,15 @@ from __future__ import annotations
 import math
 import numbers
 from collections.abc import Mapping, Sequence
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
 
 from impc_framework.errors import SpecError
+from impc_framework.model.documents import load_document
 
-__all__ = ["TIME", "Reference", "World", "check_time"]
+__all__ = ["TIME", "Reference", "World", "check_time", "read_parameters"]
 
 TIME = "t"
 
@@ -128,6 +130,41 @@ class _MappedBuffers:
         self.params[:] = params
         self._eval()
         return [out.copy() for out in self.outputs]
+
+
+def read_parameters(pairs: Sequence[str] = (), file: str | Path | None = None) -> dict[str, object]:
+    """Run-time parameters given as text (``impc simulate --params FILE --param NAME=VALUE``).
+
+    ``file`` holds a mapping of name: number (``.yaml``/``.yml``, ``.toml`` or ``.json``,
+    read with the spec files' limits); each of ``pairs`` is ``NAME=VALUE`` and overrides it.
+    Names and values are checked by :meth:`World.resolve`, as a spec's ``parameters`` are.
+
+    Raises
+    ------
+    SpecError
+        ``params`` for an unreadable file or one that is not a mapping; ``param`` for a pair
+        without ``=``; ``parameters.NAME`` for a value that is not a number.
+    """
+    given: dict[str, object] = {}
+    if file is not None:
+        try:
+            data = load_document(Path(file))
+        except SpecError as exc:
+            # The same reason, named for this option instead of ``spec``.
+            reason = str(exc).removeprefix(f"{exc.field}: ").rpartition(" (got ")[0]
+            raise SpecError("params", str(file), reason) from None
+        if not isinstance(data, Mapping):
+            raise SpecError("params", str(file), "must hold a mapping of name: number")
+        given.update(data)
+    for pair in pairs:
+        name, sep, text = pair.partition("=")
+        if not sep or not name.strip():
+            raise SpecError("param", pair, "must be NAME=VALUE, e.g. ox=0.4")
+        try:
+            given[name.strip()] = float(text)
+        except ValueError:
+            raise SpecError(f"parameters.{name.strip()}", text, "must be a finite number") from None
+    return given
 
 
 def check_time(t: object) -> float:
