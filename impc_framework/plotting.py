@@ -166,11 +166,12 @@ def draw_section(
     clipped to ``box``.
     """
     from matplotlib import patches
+    from matplotlib.transforms import Bbox, TransformedBbox
 
     index = tuple(int(k) for k in barrier.index)
-    clip = patches.Rectangle(
-        (box[0], box[2]), box[1] - box[0], box[3] - box[2], transform=ax.transData
-    )
+    # Clipped to the box and, as every artist added to the axes, to the axes themselves:
+    # a panel zoomed in after drawing (set_xlim) still shows only what lies inside it.
+    clip = TransformedBbox(Bbox.from_extents(box[0], box[2], box[1], box[3]), ax.transData)
     own = params if barrier.world.size else None
     if isinstance(barrier, Shape) and index == plane:
         g = {key: value[0] for key, value in barrier.geometry(np.array([time]), own).items()}
@@ -188,7 +189,7 @@ def draw_section(
                 return []
             shape = patches.Polygon(polygon, closed=True, **style)
         ax.add_patch(shape)
-        shape.set_clip_path(clip)
+        shape.set_clip_box(clip)
         return [shape]
     xs = np.linspace(box[0], box[1], grid)
     ys = np.linspace(box[2], box[3], grid)
@@ -205,7 +206,7 @@ def draw_section(
         edge = {"colors": [style.get("edgecolor", _EDGES[0])], "alpha": style.get("alpha")}
         drawn.append(ax.contour(gx, gy, H, levels=[0.0], linewidths=1.2, zorder=zorder, **edge))
     for artist in drawn:
-        artist.set_clip_path(clip)
+        artist.set_clip_box(clip)
     return drawn
 
 
@@ -408,6 +409,42 @@ def draw_closed_loops(
     # "box" keeps the limits just set (``datalim`` would widen them past the margin).
     ax.set_aspect("equal", adjustable="box")
     return box
+
+
+def outside_axes(fig, *, texts: bool = False) -> list[str]:
+    """What ``fig`` draws outside its axes: each patch (and, with ``texts``, each text) of
+    an axes whose drawn extent, after its clip box and clip path, leaves that axes by more
+    than a pixel; one description per artist, empty when everything stays inside.
+
+    Zero-size legend proxies are ignored. The figure is drawn first (extents need it).
+    """
+    from matplotlib.transforms import Bbox
+
+    fig.canvas.draw()
+    renderer = fig.canvas.get_renderer()
+    found = []
+    for ax in fig.axes:
+        frame = ax.get_window_extent(renderer)
+        for artist in [*ax.patches, *(ax.texts if texts else ())]:
+            extent = artist.get_window_extent(renderer)
+            if not artist.get_visible() or (extent.width == 0 and extent.height == 0):
+                continue
+            if artist.get_clip_on():
+                clip = artist.get_clip_path()
+                if clip is not None:
+                    path, transform = clip.get_transformed_path_and_affine()
+                    extent = Bbox.intersection(extent, path.get_extents(transform))
+                if extent is not None and artist.get_clip_box() is not None:
+                    extent = Bbox.intersection(extent, artist.get_clip_box())
+            if extent is not None and not (
+                extent.x0 >= frame.x0 - 1
+                and extent.x1 <= frame.x1 + 1
+                and extent.y0 >= frame.y0 - 1
+                and extent.y1 <= frame.y1 + 1
+            ):
+                title = ax.get_title() or f"axes {fig.axes.index(ax)}"
+                found.append(f"{type(artist).__name__} {artist.get_label()!r} leaves {title!r}")
+    return found
 
 
 def plot_trajectories(

@@ -123,7 +123,19 @@ def plain_log_axis(ax, axis: str = "y") -> None:
 
 
 def save_figure(fig, out_dir: str | Path, name: str) -> tuple[Path, Path]:
-    """Write a matplotlib figure as ``figures/<name>.png`` and ``.svg``; return both paths."""
+    """Write a matplotlib figure as ``figures/<name>.png`` and ``.svg``; return both paths.
+
+    Raises
+    ------
+    ValueError
+        When a patch of the figure is drawn outside its axes (an obstacle spilling over a
+        zoomed panel's labels): the study fails instead of committing such a figure.
+    """
+    from impc_framework.plotting import outside_axes
+
+    spilled = outside_axes(fig)
+    if spilled:
+        raise ValueError(f"figure {name}: {spilled[0]} ({len(spilled)} patches outside axes)")
     folder = Path(out_dir) / FIGURES
     png, svg = folder / f"{name}.png", folder / f"{name}.svg"
     with atomic_path(png) as tmp:
@@ -412,6 +424,32 @@ def _without_findings(text: str) -> str:
     return "\n\n".join(p for p in text.split("\n\n") if not p.strip().startswith(FINDING))
 
 
+_INLINE_ROWS = 12
+"""Longest Markdown table of a note the README shows inline; longer ones are linked."""
+
+
+def _short_tables(note: str, link: str) -> str:
+    """``note`` with each Markdown table longer than :data:`_INLINE_ROWS` rows replaced by a
+    link to ``link`` (the note itself, which keeps it): the README stays a two-minute read
+    (and under 20 KB) however many sources a table grows."""
+    out: list[str] = []
+    block: list[str] = []
+    for line in [*note.splitlines(), ""]:
+        if line.lstrip().startswith("|"):
+            block.append(line)
+            continue
+        if block:
+            rows = len(block) - 2  # header and separator
+            out += (
+                block
+                if rows <= _INLINE_ROWS
+                else [f"*A table of {rows} rows: see [{link}]({link}).*"]
+            )
+            block = []
+        out.append(line)
+    return "\n".join(out[:-1])
+
+
 def _table_links(out: Path, tables: Sequence[str]) -> str:
     """``tables: [a](tables/a.csv) (12 rows) · …``; short tables are also inlined by notes."""
     links = []
@@ -437,7 +475,8 @@ def write_readme(
 
     Order: the studies' intro (``studies/report_intro.md``), the findings collected from the
     notes, one section per study (its note — a short table and the explanation next to each
-    number —, its figures, links to its tables as CSV), then provenance and run status.
+    number, longer tables linked to the note —, its figures, links to its tables as CSV), then
+    provenance and run status.
     """
     from impc_framework.provenance import machine, now, versions
 
@@ -482,7 +521,8 @@ def write_readme(
         if run and run.status != "ok":
             lines += [f"> **This study failed**: {run.error or 'missing files'}", ""]
         if study.name in notes:
-            lines += [_without_findings(notes[study.name]).strip(), ""]
+            note = _without_findings(notes[study.name]).strip()
+            lines += [_short_tables(note, f"{NOTES}/{study.name}.md"), ""]
         for fig in study.figures:
             if (out / FIGURES / f"{fig}.png").is_file():
                 lines += [f"![{fig}](figures/{fig}.png)", ""]

@@ -10,12 +10,11 @@ import numpy as np
 import pytest
 from matplotlib.contour import ContourSet
 from matplotlib.patches import Polygon
-from matplotlib.transforms import Bbox
 
 from impc_framework import IterativeMPC, load_spec, simulate
 from impc_framework.animation import animate_closed_loop
 from impc_framework.errors import SpecError
-from impc_framework.plotting import MARGIN, plot_trajectories
+from impc_framework.plotting import MARGIN, outside_axes, plot_trajectories
 
 POINT = {
     "states": ["x", "y", "vx", "vy"],
@@ -238,40 +237,6 @@ def test_plane_chooses_the_drawn_states_and_refuses_anything_else():
             resolve_plane(spec, bad)
 
 
-def _inside(ax, artist) -> bool:
-    """Whether what ``artist`` draws lies inside ``ax`` (its extent, or its clip region)."""
-    renderer = ax.figure.canvas.get_renderer()
-    box = ax.get_window_extent(renderer)
-    extent = artist.get_window_extent(renderer)
-    if artist.get_clip_on():
-        clip = artist.get_clip_path()
-        if clip is not None:
-            path, transform = clip.get_transformed_path_and_affine()
-            extent = Bbox.intersection(extent, path.get_extents(transform))
-        if extent is not None and artist.get_clip_box() is not None:
-            extent = Bbox.intersection(extent, artist.get_clip_box())
-        if extent is None:
-            return True  # clipped away whole: nothing of it is drawn
-    tol = 1.0  # pixels: antialiasing of an edge on the frame
-    return (
-        extent.x0 >= box.x0 - tol
-        and extent.x1 <= box.x1 + tol
-        and extent.y0 >= box.y0 - tol
-        and extent.y1 <= box.y1 + tol
-    )
-
-
-def assert_inside_axes(fig) -> None:
-    """Every text and patch of every axes of ``fig`` stays inside that axes."""
-    fig.canvas.draw()
-    for ax in fig.axes:
-        for artist in [*ax.texts, *ax.patches]:
-            if artist.get_visible() and not (
-                hasattr(artist, "get_width") and artist.get_width() == 0
-            ):
-                assert _inside(ax, artist), (ax.get_title(), artist)
-
-
 def test_a_moving_obstacles_labels_stay_in_the_axes_and_its_markers_in_the_legend():
     from tests.conftest import SPECS
 
@@ -281,7 +246,7 @@ def test_a_moving_obstacles_labels_stay_in_the_axes_and_its_markers_in_the_legen
     ax = fig.axes[0]
     labels = [t for t in ax.texts if t.get_text().startswith("t = ")]
     assert len(labels) == 4
-    assert_inside_axes(fig)
+    assert outside_axes(fig, texts=True) == []
     # The black dots: one legend entry for all four.
     dots = [line for line in ax.lines if line.get_marker() == "o"]
     assert len(dots) == 4 and "run at the drawn instants" in _legend(ax)

@@ -45,6 +45,30 @@ def test_save_figure_writes_png_and_svg(tmp_path):
     assert "<svg" in svg.read_text()
 
 
+def test_save_figure_refuses_a_patch_outside_its_axes(tmp_path):
+    from matplotlib import patches
+    from matplotlib.transforms import Bbox, TransformedBbox
+
+    fig, (main, zoom) = plt.subplots(1, 2)
+    for ax in (main, zoom):
+        disc = patches.Circle((0, 0), 1.0)
+        ax.add_patch(disc)
+        # Fig. 2(a)'s zoom before: clipped to the full view's box only, not to its own axes.
+        disc.set_clip_box(TransformedBbox(Bbox.from_extents(-2, -2, 2, 2), ax.transData))
+        ax.set_xlim(-2, 2)
+        ax.set_ylim(-2, 2)
+    save_figure(fig, tmp_path, "whole")
+    zoom.set_xlim(0.5, 1.5)
+    zoom.set_ylim(-0.5, 0.5)
+    zoom.patches[0].set_clip_path(None)
+    with pytest.raises(ValueError, match="figure spilled: Circle"):
+        save_figure(fig, tmp_path, "spilled")
+    assert not (tmp_path / "figures" / "spilled.png").exists()
+    zoom.patches[0].set_clip_path(zoom.patch)  # what draw_closed_loops keeps now
+    save_figure(fig, tmp_path, "clipped")
+    plt.close(fig)
+
+
 def test_save_table_round_trips_csv_and_writes_markdown(tmp_path):
     df = pd.DataFrame({"N": [4, 24], "mean_s": [0.1, np.nan], "label": ["a|b", "c"]})
     csv, md = save_table(df, tmp_path, "t")
@@ -99,6 +123,35 @@ def _readme(tmp_path, study, note):
         store=tmp_path / "s.sqlite",
         command="impc report --quick",
     ).read_text()
+
+
+def test_readme_links_long_tables_to_their_note_and_stays_under_20_kb(tmp_path):
+    """From the committed report's notes and tables (the full run's): the README the
+    generator writes is at most 20 KB, a table longer than 12 rows only linked."""
+    import shutil
+
+    from tests.docsite import ROOT
+
+    committed = ROOT / "reports"
+    for folder in ("notes", "tables"):
+        shutil.copytree(committed / folder, tmp_path / folder)
+    (tmp_path / "figures").mkdir()
+    for study in STUDIES:
+        for name in study.figures:
+            (tmp_path / "figures" / f"{name}.png").write_bytes(b"png")
+    readme = write_readme(
+        tmp_path,
+        [StudyRun(s.name, "ok", 1.0) for s in STUDIES],
+        studies=STUDIES,
+        quick=False,
+        seed=0,
+        store=tmp_path / "bench.sqlite",
+        command="impc report --out reports",
+    ).read_text()
+    assert len(readme.encode()) <= 20_000
+    blocks = re.findall(r"(?:^\|.*\n)+", readme, re.M)
+    assert blocks and max(len(b.splitlines()) - 2 for b in blocks) <= 12
+    assert "see [notes/tables_benchmark.md](notes/tables_benchmark.md)" in readme
 
 
 def test_readme_shows_figures_links_tables_and_collects_findings(tmp_path):
