@@ -166,12 +166,13 @@ def draw_section(
     clipped to ``box``.
     """
     from matplotlib import patches
-    from matplotlib.transforms import Bbox, TransformedBbox
+    from matplotlib.path import Path as Outline
 
     index = tuple(int(k) for k in barrier.index)
-    # Clipped to the box and, as every artist added to the axes, to the axes themselves:
-    # a panel zoomed in after drawing (set_xlim) still shows only what lies inside it.
-    clip = TransformedBbox(Bbox.from_extents(box[0], box[2], box[1], box[3]), ax.transData)
+    # Clipped to the box by a clip path, so that the clip box every artist added to the axes
+    # gets (the axes) stays: a panel zoomed in after drawing (set_xlim) shows only what lies
+    # inside it (a Rectangle as clip path would replace that box).
+    clip = Outline([(box[0], box[2]), (box[1], box[2]), (box[1], box[3]), (box[0], box[3])])
     own = params if barrier.world.size else None
     if isinstance(barrier, Shape) and index == plane:
         g = {key: value[0] for key, value in barrier.geometry(np.array([time]), own).items()}
@@ -189,7 +190,7 @@ def draw_section(
                 return []
             shape = patches.Polygon(polygon, closed=True, **style)
         ax.add_patch(shape)
-        shape.set_clip_box(clip)
+        shape.set_clip_path(clip, ax.transData)
         return [shape]
     xs = np.linspace(box[0], box[1], grid)
     ys = np.linspace(box[2], box[3], grid)
@@ -206,7 +207,7 @@ def draw_section(
         edge = {"colors": [style.get("edgecolor", _EDGES[0])], "alpha": style.get("alpha")}
         drawn.append(ax.contour(gx, gy, H, levels=[0.0], linewidths=1.2, zorder=zorder, **edge))
     for artist in drawn:
-        artist.set_clip_box(clip)
+        artist.set_clip_path(clip, ax.transData)
     return drawn
 
 
