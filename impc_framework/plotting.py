@@ -254,6 +254,7 @@ def draw_changing_barrier(
         return False
     last = len(times) - 1 if focus is None else min(2 * focus, len(times) - 1)
     picks = np.unique(np.linspace(0, last, instants if changing else 1).round().astype(int))
+    used: list[np.ndarray] = []
     for rank, k in enumerate(picks):
         alpha = 0.25 + 0.75 * (rank + 1) / len(picks) if changing else 1.0
         style = {"facecolor": "0.75", "edgecolor": "0.25", "zorder": 1, "alpha": alpha}
@@ -264,9 +265,17 @@ def draw_changing_barrier(
                 own = params[k] if barrier.world.size else None
                 g = barrier.geometry(times[k : k + 1], own)
                 where = g["vertices"][0].mean(axis=0) if "vertices" in g else g["center"][0]
+            spot = _label_anchor(where, box)
+            # Discs beyond the same edge are labelled at one spot: stack them inwards.
+            rise = 0.08 * (box[3] - box[2]) * (1 if spot[1] < (box[2] + box[3]) / 2 else -1)
+            while any(
+                np.all(np.abs(spot - u) < np.abs([0.1 * (box[1] - box[0]), rise])) for u in used
+            ):
+                spot = spot + [0.0, rise]
+            used.append(spot)
             ax.annotate(
                 f"t = {times[k]:g} s",
-                _label_anchor(where, box),
+                spot,
                 ha="center",
                 va="center",
                 fontsize=7,
@@ -282,7 +291,11 @@ def draw_changing_barrier(
                 ms=4,
                 alpha=alpha,
                 zorder=4,
-                label=marker_label if rank == len(picks) - 1 else None,
+                # One legend entry for the marks of every changing barrier.
+                label=marker_label
+                if rank == len(picks) - 1
+                and marker_label not in [line.get_label() for line in ax.lines]
+                else None,
             )
     return True
 
@@ -413,9 +426,10 @@ def draw_closed_loops(
 
 
 def outside_axes(fig, *, texts: bool = False) -> list[str]:
-    """What ``fig`` draws outside its axes: each patch (and, with ``texts``, each text) of
-    an axes whose drawn extent, after its clip box and clip path, leaves that axes by more
-    than a pixel; one description per artist, empty when everything stays inside.
+    """What ``fig`` draws outside its axes: each patch of an axes whose drawn extent, after
+    its clip box and clip path, leaves that axes by more than a pixel, and with ``texts``
+    each text whose extent does (a clipped text is a cut one); one description per artist,
+    empty when everything stays inside.
 
     Zero-size legend proxies are ignored. The figure is drawn first (extents need it).
     """
@@ -430,7 +444,7 @@ def outside_axes(fig, *, texts: bool = False) -> list[str]:
             extent = artist.get_window_extent(renderer)
             if not artist.get_visible() or (extent.width == 0 and extent.height == 0):
                 continue
-            if artist.get_clip_on():
+            if artist.get_clip_on() and artist not in ax.texts:
                 clip = artist.get_clip_path()
                 if clip is not None:
                     path, transform = clip.get_transformed_path_and_affine()
