@@ -279,7 +279,8 @@ def test_quick_report_executes_every_notebook_and_writes_every_file(tmp_path):
     assert len(readme.encode()) <= 20_000
     figures = [f for study in STUDIES for f in study.figures]
     _assert_self_contained((tmp_path / "report.html").read_text(), figures)
-    assert not list(tmp_path.rglob("*.lock")), "the quick store's lock file is left behind"
+    for side in ("*.lock", "*-wal", "*-shm", "*-journal"):
+        assert not list(tmp_path.rglob(side)), f"the quick store's {side} is left behind"
     provenance = json.loads((tmp_path / "provenance.json").read_text())
     assert provenance["quick"] is True
     assert all(s["status"] == "ok" for s in provenance["studies"])
