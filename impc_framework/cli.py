@@ -22,8 +22,18 @@ app = typer.Typer(
     no_args_is_help=True,
     help="Iterative convex MPC with discrete-time high-order CBFs.",
 )
-console = Console()
-err_console = Console(stderr=True)
+# Off a terminal (a pipe, a file) a table keeps its natural width: no column is truncated or
+# wrapped to the 80 columns rich assumes there (or to the width of a terminal on stdin).
+_PIPE_WIDTH = 100_000
+
+
+def _console(stderr: bool = False) -> Console:
+    stream = sys.stderr if stderr else sys.stdout
+    return Console(stderr=stderr, width=None if stream.isatty() else _PIPE_WIDTH)
+
+
+console = _console()
+err_console = _console(stderr=True)
 
 # Options that take several numbers after one flag (``--gamma 0.4 0.4``).
 _MULTI_VALUE = ("--gamma",)
@@ -112,6 +122,15 @@ def simulate(
     animate: Path = typer.Option(
         None, help="Write the closed loop with every step's prediction as .gif or .mp4."
     ),
+    plane: str = typer.Option(
+        None, help="The two states drawn by --plot/--animate: --plane x,z (default: positions)."
+    ),
+    param: list[str] = typer.Option(
+        None, help="A run-time parameter of the spec, NAME=VALUE (repeatable)."
+    ),
+    params: Path = typer.Option(
+        None, help="Run-time parameters from a YAML/TOML/JSON mapping (--param overrides)."
+    ),
     fail_on_unsafe: bool = typer.Option(
         False,
         "--fail-on-unsafe",
@@ -129,6 +148,8 @@ def simulate(
     """Run a closed loop on the true nonlinear plant and report safety and convergence."""
     from impc_framework.methods import make_controller
     from impc_framework.model.spec import load_spec
+    from impc_framework.model.world import read_parameters
+    from impc_framework.plotting import resolve_plane
     from impc_framework.simulate import simulate as run
     from impc_framework.summary import summarize_run, summary_table, trajectory_record
 
@@ -170,8 +191,12 @@ def simulate(
             }.items()
             if v is not None
         }
+        drawn = resolve_plane(loaded, plane.split(",")) if plane is not None else None
+        world = loaded.model.world
+        given = read_parameters(param or (), params)
+        world.resolve(given)  # names and values checked before the loop runs
         controller = make_controller(loaded, method, solver, **nmpc_options)
-        traj = run(controller, steps=steps)
+        traj = run(controller, steps=steps, parameters=given or None)
     except (SpecError, SolverNotFound) as exc:
         _fail(str(exc))
     summary = summarize_run(loaded, traj)
@@ -186,7 +211,11 @@ def simulate(
         )
     )
     if json_path is not None:
-        atomic_write(json_path, json.dumps(trajectory_record(loaded, traj, summary), indent=2))
+        record = trajectory_record(loaded, traj, summary)
+        if given:
+            values = world.resolve(given).tolist()
+            record["parameters"] = dict(zip(world.names, values, strict=True))
+        atomic_write(json_path, json.dumps(record, indent=2))
         console.print(f"wrote {json_path}")
     if plot is not None:
         from impc_framework.plotting import plot_trajectories
@@ -197,13 +226,14 @@ def simulate(
                 [(f"{method} ({traj.solver})", traj)],
                 tmp,
                 title=f"{loaded.name}, N = {loaded.mpc.horizon}",
+                plane=drawn,
             )
         console.print(f"wrote {plot}")
     if animate is not None:
         from impc_framework.animation import animate_closed_loop
 
         with atomic_path(animate) as tmp:
-            animate_closed_loop(loaded, traj, tmp)
+            animate_closed_loop(loaded, traj, tmp, plane=drawn)
         console.print(f"wrote {animate}")
     if (
         traj.status != "completed"

@@ -18,7 +18,6 @@ report with a missing figure or table is an error, not a silent gap.
 from __future__ import annotations
 
 import base64
-import fcntl
 import html
 import json
 import re
@@ -126,7 +125,19 @@ def plain_log_axis(ax, axis: str = "y") -> None:
 
 
 def save_figure(fig, out_dir: str | Path, name: str) -> tuple[Path, Path]:
-    """Write a matplotlib figure as ``figures/<name>.png`` and ``.svg``; return both paths."""
+    """Write a matplotlib figure as ``figures/<name>.png`` and ``.svg``; return both paths.
+
+    Raises
+    ------
+    ValueError
+        When a patch of the figure is drawn outside its axes (an obstacle spilling over a
+        zoomed panel's labels): the study fails instead of committing such a figure.
+    """
+    from impc_framework.plotting import outside_axes
+
+    spilled = outside_axes(fig)
+    if spilled:
+        raise ValueError(f"figure {name}: {spilled[0]} ({len(spilled)} patches outside axes)")
     folder = Path(out_dir) / FIGURES
     png, svg = folder / f"{name}.png", folder / f"{name}.svg"
     with atomic_path(png) as tmp:
@@ -386,7 +397,6 @@ def run_report(
         command=command,
     )
     write_html(out)
-    _remove_idle_lock(store)
     return ReportResult(out, readme, tuple(runs))
 
 
@@ -400,22 +410,6 @@ def _previous_runs(out: Path) -> dict[str, StudyRun]:
         e["study"]: StudyRun(e["study"], e["status"], e["seconds"], e["error"], tuple(e["missing"]))
         for e in entries
     }
-
-
-def _remove_idle_lock(store: Path) -> None:
-    """Delete the store's writer lock file when no sweep holds it (it is left behind on close).
-
-    Taken without waiting first: a sweep still writing keeps its lock file.
-    """
-    lock = store.with_name(store.name + ".lock")
-    if not lock.is_file():
-        return
-    with open(lock, "a") as handle:
-        try:
-            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            return
-        lock.unlink(missing_ok=True)
 
 
 # --------------------------------------------------------------------------- README
@@ -439,6 +433,32 @@ def _findings(text: str) -> list[str]:
 
 def _without_findings(text: str) -> str:
     return "\n\n".join(p for p in text.split("\n\n") if not p.strip().startswith(FINDING))
+
+
+_INLINE_ROWS = 12
+"""Longest Markdown table of a note the README shows inline; longer ones are linked."""
+
+
+def _short_tables(note: str, link: str) -> str:
+    """``note`` with each Markdown table longer than :data:`_INLINE_ROWS` rows replaced by a
+    link to ``link`` (the note itself, which keeps it): the README stays a two-minute read
+    (and under 20 KB) however many sources a table grows."""
+    out: list[str] = []
+    block: list[str] = []
+    for line in [*note.splitlines(), ""]:
+        if line.lstrip().startswith("|"):
+            block.append(line)
+            continue
+        if block:
+            rows = len(block) - 2  # header and separator
+            out += (
+                block
+                if rows <= _INLINE_ROWS
+                else [f"*A table of {rows} rows: see [{link}]({link}).*"]
+            )
+            block = []
+        out.append(line)
+    return "\n".join(out[:-1])
 
 
 def _table_links(out: Path, tables: Sequence[str]) -> str:
@@ -466,7 +486,8 @@ def write_readme(
 
     Order: the studies' intro (``studies/report_intro.md``), the findings collected from the
     notes, one section per study (its note — a short table and the explanation next to each
-    number —, its figures, links to its tables as CSV), then provenance and run status.
+    number, longer tables linked to the note —, its figures, links to its tables as CSV), then
+    provenance and run status.
     """
     from impc_framework.provenance import machine, now, versions
 
@@ -511,7 +532,8 @@ def write_readme(
         if run and run.status != "ok":
             lines += [f"> **This study failed**: {run.error or 'missing files'}", ""]
         if study.name in notes:
-            lines += [_without_findings(notes[study.name]).strip(), ""]
+            note = _without_findings(notes[study.name]).strip()
+            lines += [_short_tables(note, f"{NOTES}/{study.name}.md"), ""]
         for fig in study.figures:
             if (out / FIGURES / f"{fig}.png").is_file():
                 lines += [f"![{fig}](figures/{fig}.png)", ""]

@@ -112,3 +112,79 @@ def test_malformed_files_in_the_cli(tmp_path, name, text):
 def test_unknown_solver_flag():
     proc = _impc("simulate", "unicycle", "--solver", "nosuch", "--steps", "1")
     assert proc.returncode == 2 and "registered:" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_tables_keep_every_column_whole_in_a_pipe(tmp_path):
+    """Off a terminal rich would fit tables to 80 columns, folding or cutting cells."""
+    import numpy as np
+
+    from impc_framework.bench import StateSet, TrialStore
+    from impc_framework.solvers import registry
+    from tests.benchrows import block_result, config_row
+
+    proc = _impc("solvers")
+    assert proc.returncode == 0, proc.stderr
+    lines = proc.stdout.splitlines()
+    for name in registry.solver_names():
+        for opts in registry.describe(name).get("settings", {}).values():
+            for key, value in opts.items():
+                assert any(f"{key}={value}" in line for line in lines), (name, key)
+    store = tmp_path / "s.sqlite"
+    with TrialStore(store) as db:
+        x0 = db.add_states(StateSet(np.zeros((2, 4)), "test"))
+        row = config_row("c", solver="a-solver-with-a-long-name")
+        db.add_configs([row])
+        db.add_block(db.begin_run("s", {}, {}, 2), block_result("c", [0, 1]), row, x0, None)
+    proc = _impc("bench", "summary", str(store))
+    assert proc.returncode == 0, proc.stderr
+    assert "impc/a-solver-with-a-long-name" in proc.stdout and "…" not in proc.stdout
+    header = next(line for line in proc.stdout.splitlines() if "method" in line)
+    assert header.split() == "method N m γ n mean std p50 p90 infeas error j_max iters".split()
+
+
+MOVING = SPECS.parent.parent / "examples" / "moving_obstacle.yaml"
+
+
+def test_run_time_parameters_from_the_command_line_reach_every_step(tmp_path):
+    (tmp_path / "p.json").write_text('{"ox": 0.2}')
+    out, png = tmp_path / "run.json", tmp_path / "run.png"
+    args = ("simulate", str(MOVING), "--steps", "3", "--json", str(out))
+    proc = _impc(*args, "--params", str(tmp_path / "p.json"), "--param", "ox=0.4")
+    assert proc.returncode == 0, proc.stderr
+    data = json.loads(out.read_text())
+    assert data["parameters"] == {"ox": 0.4}
+    assert [s["parameters"] for s in data["steps"]] == [{"ox": 0.4}] * 3
+    proc = _impc(
+        *args, "--params", str(tmp_path / "p.json"), "--plot", str(png), "--plane", "px,vx"
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads(out.read_text())["steps"][0]["parameters"] == {"ox": 0.2}
+    assert png.stat().st_size > 10_000
+
+
+@pytest.mark.parametrize(
+    ("extra", "needle"),
+    [
+        (["--param", "oy=1"], "parameters: is not declared; declared parameters: ox (got 'oy')"),
+        (["--param", "ox=abc"], "parameters.ox: must be a finite number (got 'abc')"),
+        (["--param", "ox=inf"], "parameters.ox: must be a finite number (got inf)"),
+        (["--param", "ox"], "param: must be NAME=VALUE"),
+        (["--params", "missing.yaml"], "params: cannot read"),
+        (["--params", "list.yaml"], "params: must hold a mapping of name: number"),
+        (["--plane", "px,px"], "plane: must be two distinct states among px, py, vx, vy"),
+        (["--plane", "px"], "plane: must be two distinct states"),
+        (["--plane", "px,theta"], "plane: must be two distinct states"),
+    ],
+)
+def test_bad_parameters_and_planes_are_one_line_before_the_run(
+    tmp_path, capsys, monkeypatch, extra, needle
+):
+    from impc_framework.cli import main
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "list.yaml").write_text("- 1\n")
+    with pytest.raises(SystemExit) as done:
+        main(["simulate", str(MOVING), "--steps", "2", "--json", "out.json", *extra])
+    err = capsys.readouterr().err
+    assert done.value.code == 2 and len(err.strip().splitlines()) == 1, err
+    assert needle in err and not (tmp_path / "out.json").exists()

@@ -14,7 +14,7 @@ from matplotlib.patches import Polygon
 from impc_framework import IterativeMPC, load_spec, simulate
 from impc_framework.animation import animate_closed_loop
 from impc_framework.errors import SpecError
-from impc_framework.plotting import MARGIN, plot_trajectories
+from impc_framework.plotting import MARGIN, outside_axes, plot_trajectories
 
 POINT = {
     "states": ["x", "y", "vx", "vy"],
@@ -73,7 +73,7 @@ def test_halfspace_is_clipped_to_the_trajectory_extent_plus_margin():
     assert {"start", "target"} <= set(_legend(ax))
 
 
-def test_expression_barrier_gets_its_contour_and_the_rest_say_why_not():
+def test_expression_barrier_gets_its_contour_and_one_off_the_plane_its_sections():
     spec = load_spec(
         {
             "name": "mixed",
@@ -89,7 +89,8 @@ def test_expression_barrier_gets_its_contour_and_the_rest_say_why_not():
     traj = _run(spec, 4)
     ax = plot_trajectories(spec, [("run", traj)]).axes[0]
     contours = [c for c in ax.collections if isinstance(c, ContourSet)]
-    # The filled unsafe side and the h = 0 line of the one barrier of (x, y) only.
+    # The filled unsafe side and the h = 0 line of the one barrier of (x, y) only; speed's
+    # sections (|y| ≥ √(4 − vx²) at the run's vx) lie outside the view.
     assert len(contours) == 2
     (line,) = [c for c in contours if not c.filled]
     assert list(line.levels) == [0.0] and len(line.allsegs[0]) >= 1
@@ -98,7 +99,7 @@ def test_expression_barrier_gets_its_contour_and_the_rest_say_why_not():
     assert np.abs(h).max() < 0.05
     labels = _legend(ax)
     assert "blob (expression, h = 0)" in labels
-    assert "speed: not drawn (h depends on vx, off this plane)" in labels
+    assert "speed (expression, section at the run's vx)" in labels
 
 
 def test_every_barrier_of_a_spec_has_a_legend_entry(tmp_path):
@@ -148,3 +149,104 @@ def test_cli_animate_writes_a_non_empty_gif(tmp_path):
     )
     assert proc.returncode == 0, proc.stderr
     assert out.stat().st_size > 1_000
+
+
+def test_animation_moves_a_moving_obstacle_in_every_frame(tmp_path):
+    """The disc's grey pixels (face 0.75) of each GIF frame: their centre rises by the
+    disc's speed (0.8 m/s) every frame while the disc is in view; nothing grey stays put
+    but the legend's swatch."""
+    from PIL import Image
+
+    from tests.conftest import SPECS
+
+    spec = load_spec(SPECS.parent.parent / "examples" / "moving_obstacle.yaml")
+    traj = _run(spec, 30)
+    path = animate_closed_loop(spec, traj, tmp_path / "moving.gif", dpi=60)
+    with Image.open(path) as gif:
+        frames = []
+        for k in range(gif.n_frames):
+            gif.seek(k)
+            frames.append(np.asarray(gif.convert("RGB"), dtype=int))
+    grey = [(np.abs(f - 191).max(axis=2) <= 8) for f in frames]
+    still = np.logical_and.reduce(grey)
+    rows = np.array([np.nonzero(g & ~still)[0].mean() for g in grey])
+    sizes = np.array([(g & ~still).sum() for g in grey])
+    whole = sizes >= 0.95 * sizes.max()
+    assert whole.sum() >= 10
+    # Image rows grow downwards: the disc rises at a constant number of pixels per frame.
+    pairs = whole[:-1] & whole[1:]
+    steps = np.diff(rows)[pairs]
+    assert pairs.sum() >= 8 and np.all(steps < 0)
+    np.testing.assert_allclose(steps, np.median(steps), atol=1.5)
+
+
+POINT3 = {
+    "states": ["x", "y", "z", "vx", "vy", "vz"],
+    "inputs": ["ax", "ay", "az"],
+    "dt": 0.1,
+    "integrator": "euler",
+    "dynamics": {"x": "vx", "y": "vy", "z": "vz", "vx": "ax", "vy": "ay", "vz": "az"},
+    "input_bounds": {"lower": [-2, -2, -2], "upper": [2, 2, 2]},
+}
+
+
+def _sphere_run():
+    spec = load_spec(
+        {
+            "name": "sphere",
+            "system": POINT3,
+            "barriers": [{"type": "expression", "name": "ball", "h": "x^2 + y^2 + z^2 - 0.64"}],
+            "mpc": {"horizon": 8, "mcbf": 2, "target": [1.5, 0.3, -0.6, 0, 0, 0]},
+            "simulation": {"initial_state": [-1.5, -0.2, 0.45, 0, 0, 0], "steps": 10},
+        }
+    )
+    return spec, _run(spec, 10)
+
+
+def test_a_sphere_is_drawn_on_x_y_as_its_circles_at_the_runs_z():
+    spec, traj = _sphere_run()
+    ax = plot_trajectories(spec, [("run", traj)]).axes[0]
+    assert "ball (expression, section at the run's z)" in _legend(ax)
+    lines = [c for c in ax.collections if isinstance(c, ContourSet) and not c.filled]
+    assert len(lines) >= 2
+    zs = traj.states[:, 2]
+    radii = []
+    for line in lines:
+        points = np.vstack(line.allsegs[0])
+        r = np.hypot(points[:, 0], points[:, 1])
+        assert r.std() < 0.02  # one circle per instant ...
+        radii.append(r.mean())
+    # ... of radius √(0.64 − z²) at the z of a state of the run.
+    for r in radii:
+        assert np.min(np.abs(np.sqrt(0.64 - zs**2) - r)) < 0.02
+    assert np.ptp(radii) > 0.01  # the run climbs: the sections shrink
+
+
+def test_plane_chooses_the_drawn_states_and_refuses_anything_else():
+    from impc_framework.plotting import position_plane, resolve_plane
+
+    spec, traj = _sphere_run()
+    assert resolve_plane(spec, None) == position_plane(spec) == (0, 1)
+    assert resolve_plane(spec, ("x", "z")) == resolve_plane(spec, (0, 2)) == (0, 2)
+    ax = plot_trajectories(spec, [("run", traj)], plane=("z", "vx")).axes[0]
+    assert (ax.get_xlabel(), ax.get_ylabel()) == ("z", "vx")
+    (path,) = [line for line in ax.lines if line.get_label() == "run"]
+    np.testing.assert_allclose(path.get_xydata(), traj.states[:, [2, 3]])
+    for bad in (("x", "x"), ("x",), ("x", "w"), (0, 6), (True, 1), "x,z", ("x", "y", "z")):
+        with pytest.raises(SpecError, match="^plane: must be two distinct states"):
+            resolve_plane(spec, bad)
+
+
+def test_a_moving_obstacles_labels_stay_in_the_axes_and_its_markers_in_the_legend():
+    from tests.conftest import SPECS
+
+    spec = load_spec(SPECS.parent.parent / "examples" / "moving_obstacle.yaml")
+    traj = _run(spec, 40)
+    fig = plot_trajectories(spec, [("run", traj)])
+    ax = fig.axes[0]
+    labels = [t for t in ax.texts if t.get_text().startswith("t = ")]
+    assert len(labels) == 4
+    assert outside_axes(fig, texts=True) == []
+    # The black dots: one legend entry for all four.
+    dots = [line for line in ax.lines if line.get_marker() == "o"]
+    assert len(dots) == 4 and "run at the drawn instants" in _legend(ax)

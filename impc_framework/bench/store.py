@@ -211,7 +211,7 @@ def _check_store(conn: sqlite3.Connection, path: Path, *, empty_ok: bool) -> Non
 
 
 def open_readonly(path: str | Path, *, empty_ok: bool = False) -> sqlite3.Connection:
-    """A read-only connection to an existing, intact store (schema and ``quick_check`` tested).
+    """A query-only connection to an existing, intact store (schema and ``quick_check`` tested).
 
     Raises :class:`SpecError` (field ``store``) for a missing path, a directory, a file that
     is not SQLite, a corrupt file or a foreign schema (``empty_ok``: a database without
@@ -224,9 +224,13 @@ def open_readonly(path: str | Path, *, empty_ok: bool = False) -> sqlite3.Connec
     with path.open("rb") as fh:
         if fh.read(len(SQLITE_MAGIC)) != SQLITE_MAGIC:
             raise SpecError("store", str(path), "is not a SQLite file (refusing to touch it)")
-    uri = f"file:{urllib.parse.quote(str(path.resolve()))}?mode=ro"
+    # Opened for writing but refusing every write (query_only): a read-only connection
+    # cannot remove the WAL's -wal and -shm files when it is the last to close, this one does
+    # (having nothing to checkpoint after the writer's close, it leaves the store unchanged).
+    uri = f"file:{urllib.parse.quote(str(path.resolve()))}?mode=rw"
     conn = sqlite3.connect(uri, uri=True, timeout=_BUSY_WAIT_S)
     try:
+        conn.execute("PRAGMA query_only=ON")
         _check_store(conn, path, empty_ok=empty_ok)
     except BaseException:
         conn.close()
@@ -286,7 +290,11 @@ class TrialStore:
         self.close()
 
     def close(self) -> None:
-        """Close the connection and release the lock."""
+        """Close the connection and release the lock, leaving no file beside the store.
+
+        SQLite removes ``-wal``/``-shm`` when the last connection closes (a reader still
+        open does it, see :func:`open_readonly`); the lock is the store file's own ``flock``.
+        """
         self.conn.close()
         self._lock.close()
 
