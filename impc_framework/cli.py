@@ -606,6 +606,63 @@ def report(
         raise typer.Exit(code=1)
 
 
+@app.command()
+def study(
+    spec: str = typer.Argument(..., help="A .yaml/.toml spec file or a built-in name (unicycle)."),
+    out: Path = typer.Option(Path("study"), "--out", help="Report folder."),
+    solvers: list[str] = typer.Option(
+        None, help="QP solver plugins osqp,clarabel,piqp (default every installed one)."
+    ),
+    accuracy: list[str] = typer.Option(
+        None, help="Accuracy tiers low,mid,high or paper-osqp (default all; quick the spec's)."
+    ),
+    horizons: list[str] = typer.Option(
+        None, help="Horizons N (default 4,8,…,24; quick half the spec's and the spec's)."
+    ),
+    methods: list[str] = typer.Option(None, help="impc,nmpc,nmpc-fatrop (default impc,nmpc)."),
+    states: int = typer.Option(None, help="Sample this many safe states (default 100; quick 6)."),
+    states_file: Path = typer.Option(None, help="CSV of states (as initial_states_1000.csv)."),
+    seed: int = typer.Option(0, help="Seed of the state sampler."),
+    quick: bool = typer.Option(False, "--quick", help="Small defaults (a minute), for CI."),
+    store: Path = typer.Option(None, help="SQLite store (default OUT/bench.sqlite; resumes)."),
+    plane: str = typer.Option(None, help="Two state names drawn on the axes: x,y."),
+    progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
+) -> None:
+    """The solver comparison study of SPEC: closed loops and a sweep, as a report in OUT."""
+    from impc_framework.study import plan_study, run_study
+
+    try:
+        plan = plan_study(
+            spec,
+            solvers=_listed(solvers, str, "solvers"),
+            accuracy=_listed(accuracy, str, "accuracy"),
+            horizons=_listed(horizons, int, "horizons"),
+            methods=_listed(methods, str, "methods"),
+            states=states,
+            states_file=states_file,
+            seed=seed,
+            quick=quick,
+            plane=plane.split(",") if plane is not None else None,
+        )
+        result = run_study(
+            plan,
+            out,
+            store=store,
+            log=lambda line: console.print(line, highlight=False),
+            progress=progress,
+        )
+    except (SpecError, SolverNotFound) as exc:
+        _fail(str(exc))
+    except KeyboardInterrupt:
+        err_console.print("interrupted: the stored trials stay; run the same command to resume")
+        raise typer.Exit(code=130) from None
+    console.print(f"wrote {result.report.readme} ({result.inserted} new trials)")
+    if not result.report.ok:
+        failed = ", ".join(r.study for r in result.report.runs if r.status != "ok")
+        err_console.print(f"[bold red]failed:[/] {failed}", highlight=False)
+        raise typer.Exit(code=1)
+
+
 def _expand_multi_value(argv: list[str]) -> list[str]:
     out, i = [], 0
     while i < len(argv):

@@ -23,7 +23,7 @@ import html
 import json
 import re
 import time
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -95,6 +95,28 @@ STUDIES: tuple[Study, ...] = (
 # The report's opening text and its explanations belong to the studies, not to this runner:
 # ``studies/report_intro.md`` (if present) is placed under the README's title.
 INTRO_FILE = "report_intro.md"
+
+
+@dataclass(frozen=True)
+class ReportDefinition:
+    """What one report is: its studies in order, its title and opening text, its store.
+
+    ``title`` may name the ``facts`` given to :func:`run_report` (``"Study of {spec}"``);
+    ``intro_file`` is a Markdown file of ``studies/`` placed under it; with
+    ``provenance_first`` the README's first lines after the findings say what was run
+    (``facts``, seed, date, machine, versions, command). ``prepare_store(store, quick, seed,
+    log)`` makes or checks the store before the notebooks run; ``None`` needs an existing
+    store (made by the caller).
+    """
+
+    name: str
+    title: str
+    studies: tuple[Study, ...]
+    intro_file: str = INTRO_FILE
+    provenance_first: bool = False
+    prepare_store: Callable[[Path, bool, int, Callable[[str], None]], None] | None = None
+
+
 # A note's paragraphs that start with this word are collected at the top of the README.
 FINDING = "Finding:"
 
@@ -285,6 +307,28 @@ class ReportResult:
         return all(r.status == "ok" for r in self.runs)
 
 
+def _paper_store(store: Path, quick: bool, seed: int, log: Callable[[str], None]) -> None:
+    """The paper's report: ``--quick`` sweeps its own small store; a full run needs one."""
+    if quick:
+        log(f"quick benchmark sweep into {store}")
+        quick_store(store, seed)
+    elif not store.exists():
+        raise SpecError(
+            "store",
+            str(store),
+            "does not exist: run the benchmark sweep first (impc bench unicycle ...), "
+            "or use --quick",
+        )
+
+
+PAPER_REPORT = ReportDefinition(
+    name="paper",
+    title="impc_framework report",
+    studies=STUDIES,
+    prepare_store=_paper_store,
+)
+
+
 def run_report(
     out_dir: str | Path = "reports",
     *,
@@ -293,22 +337,31 @@ def run_report(
     seed: int = 0,
     only: Sequence[str] | None = None,
     log: Callable[[str], None] = print,
+    definition: ReportDefinition = PAPER_REPORT,
+    parameters: Mapping[str, Any] | None = None,
+    command: str | None = None,
+    facts: Mapping[str, str] | None = None,
 ) -> ReportResult:
-    """Run the studies with papermill and write the report folder (see the module docstring).
+    """Run the studies of ``definition`` with papermill and write the report folder (see the
+    module docstring).
 
     ``store`` defaults to ``<out_dir>/bench.sqlite`` (made by ``impc bench``) and, with
-    ``quick``, to ``<out_dir>/bench-quick.sqlite``, which is swept here first (resuming); both
-    only when a chosen study reads the store (:attr:`Study.parameters`). Every notebook runs
-    even when an earlier one fails; the result says which failed.
+    ``quick``, to ``<out_dir>/bench-quick.sqlite``; ``definition.prepare_store`` makes or
+    checks it (the paper's sweeps the quick store here first, resuming), only when a chosen
+    study reads the store (:attr:`Study.parameters`). ``parameters`` are given to every
+    notebook that declares them, beside ``out_dir``, ``quick``, ``store`` and ``seed``;
+    ``command`` (default: the ``impc report`` command) and ``facts`` (what was studied, say
+    the spec file and its hash) go into the README and ``provenance.json``. Every notebook
+    runs even when an earlier one fails; the result says which failed.
     """
     import papermill as pm
 
     out = Path(out_dir).resolve()
-    names = [s.name for s in STUDIES]
+    names = [s.name for s in definition.studies]
     unknown = [n for n in (only or []) if n not in names]
     if unknown:
         raise SpecError("study", unknown, f"must be among {', '.join(names)}")
-    studies = [s for s in STUDIES if not only or s.name in only]
+    studies = [s for s in definition.studies if not only or s.name in only]
     source = studies_dir()
     for folder in (NOTEBOOKS, FIGURES, TABLES, NOTES):
         (out / folder).mkdir(parents=True, exist_ok=True)
@@ -316,17 +369,17 @@ def run_report(
         store = out / ("bench-quick.sqlite" if quick else "bench.sqlite")
     store = Path(store).resolve()
     reads_store = any("store" in s.parameters for s in studies)
-    if quick and reads_store:
-        log(f"quick benchmark sweep into {store}")
-        quick_store(store, seed)
+    if reads_store and definition.prepare_store is not None:
+        definition.prepare_store(store, quick, seed, log)
     elif reads_store and not store.exists():
-        raise SpecError(
-            "store",
-            str(store),
-            "does not exist: run the benchmark sweep first (impc bench unicycle ...), "
-            "or use --quick",
-        )
-    given = {"out_dir": str(out), "quick": quick, "store": str(store), "seed": seed}
+        raise SpecError("store", str(store), "does not exist")
+    given = {
+        **(parameters or {}),
+        "out_dir": str(out),
+        "quick": quick,
+        "store": str(store),
+        "seed": seed,
+    }
     runs = []
     for study in studies:
         log(f"running {study.name}")
@@ -357,7 +410,7 @@ def run_report(
             + (f": {error}" if error else "")
             + (f"; missing {', '.join(missing)}" if missing else "")
         )
-    command = (
+    command = command or (
         "impc report"
         + (" --quick" if quick else "")
         + f" --out {out_dir}"
@@ -367,12 +420,14 @@ def run_report(
     recorded = {**(_previous_runs(out) if only else {}), **{r.study: r for r in runs}}
     readme = write_readme(
         out,
-        [recorded[s.name] for s in STUDIES if s.name in recorded],
-        studies=[s for s in STUDIES if s.name in recorded],
+        [recorded[s.name] for s in definition.studies if s.name in recorded],
+        studies=[s for s in definition.studies if s.name in recorded],
         quick=quick,
         seed=seed,
         store=store,
         command=command,
+        definition=definition,
+        facts=facts,
     )
     write_html(out)
     _remove_idle_lock(store)
@@ -450,17 +505,24 @@ def write_readme(
     seed: int,
     store: Path,
     command: str,
+    definition: ReportDefinition | None = None,
+    facts: Mapping[str, str] | None = None,
 ) -> Path:
     """``README.md`` of the report, to be read in two minutes.
 
-    Order: the studies' intro (``studies/report_intro.md``), the findings collected from the
-    notes, one section per study (its note — a short table and the explanation next to each
-    number —, its figures, links to its tables as CSV), then provenance and run status.
+    Order: the studies' intro (``studies/report_intro.md``, or the definition's), the findings
+    collected from the notes, what was run (with ``definition.provenance_first``), one section
+    per study (its note — a short table and the explanation next to each number —, its
+    figures, links to its tables as CSV), then provenance and run status. ``facts`` (what was
+    studied) name the title's fields and go into ``provenance.json``.
     """
     from impc_framework.provenance import machine, now, versions
 
+    definition = definition or PAPER_REPORT
+    facts = dict(facts or {})
     out = Path(out_dir)
     info = {
+        **facts,
         "command": command,
         "quick": quick,
         "seed": seed,
@@ -477,14 +539,19 @@ def write_readme(
         for study in studies
         if (out / NOTES / f"{study.name}.md").is_file()
     }
-    lines = ["# impc_framework report" + (" (quick run)" if quick else ""), ""]
+    title = definition.title.format(**facts)
+    lines = [f"# {title}" + (" (quick run)" if quick else ""), ""]
     if quick:
         lines += [
-            "> **Quick run**: a few states and two horizons, for CI. Its numbers are not the "
-            "paper's comparison; the full run is `impc report` on the full sweep.",
+            "> **Quick run**: a few states and two horizons, for CI. Its numbers are not "
+            + (
+                "the paper's comparison; the full run is `impc report` on the full sweep."
+                if definition is PAPER_REPORT
+                else "a measurement to quote; the full run is the command without `--quick`."
+            ),
             "",
         ]
-    intro = _studies_intro()
+    intro = _studies_intro(definition.intro_file)
     if intro:
         lines += [intro.strip(), ""]
     findings = [
@@ -494,6 +561,19 @@ def write_readme(
     ]
     if findings:
         lines += ["## Findings", "", *findings, ""]
+    mach = info["machine"]
+    if definition.provenance_first:
+        lines += [
+            "## What was run",
+            "",
+            *(f"- {key.replace('_', ' ')}: `{value}`" for key, value in facts.items()),
+            f"- seed {seed}; created {info['created_at']}; store `{info['store']}`",
+            f"- machine: {mach['cpu']}, {mach['cores']} cores, {mach['memory_gib']} GiB, "
+            f"{mach['system']} ({mach['machine']})",
+            "- versions: " + ", ".join(f"{k} {v}" for k, v in info["versions"].items()),
+            f"- regenerate (from the repository root; the sweep resumes): `{command}`",
+            "",
+        ]
     for study in studies:
         lines += [f"## {study.title}", ""]
         run = by_name.get(study.name)
@@ -507,7 +587,6 @@ def write_readme(
         links = _table_links(out, study.tables)
         if links:
             lines += [links, ""]
-    mach = info["machine"]
     lines += [
         "## How this report was made",
         "",
@@ -532,9 +611,9 @@ def write_readme(
     return atomic_write(out / "README.md", "\n".join(lines) + "\n")
 
 
-def _studies_intro() -> str:
+def _studies_intro(name: str = INTRO_FILE) -> str:
     try:
-        path = studies_dir() / INTRO_FILE
+        path = studies_dir() / name
     except SpecError:
         return ""
     return path.read_text(encoding="utf-8") if path.is_file() else ""

@@ -30,3 +30,18 @@ def docs_root(tmp_path_factory):
     from tests.docsite import build_site
 
     return build_site(tmp_path_factory.mktemp("site"))
+
+
+# The example `impc study --quick` runs in the tests (a time-varying barrier: the moving disc).
+STUDY_EXAMPLE = Path(__file__).resolve().parent.parent / "examples" / "moving_obstacle.yaml"
+
+
+@pytest.fixture(scope="session")
+def quick_study(tmp_path_factory):
+    """``impc study examples/moving_obstacle.yaml --quick`` run once per session: the plan,
+    the report folder and the :class:`~impc_framework.study.StudyResult`."""
+    from impc_framework.study import plan_study, run_study
+
+    plan = plan_study(STUDY_EXAMPLE, quick=True)
+    out = tmp_path_factory.mktemp("study")
+    return plan, out, run_study(plan, out, log=lambda _: None)

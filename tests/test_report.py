@@ -34,6 +34,7 @@ from impc_framework.report import (
     write_html,
     write_readme,
 )
+from impc_framework.study import SPEC_REPORT
 
 
 def test_save_figure_writes_png_and_svg(tmp_path):
@@ -63,8 +64,9 @@ def test_markdown_table_with_index():
 
 def test_every_study_has_a_notebook_with_a_parameters_cell_and_no_outputs():
     folder = studies_dir()
-    assert sorted(p.stem for p in folder.glob("*.ipynb")) == sorted(s.name for s in STUDIES)
-    for study in STUDIES:
+    studies = [*STUDIES, *SPEC_REPORT.studies]
+    assert sorted(p.stem for p in folder.glob("*.ipynb")) == sorted(s.name for s in studies)
+    for study in studies:
         nb = nbformat.read(folder / f"{study.name}.ipynb", as_version=4)
         nbformat.validate(nb)
         tagged = [c for c in nb.cells if "parameters" in c.metadata.get("tags", [])]
