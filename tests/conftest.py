@@ -42,6 +42,7 @@ def quick_study(tmp_path_factory):
     the report folder and the :class:`~impc_framework.study.StudyResult`."""
     from impc_framework.study import plan_study, run_study
 
-    plan = plan_study(STUDY_EXAMPLE, quick=True)
+    # Two plugins keep it short; the defaults (every plugin) are checked by the plan's tests.
+    plan = plan_study(STUDY_EXAMPLE, quick=True, solvers=["osqp", "piqp"])
     out = tmp_path_factory.mktemp("study")
     return plan, out, run_study(plan, out, log=lambda _: None)

@@ -3,9 +3,9 @@
 Each case is ``(root, page, least number of images)``: ``root`` names a session fixture
 ``<root>_root`` that returns the folder to serve (``docs`` → the built documentation site).
 A page of another folder — the HTML report that ``impc report`` writes, say — is one more
-case plus a ``report_root`` fixture. Every image must have loaded (``naturalWidth > 0``), the
-console must show no error, and a screenshot of the whole page is saved
-(``out/browser/<root>-<page>.png``).
+case plus a ``report_root`` fixture (``study_root``: the report of ``impc study --quick``).
+Every image must have loaded (``naturalWidth > 0``), the console must show no error, and a
+screenshot of the whole page is saved (``out/browser/<root>-<page>.png``).
 """
 
 from __future__ import annotations
@@ -17,6 +17,8 @@ import threading
 from pathlib import Path
 
 import pytest
+
+from impc_framework.study import SPEC_REPORT
 
 ROOT = Path(__file__).resolve().parent.parent
 SCREENSHOTS = ROOT / "out" / "browser"
@@ -36,11 +38,14 @@ EXAMPLES = [p for p in (ROOT / "examples").glob("*") if p.suffix in (".yaml", ".
 # The committed report: its HTML page shows every figure its README shows.
 REPORT = ROOT / "reports"
 REPORT_FIGURES = (REPORT / "README.md").read_text(encoding="utf-8").count("![")
+# A study's report (`impc study --quick`, the session's fixture): every figure it declares.
+STUDY_FIGURES = sum(len(study.figures) for study in SPEC_REPORT.studies)
 PAGES = [
     # (root, page, least number of images)
     pytest.param("docs", "index.html", 1, id="docs-landing"),
     pytest.param("docs", "gallery.html", len(EXAMPLES), id="docs-gallery"),
     pytest.param("report", "report.html", REPORT_FIGURES, id="report"),
+    pytest.param("study", "report.html", STUDY_FIGURES, id="study-report"),
 ]
 
 
@@ -48,6 +53,12 @@ PAGES = [
 def report_root() -> Path:
     """The report on main (``impc report --out reports``), as a reader opens it."""
     return REPORT
+
+
+@pytest.fixture(scope="session")
+def study_root(quick_study) -> Path:
+    """The folder of the quick study the session ran (``tests/conftest.py``)."""
+    return quick_study[1]
 
 
 def _chromium() -> str:

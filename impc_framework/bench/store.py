@@ -54,6 +54,7 @@ _TRIAL_COLUMNS = (
     "h_min",
     "message",
     "created_at",
+    "plan_cost",
 )
 # Columns the client adds from the configuration, the state set and the run.
 _CONFIG_COLUMNS = (
@@ -75,6 +76,7 @@ _ADDED_COLUMNS = {
     ("configs", "variant"): "TEXT",
     ("trials", "nlp_solver"): "TEXT",
     ("trials", "variant"): "TEXT",
+    ("trials", "plan_cost"): "REAL",
 }
 _ADDED_NAMES = {column for _, column in _ADDED_COLUMNS}
 
@@ -106,6 +108,7 @@ CREATE TABLE IF NOT EXISTS trials (
     status TEXT NOT NULL, qp_status TEXT, iterations INTEGER NOT NULL, qp_iterations INTEGER,
     time_s REAL, solver_time_s REAL, x0 TEXT NOT NULL, u0 TEXT, h_min REAL, seed INTEGER,
     message TEXT, worker TEXT, created_at TEXT NOT NULL, nlp_solver TEXT, variant TEXT,
+    plan_cost REAL,
     UNIQUE (config_id, state_index)
 );
 """
@@ -132,6 +135,8 @@ def _known_columns(df: pd.DataFrame) -> pd.DataFrame:
         df["nlp_solver"] = df["solver"].where(df["method"] == "nmpc", None)
     if "variant" not in df:
         df["variant"] = None
+    if "plan_cost" not in df:
+        df["plan_cost"] = np.nan
     for col in ("nlp_solver", "variant"):
         # pandas reads SQL NULLs as None or NaN depending on the column's other values.
         df[col] = pd.Series(
@@ -339,7 +344,13 @@ class TrialStore:
         cols = ("config_id", "run_id", *_CONFIG_COLUMNS, "x0", "seed", "worker", *_TRIAL_COLUMNS)
         fixed = (block.config_id, run_id, *(_value(config, c) for c in _CONFIG_COLUMNS))
         values = [
-            (*fixed, x0[row["state_index"]], seed, block.worker, *(row[c] for c in _TRIAL_COLUMNS))
+            (
+                *fixed,
+                x0[row["state_index"]],
+                seed,
+                block.worker,
+                *(_value(row, c) for c in _TRIAL_COLUMNS),
+            )
             for row in block.rows
         ]
         with self.conn:
@@ -374,7 +385,9 @@ def load_trials(store: str | Path, *, decode: bool = True) -> pd.DataFrame:
     applied); otherwise the stored JSON text. Readable while a sweep writes (WAL).
     ``nlp_solver`` is the NMPC's NLP solver (``None`` for iMPC); ``variant`` the NMPC's
     formulation (``None`` in stores written before it was recorded), or the iMPC's dynamics
-    linearization (``None`` for ``previous-iterate``, see :class:`BenchConfig`).
+    linearization (``None`` for ``previous-iterate``, see :class:`BenchConfig`). ``plan_cost``
+    is the applied plan rolled out on the true dynamics and priced by Eq. (16a)'s weights
+    (NaN without an input, and in stores written before it was recorded).
     """
     df = _known_columns(_read_table(store, "SELECT * FROM trials ORDER BY config_id, state_index"))
     if decode:

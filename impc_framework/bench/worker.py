@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from impc_framework.bench.grid import BenchConfig, SpecSource
+from impc_framework.bench.speed import plan_quality
 from impc_framework.methods import make_controller
 from impc_framework.provenance import now
 from impc_framework.simulate import Controller
@@ -100,6 +101,7 @@ def error_trial(message: str, created_at: str | None = None) -> dict[str, Any]:
         "h_min": None,
         "message": message,
         "created_at": created_at or now(),
+        "plan_cost": None,
     }
 
 
@@ -127,6 +129,9 @@ def run_trial(controller: Controller, x0: np.ndarray) -> dict[str, Any]:
         "h_min": h_min,
         "message": result.message,
         "created_at": now(),
+        # The plan rolled out on the true dynamics, priced by Eq. (16a)'s weights: comparable
+        # across methods (an NMPC cell's is the NLP's optimum on the same state).
+        "plan_cost": plan_quality(controller.spec, x0, result.U)[0] if applied else None,
     }
 
 
