@@ -77,9 +77,9 @@ def _plane_indices(spec, plane: Sequence[str] | None) -> tuple[int, int] | None:
 
 
 def _file_hash(origin: str) -> str:
-    """SHA-256 (first 16 hex digits) of the spec file's bytes, or ``""`` for a built-in."""
+    """SHA-256 of the spec file's bytes, or ``""`` for a built-in."""
     path = Path(origin)
-    return hashlib.sha256(path.read_bytes()).hexdigest()[:16] if path.is_file() else ""
+    return hashlib.sha256(path.read_bytes()).hexdigest() if path.is_file() else ""
 
 
 @dataclass(frozen=True)
@@ -291,6 +291,10 @@ def plan_study(
         raise SpecError("states", states, "give either --states COUNT or --states-file CSV")
     if states_file is None and states is None:
         states = QUICK_STATES if quick else FULL_STATES
+    chosen_plane = None
+    if plane is not None:
+        chosen_plane = tuple(name.strip() for name in plane)
+        _plane_indices(base, chosen_plane)
     plan = StudyPlan(
         spec=str(spec),
         solvers=solvers,
@@ -301,9 +305,8 @@ def plan_study(
         states_file=None if states_file is None else str(states_file),
         seed=seed,
         quick=quick,
-        plane=None if plane is None else tuple(plane),  # type: ignore[arg-type]
+        plane=chosen_plane,
     )
-    _plane_indices(base, plane)
     plan.state_set()  # a bad count or file fails here, before any work
     return plan
 

@@ -78,7 +78,7 @@ def test_quick_study_writes_findings_then_provenance_then_sections(quick_study):
     assert readme.startswith("# Solver study of moving_obstacle (quick run)")
     positions = [readme.index(h) for h in ("## Findings", "## What was run", "## Closed loops")]
     assert positions == sorted(positions)
-    digest = hashlib.sha256(STUDY_EXAMPLE.read_bytes()).hexdigest()[:16]
+    digest = hashlib.sha256(STUDY_EXAMPLE.read_bytes()).hexdigest()
     assert f"spec file sha256: `{digest}`" in readme
     assert f"`{plan.command(out, None)}`" in readme and "--quick" in plan.command(out, None)
     for study in SPEC_REPORT.studies:
