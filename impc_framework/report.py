@@ -12,7 +12,9 @@ Layout of a report folder::
 
 The notebooks use the public API only; this module gives them the few helpers that keep them
 short (figure style, saving, closed-loop plots) and declares what each study must produce, so a
-report with a missing figure or table is an error, not a silent gap.
+report with a missing figure or table is an error, not a silent gap. A report is a
+:class:`ReportDefinition` (its studies, title, opening text): the paper's is
+:data:`PAPER_REPORT`; ``impc study`` is another (:mod:`impc_framework.study`).
 """
 
 from __future__ import annotations
@@ -104,9 +106,9 @@ class ReportDefinition:
     ``title`` may name the ``facts`` given to :func:`run_report` (``"Study of {spec}"``);
     ``intro_file`` is a Markdown file of ``studies/`` placed under it; with
     ``provenance_first`` the README's first lines after the findings say what was run
-    (``facts``, seed, date, machine, versions, command). ``prepare_store(store, quick, seed,
-    log)`` makes or checks the store before the notebooks run; ``None`` needs an existing
-    store (made by the caller).
+    (``facts``, seed, date, machine, versions, command); ``quick_note`` says what a quick run
+    is. ``prepare_store(store, quick, seed, log)`` makes or checks the store before the
+    notebooks run; ``None`` needs an existing store (made by the caller).
     """
 
     name: str
@@ -114,6 +116,10 @@ class ReportDefinition:
     studies: tuple[Study, ...]
     intro_file: str = INTRO_FILE
     provenance_first: bool = False
+    quick_note: str = (
+        "a few states and two horizons, for CI. Its numbers are not the paper's comparison; "
+        "the full run is `impc report` on the full sweep."
+    )
     prepare_store: Callable[[Path, bool, int, Callable[[str], None]], None] | None = None
 
 
@@ -542,15 +548,7 @@ def write_readme(
     title = definition.title.format(**facts)
     lines = [f"# {title}" + (" (quick run)" if quick else ""), ""]
     if quick:
-        lines += [
-            "> **Quick run**: a few states and two horizons, for CI. Its numbers are not "
-            + (
-                "the paper's comparison; the full run is `impc report` on the full sweep."
-                if definition is PAPER_REPORT
-                else "a measurement to quote; the full run is the command without `--quick`."
-            ),
-            "",
-        ]
+        lines += [f"> **Quick run**: {definition.quick_note}", ""]
     intro = _studies_intro(definition.intro_file)
     if intro:
         lines += [intro.strip(), ""]

@@ -43,6 +43,10 @@ SPEC_REPORT = ReportDefinition(
     title="Solver study of {spec}",
     intro_file="study_intro.md",
     provenance_first=True,
+    quick_note=(
+        "the spec's tier, two horizons and six states, for CI: a check that the study runs, "
+        "not a measurement to quote; the full run is the command without `--quick`."
+    ),
     studies=(
         Study(
             "spec_closed_loops",
