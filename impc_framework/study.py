@@ -51,7 +51,7 @@ SPEC_REPORT = ReportDefinition(
         Study(
             "spec_closed_loops",
             "Closed loops — every plugin and method from the spec's initial state",
-            ("study_closed_loops",),
+            ("study_closed_loops", "study_barrier_values"),
             ("study_closed_loops",),
             PARAMETERS,
         ),
