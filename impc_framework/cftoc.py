@@ -24,7 +24,7 @@ from impc_framework.config import MPCConfig
 from impc_framework.errors import SpecError
 from impc_framework.model.barriers import Model
 from impc_framework.model.world import Reference
-from impc_framework.solvers.protocol import QPData
+from impc_framework.solvers.protocol import QPData, QPSolver
 
 
 def shift_coefficients(gamma: tuple[float, ...] | list[float], order: int) -> np.ndarray:
@@ -194,16 +194,13 @@ class ParametricQP:
 
     def data(self, theta: np.ndarray) -> QPData:
         """QP data for parameter vector ``theta``; ``A`` shares one fixed sparsity pattern."""
-        q, A_data, l, u = self.vectors(theta)
-        A = sp.csc_matrix(
-            (A_data, self._A_pattern.indices, self._A_pattern.indptr), shape=self._A_pattern.shape
-        )
-        return QPData(self.P, q, A, l, u, n_eq=self.n_eq)
+        self._evaluate(theta)
+        return self.current_data()
 
     def vectors(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """``(q, A.data, l, u)`` for ``theta`` (copies)."""
         self._evaluate(theta)
-        return self._q.copy(), self._Ax.copy(), self._l.copy(), self._u.copy()
+        return self.current_vectors()
 
     def updates(self, theta: np.ndarray) -> dict[str, np.ndarray]:
         """What changes with ``theta``, as keywords of :meth:`QPSolver.update`: the only work
@@ -214,6 +211,42 @@ class ParametricQP:
         """
         self._evaluate(theta)
         return self._updates
+
+    # What another evaluation of the map (the compiled path) reads and writes.
+    @property
+    def map_matrix(self) -> sp.csr_matrix:
+        """The fused map: ``mapped = map_matrix @ theta``."""
+        return self._map
+
+    @property
+    def mapped(self) -> np.ndarray:
+        """The buffer the map writes: ``A.data``, ``q`` (if it varies), ``l``, equality ``u``."""
+        return self._mapped
+
+    @property
+    def A_nnz(self) -> int:
+        return self._Ax.size
+
+    @property
+    def fixed_q(self) -> np.ndarray:
+        """``q`` when no parameter enters it."""
+        return self._q_fixed
+
+    def current_updates(self) -> dict[str, np.ndarray]:
+        """:meth:`updates`' views, for what :attr:`mapped` holds now."""
+        return self._updates
+
+    def current_vectors(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``(q, A.data, l, u)`` (copies) for what :attr:`mapped` holds now."""
+        return self._q.copy(), self._Ax.copy(), self._l.copy(), self._u.copy()
+
+    def current_data(self) -> QPData:
+        """The QP for what :attr:`mapped` holds now."""
+        q, A_data, l, u = self.current_vectors()
+        A = sp.csc_matrix(
+            (A_data, self._A_pattern.indices, self._A_pattern.indptr), shape=self._A_pattern.shape
+        )
+        return QPData(self.P, q, A, l, u, n_eq=self.n_eq)
 
 
 class CFTOC:
@@ -259,34 +292,43 @@ class CFTOC:
             if np.shape(ref) != (size,):
                 raise SpecError(name, ref, f"needs {size} entries")
         self.model, self.config = model, config
-        n, q, N, m = system.n, system.q, config.horizon, config.mcbf
-        nb = len(model.barriers) if m > 0 else 0
-        self.barriers = model.barriers[:nb] if nb else ()
-        slack, offset = [], 0
-        for _ in range(nb):
-            orders = []
-            for i in range(1, m + 1):
-                count = N - i + 1
-                orders.append(slice(offset, offset + count))
-                offset += count
-            slack.append(tuple(orders))
-        self.layout = Layout(n, q, N, offset, tuple(slack))
+        N = config.horizon
+        self.barriers = model.barriers if config.mcbf > 0 else ()
+        self.layout = _layout(system.n, system.q, N, config.mcbf, len(self.barriers))
         lay = self.layout
-        z = cp.Variable(lay.size, name="z")
-        self.z = z
-        xs = np.arange(lay.n_state_vars).reshape(N + 1, n)
-        us = lay.n_state_vars + np.arange(lay.n_input_vars).reshape(N, q)
+        self.z = cp.Variable(lay.size, name="z")
+        # Index arrays of z: x_k row by row, u_k row by row, the first slack.
+        xs = np.arange(lay.n_state_vars).reshape(N + 1, system.n)
+        us = lay.n_state_vars + np.arange(lay.n_input_vars).reshape(N, system.q)
         ws = lay.n_state_vars + lay.n_input_vars
+        self.params: dict[str, cp.Parameter] = {}
+        # The order of the steps is the order of the rows (and of the parameters in theta).
+        cons = [
+            *self._dynamics_rows(xs, us),
+            *self._barrier_rows(xs, ws),
+            *self._state_box_rows(xs),
+            *self._input_box_rows(us),
+        ]
+        objective = self._objective(reference)
+        self.problem = cp.Problem(cp.Minimize(objective), cons)
+        self.qp = ParametricQP(self.problem)
+        self._bind_theta()
+        self._bind_stage_linearization()
 
+    # ------------------------------------------------------------------ build steps
+    def _dynamics_rows(self, xs: np.ndarray, us: np.ndarray) -> list[cp.Constraint]:
+        """``x_0 = x(t)`` and Eq. (16b)'s rows ``x_{k+1} = r_k + A_k x_k + B_k u_k`` on the
+        structural nonzeros of ``A_k``, ``B_k`` (parameters ``x0, a, b, r``)."""
+        system, N, z = self.model.system, self.config.horizon, self.z
+        n = system.n
         (ra, ca_), (rb, cb) = system.jacobian_sparsity
         self.sparsity_A, self.sparsity_B = (ra, ca_), (rb, cb)
-        self.params: dict[str, cp.Parameter] = {
-            "x0": cp.Parameter(n, name="x0"),
-            "a": cp.Parameter(N * ra.size, name="a"),
-            "b": cp.Parameter(N * rb.size, name="b"),
-            "r": cp.Parameter(N * n, name="r"),
-        }
-        cons = [z[xs[0]] == self.params["x0"]]
+        self.params.update(
+            x0=cp.Parameter(n, name="x0"),
+            a=cp.Parameter(N * ra.size, name="a"),
+            b=cp.Parameter(N * rb.size, name="b"),
+            r=cp.Parameter(N * n, name="r"),
+        )
         dyn = z[xs[1:].ravel()] - self.params["r"]
         for key, rows, cols, var_idx in (("a", ra, ca_, xs[:N]), ("b", rb, cb, us)):
             if rows.size == 0:
@@ -294,8 +336,14 @@ class CFTOC:
             gather = var_idx[:, cols].ravel()
             scatter = _scatter(np.arange(N)[:, None] * n + rows[None, :], N * n)
             dyn = dyn - scatter @ cp.multiply(self.params[key], z[gather])
-        cons.append(dyn == 0)
+        return [z[xs[0]] == self.params["x0"], dyn == 0]
 
+    def _barrier_rows(self, xs: np.ndarray, ws: int) -> list[cp.Constraint]:
+        """The linearized relaxed DHOCBF rows (Eq. (14)) of every barrier and order, on
+        ``ψ̃_0(x_k) = G_k · x_k[idx] + e_k`` (parameters ``G{b}, e{b}, h0_{b}``)."""
+        config, lay, z = self.config, self.layout, self.z
+        N = config.horizon
+        cons = []
         for b, barrier in enumerate(self.barriers):
             L = barrier.index.size
             G = cp.Parameter((N + 1) * L, name=f"G{b}")
@@ -308,20 +356,26 @@ class CFTOC:
                 @ cp.multiply(G, z[gather])
                 + e
             )
-            for i in range(1, m + 1):
+            for i in range(1, config.mcbf + 1):
                 T, w_coef = _order_rows(config.gamma, i, N)
                 sl = lay.slack[b][i - 1]
                 w = z[ws + sl.start : ws + sl.stop]
                 cons.append(T @ psi - cp.multiply(h0 * w_coef, w) >= 0)
+        return cons
 
-        # Elastic mode: one slack per boxed state and step, shared by its two sides (only one
-        # side can be violated), priced linearly: an exact penalty.
+    def _state_box_rows(self, xs: np.ndarray) -> list[cp.Constraint]:
+        """The state box on ``x_1..x_N``; in elastic mode relaxed by one slack ``s ≥ 0`` per
+        boxed state and step, shared by its two sides (only one side can be violated) and
+        priced linearly in :meth:`_objective`: an exact penalty."""
+        system, config, z = self.model.system, self.config, self.z
+        N = config.horizon
         boxed = np.isfinite(system.x_lower) | np.isfinite(system.x_upper)
         elastic = config.elastic_box
         self.elastic_weight = elastic.weight if elastic is not None else 0.0
         n_elastic = N * int(boxed.sum()) if elastic is not None else 0
         self.elastic = cp.Variable(n_elastic, name="s") if n_elastic else None
         slot = np.cumsum(boxed) - 1
+        cons = []
         for bound, sign in ((system.x_lower, 1.0), (system.x_upper, -1.0)):
             finite = np.isfinite(bound)
             if finite.any():
@@ -332,18 +386,30 @@ class CFTOC:
                 cons.append(row >= 0)
         if self.elastic is not None:
             cons.append(self.elastic >= 0)
-        # The input box is a parameter, so that a trust region tightens it without a new
-        # canonicalization; with one, every input has both rows (``ū ± Δ`` is always finite).
-        self.trust_region = config.scheme == "trust-region"
+        return cons
+
+    def _input_box_rows(self, us: np.ndarray) -> list[cp.Constraint]:
+        """The input bounds as parameters ``u_lo, u_hi``, so that a trust region tightens
+        them without a new canonicalization; with one, every input has both rows (``ū ± Δ``
+        is always finite)."""
+        system, z = self.model.system, self.z
+        N, q = self.config.horizon, system.q
+        self.trust_region = self.config.scheme == "trust-region"
         self._input_rows = []
+        cons = []
         for key, bound, sign in (("u_lo", system.u_lower, 1.0), ("u_hi", system.u_upper, -1.0)):
             rows = np.ones(q, dtype=bool) if self.trust_region else np.isfinite(bound)
             self._input_rows.append(rows)
             if rows.any():
                 self.params[key] = cp.Parameter(N * int(rows.sum()), name=key)
                 cons.append(sign * (z[us[:, rows].ravel()] - self.params[key]) >= 0)
+        return cons
 
-        weights, z_ref = self._cost(config, lay)
+    def _objective(self, reference: Reference | None) -> cp.Expression:
+        """Eq. (16a) ``(z − z_r)ᵀ W (z − z_r)``, plus the elastic penalty; with a moving
+        reference the references are the parameter ``zr``."""
+        lay, z = self.layout, self.z
+        weights, z_ref = self._cost(self.config, lay)
         self.weights = weights
         self._moving = reference if reference is not None and reference.varies else None
         # The reference of every entry of z at the current time (:meth:`cost`).
@@ -365,14 +431,18 @@ class CFTOC:
             objective = cp.quad_form(z, weights, assume_PSD=True) - 2 * linear @ z
         if self.elastic is not None:
             objective = objective + self.elastic_weight * cp.sum(self.elastic)
-        self.problem = cp.Problem(cp.Minimize(objective), cons)
-        self.qp = ParametricQP(self.problem)
+        return objective
+
+    def _bind_theta(self) -> None:
+        """Views of every parameter into ``theta``, the buffers of the hot loop, and the
+        initial input box and time."""
+        system, N, lay = self.model.system, self.config.horizon, self.layout
         self.theta = self.qp.theta_template()
         self._views = {}
         for name, param in self.params.items():
             col = self.qp.param_cols[param.id]
             self._views[name] = self.theta[col : col + param.size]
-        self._z_col = self.qp.var_cols[z.id]
+        self._z_col = self.qp.var_cols[self.z.id]
         self._barrier_views = [
             (barrier, self._views[f"G{b}"], self._views[f"e{b}"], self._views[f"h0_{b}"])
             for b, barrier in enumerate(self.barriers)
@@ -383,18 +453,20 @@ class CFTOC:
         self._deviation, self._weighted = np.empty(lay.size), np.empty(lay.size)
         self._no_elastic = np.zeros((N, 0))
         self._times = system.dt * np.arange(N + 1)
-        self._world_params = model.world.defaults.copy()
+        self._world_params = self.model.world.defaults.copy()
         self._e_col = self.qp.var_cols[self.elastic.id] if self.elastic is not None else 0
         self.set_input_bounds(None)
         self.set_time(0.0)
 
-        # The whole horizon's Jacobians and residuals in one CasADi call that reads the nominal
-        # trajectory from, and writes into theta through, fixed buffers: no per-call
-        # conversion (0.10 → 0.02 ms per iteration at N = 24).
-        stages = system.stage_linearization(config.linearization).map(N)
+    def _bind_stage_linearization(self) -> None:
+        """The whole horizon's Jacobians and residuals in one CasADi call that reads the
+        nominal trajectory from, and writes into theta through, fixed buffers: no per-call
+        conversion (0.10 → 0.02 ms per iteration at N = 24)."""
+        system, N = self.model.system, self.config.horizon
+        stages = system.stage_linearization(self.config.linearization).map(N)
         self._stage_fn = stages
         self._stage_buffer, self._stage_eval = stages.buffer()
-        self._stage_in = (np.zeros((N, n)), np.zeros((N, q)), np.zeros((N, n)))
+        self._stage_in = (np.zeros((N, system.n)), np.zeros((N, system.q)), np.zeros((N, system.n)))
         for i, array in enumerate(self._stage_in):
             self._stage_buffer.set_arg(i, memoryview(array))
         for i, key in enumerate(("a", "b", "r")):
@@ -547,6 +619,10 @@ class CFTOC:
         :meth:`ParametricQP.updates`)."""
         return self.qp.updates(self.theta)
 
+    def feed(self, solver: QPSolver) -> None:
+        """Hand the current parameters' data to a persistent ``solver`` (its update)."""
+        solver.update(**self.qp_updates())
+
     def push_to_cvxpy(self) -> None:
         """Copy ``theta`` into the ``cp.Parameter`` values (only the ``cvxpy`` path needs it)."""
         for name, param in self.params.items():
@@ -574,6 +650,19 @@ class CFTOC:
             n_eq,
             int(self.layout.n_slack + finite + n_elastic),
         )
+
+
+def _layout(n: int, q: int, N: int, mcbf: int, n_barriers: int) -> Layout:
+    """The :class:`Layout` of ``z``: each barrier's slacks of order ``i`` for ``k = 1..N−i+1``."""
+    slack, offset = [], 0
+    for _ in range(n_barriers):
+        orders = []
+        for i in range(1, mcbf + 1):
+            count = N - i + 1
+            orders.append(slice(offset, offset + count))
+            offset += count
+        slack.append(tuple(orders))
+    return Layout(n, q, N, offset, tuple(slack))
 
 
 def _order_rows(gamma: tuple[float, ...], i: int, N: int) -> tuple[np.ndarray, np.ndarray]:

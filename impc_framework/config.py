@@ -23,7 +23,7 @@ ACCURACY_PROFILES = {"paper-osqp": "osqp"}
 # At ``mid`` every shipped plugin ends the paper's closed loop within 1e-3 of the others, and
 # PIQP is the fastest of them there (tests/test_defaults.py, studies/solver_comparison.ipynb).
 DEFAULT_SOLVER = "piqp"
-SOLVE_PATHS = ("fast", "cvxpy")
+SOLVE_PATHS = ("fast", "cvxpy", "compiled")
 
 
 def weight_matrix(value: Any, size: int, field_name: str) -> np.ndarray:

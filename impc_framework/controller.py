@@ -10,6 +10,7 @@ import numpy as np
 
 from impc_framework import validate
 from impc_framework.cftoc import CFTOC
+from impc_framework.compiled_cftoc import CompiledCFTOC
 from impc_framework.config import ACCURACY_TIERS
 from impc_framework.errors import SpecError
 from impc_framework.iteration import IterationScheme, QPOutcome, scheme_for
@@ -79,10 +80,11 @@ class IterativeMPC:
         # The hard state box, and (when configured) the elastic mode a scheme may switch to on
         # an infeasible QP: two compiled problems, each with its own persistent solver, so
         # that the elastic rows cost nothing while the hard box is feasible.
-        self.cftoc = CFTOC(self.model, self.config.with_(elastic=None), spec.reference)
+        build = CompiledCFTOC if self.config.path == "compiled" else CFTOC
+        self.cftoc = build(self.model, self.config.with_(elastic=None), spec.reference)
         self._cftocs = {False: self.cftoc}
         if self.config.elastic_box is not None:
-            self._cftocs[True] = CFTOC(self.model, self.config, spec.reference)
+            self._cftocs[True] = build(self.model, self.config, spec.reference)
         self.compile_time_s = time.perf_counter() - start
         self._solvers: dict[bool, QPSolver] = {}
         self._U_prev: np.ndarray | None = None
@@ -149,7 +151,7 @@ class IterativeMPC:
         cftoc.set_parameters(x, Xbar, Ubar)
         cftoc.set_input_bounds(lower, upper)
         t1 = time.perf_counter()
-        solve = self._solve_fast if self.config.path == "fast" else self._solve_cvxpy
+        solve = self._solve_cvxpy if self.config.path == "cvxpy" else self._solve_fast
         try:
             sol, qp_status, raw, solver_time, n_iter, t_update = solve(elastic)
         except Exception as exc:  # noqa: BLE001 - a third-party plugin's exceptions are its own
@@ -187,7 +189,7 @@ class IterativeMPC:
         if solver is None:
             solver = self._solvers[elastic] = self.plugin.setup(cftoc.qp_data(), self.settings)
         else:
-            solver.update(**cftoc.qp_updates())
+            cftoc.feed(solver)
         t_update = time.perf_counter() - start
         sol = solver.solve()
         return sol.x, sol.status, sol.raw_status, sol.solve_time_s, sol.iterations, t_update

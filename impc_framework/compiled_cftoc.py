@@ -1,0 +1,222 @@
+"""Eq. (16)'s QP data for one iteration from one compiled call (``mpc.path: compiled``).
+
+:class:`CompiledCFTOC` is a :class:`CFTOC`: the CVXPY problem is built, canonicalized and
+kept exactly as there, and stays the definition of the QP (its sparsity, row order and
+CVXPY's affine map ``theta → (A, q, l, u)``). What changes is how an iteration gets from
+``(x(t), X̄, Ū)``, the input bounds and the step's world to the solver's data: instead of
+Python writing ``theta`` piece by piece (a mapped CasADi call for the dynamics, NumPy for
+``ψ̃_0(x_0)``) and one sparse product, one expanded CasADi SX function computes ``theta``
+symbolically, step for step as :class:`CFTOC` builds its rows (dynamics, DHOCBF rows,
+boxes, cost), and multiplies it by CVXPY's map, writing ``(A.data, q, l, u)`` through fixed
+buffers into :class:`ParametricQP`'s own buffer. The barrier half-planes (Eq. (19)) stay the
+barriers' own :meth:`Barrier.linearize`, whose results are the function's inputs.
+
+Solvers see the same :meth:`CFTOC.qp_updates` as on the ``fast`` path; a solver that can
+take its own data from the same call (:class:`OwnData`) gets them instead and skips its
+conversion of the rows.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Protocol, runtime_checkable
+
+import casadi as ca
+import numpy as np
+
+from impc_framework.cftoc import CFTOC
+from impc_framework.config import MPCConfig
+from impc_framework.model.barriers import Model
+from impc_framework.model.world import Reference
+from impc_framework.solvers.protocol import QPData, QPSolver
+
+
+@runtime_checkable
+class OwnData(Protocol):
+    """A persistent solver that takes its own data from the compiled call.
+
+    ``own_data(Ax, q, l, u)`` gets the OSQP-form data of the QP as CasADi SX column vectors
+    and returns the solver's own arrays as SX expressions of them, by name;
+    ``update_own(arrays)`` then receives, every iteration, those arrays evaluated into fixed
+    buffers (views the next call overwrites), and the OSQP-form data beside them under the
+    names ``Ax, q, l, u`` (for the checks that every answer gets).
+    """
+
+    def own_data(self, Ax: ca.SX, q: ca.SX, l: ca.SX, u: ca.SX) -> dict[str, ca.SX]: ...
+
+    def update_own(self, arrays: dict[str, np.ndarray]) -> None: ...
+
+
+class CompiledCFTOC(CFTOC):
+    """:class:`CFTOC` whose iteration data come from one buffered CasADi call.
+
+    Parameters are those of :class:`CFTOC`. The function's inputs are ``x(t) (n,)``,
+    ``X̄ (N+1, n)``, ``Ū (N, q)``, every barrier's ``G``, ``e`` and the parameters that
+    :meth:`set_input_bounds` and :meth:`set_time` write (``u_lo``, ``u_hi``, ``zr``); its
+    output is :class:`ParametricQP`'s buffer of ``A.data, q, l, u``. ``theta`` is not
+    maintained: :meth:`push_to_cvxpy` is for the ``cvxpy`` path, which uses :class:`CFTOC`.
+    """
+
+    def __init__(self, model: Model, config: MPCConfig, reference: Reference | None = None) -> None:
+        super().__init__(model, config, reference)
+        system, N = model.system, config.horizon
+        self._X, self._U = np.zeros((N + 1, system.n)), np.zeros((N, system.q))
+        # The parameters Python still writes get buffers of their own (the views that
+        # set_input_bounds, set_time and set_parameters write into); the rest are computed.
+        self._inputs = {"X": self._X, "U": self._U}
+        for name in self._written_parameters():
+            self._inputs[name] = np.array(self._views[name])
+            self._views[name] = self._inputs[name]
+        self._barrier_views = [
+            (barrier, self._views[f"G{b}"], self._views[f"e{b}"], None)
+            for b, barrier in enumerate(self.barriers)
+        ]
+        symbols = {
+            name: ca.SX.sym(name, *((system.n, N + 1) if name == "X" else (system.q, N)))
+            if name in ("X", "U")
+            else ca.SX.sym(name, array.size)
+            for name, array in self._inputs.items()
+        }
+        self._symbols = symbols
+        self._theta_sx = self._theta_expression(symbols)
+        self._data_sx = self._map_expression(self._theta_sx)
+        self._fn: ca.Function | None = None
+        self._own: tuple[Any, dict[str, np.ndarray]] | None = None
+        self._bind(None)
+
+    def _written_parameters(self) -> list[str]:
+        names = ["x0", *(f"{k}{b}" for b in range(len(self.barriers)) for k in ("G", "e"))]
+        return [*names, *(k for k in ("u_lo", "u_hi", "zr") if k in self.params)]
+
+    # ------------------------------------------------------------------ theta, step by step
+    def _theta_expression(self, s: dict[str, ca.SX]) -> ca.SX:
+        """``theta`` as an SX column: each parameter from the step of :class:`CFTOC` that
+        writes it, and CVXPY's trailing constant 1."""
+        pieces = {
+            **self._dynamics_theta(s),
+            **self._barrier_theta(s),
+            **{k: s[k] for k in ("u_lo", "u_hi", "zr") if k in s},
+        }
+        entries = [ca.SX(0.0)] * self.theta.size
+        entries[self.qp.param_cols[-1]] = ca.SX(1.0)
+        for name, param in self.params.items():
+            col = self.qp.param_cols[param.id]
+            value = ca.vec(pieces[name])
+            for i in range(param.size):
+                entries[col + i] = value[i]
+        return ca.vertcat(*entries)
+
+    def _dynamics_theta(self, s: dict[str, ca.SX]) -> dict[str, ca.SX]:
+        """``x0``, ``a``, ``b``, ``r`` of :meth:`CFTOC._dynamics_rows`: the stage
+        linearization of :meth:`CFTOC.set_parameters`, one call per stage."""
+        N = self.config.horizon
+        X, U = s["X"], s["U"]
+        stage = self.model.system.stage_linearization(self.config.linearization)
+        a, b, r = [], [], []
+        for k in range(N):
+            a_k, b_k, r_k = stage(X[:, k], U[:, k], X[:, k + 1])
+            a.append(a_k)
+            b.append(b_k)
+            r.append(r_k)
+        return {"x0": s["x0"], "a": ca.vertcat(*a), "b": ca.vertcat(*b), "r": ca.vertcat(*r)}
+
+    def _barrier_theta(self, s: dict[str, ca.SX]) -> dict[str, ca.SX]:
+        """``G{b}``, ``e{b}`` as given and ``h0_{b} = ψ̃_0(x(t)) = G_0 · x(t)[idx] + e_0`` of
+        :meth:`CFTOC._barrier_rows`."""
+        out = {}
+        for b, barrier in enumerate(self.barriers):
+            G, e, L = s[f"G{b}"], s[f"e{b}"], barrier.index.size
+            x0 = s["x0"]
+            h0 = e[0] + sum(G[j] * x0[int(idx)] for j, idx in enumerate(barrier.index[:L]))
+            out.update({f"G{b}": G, f"e{b}": e, f"h0_{b}": h0})
+        return out
+
+    def _map_expression(self, theta: ca.SX) -> ca.SX:
+        """CVXPY's affine map of :class:`ParametricQP` applied to ``theta``: the buffer
+        ``A.data, q, l, u`` (equality rows' ``u``) as an SX column."""
+        M = self.qp.map_matrix.tocsc()
+        sparsity = ca.Sparsity(
+            M.shape[0], M.shape[1], M.indptr.astype(np.int64).tolist(), M.indices.tolist()
+        )
+        return ca.densify(ca.mtimes(ca.DM(sparsity, M.data), theta))
+
+    # ------------------------------------------------------------------ the call
+    def _bind(self, solver: Any) -> None:
+        """Build the function for the OSQP-form data, plus ``solver``'s own arrays when it
+        takes them (:class:`OwnData`), and bind its buffers."""
+        outputs, names = [self._data_sx], ["data"]
+        own_arrays: dict[str, np.ndarray] = {}
+        if solver is not None:
+            Ax, q, l, u = self._osqp_form()
+            own = solver.own_data(Ax, q, l, u)
+            for name, expr in own.items():
+                outputs.append(ca.densify(expr))
+                names.append(name)
+                own_arrays[name] = np.zeros(expr.numel())
+        inputs = list(self._symbols.values())
+        fn = ca.Function("cftoc_data", inputs, outputs, list(self._symbols), names)
+        self._fn = fn
+        buffer, evaluate = fn.buffer()
+        for i, array in enumerate(self._inputs.values()):
+            buffer.set_arg(i, memoryview(array))
+        buffer.set_res(0, memoryview(self.qp.mapped))
+        for i, array in enumerate(own_arrays.values(), start=1):
+            buffer.set_res(i, memoryview(array))
+        self._buffer, self._evaluate = buffer, evaluate
+        if solver is not None:
+            self._own = (solver, {**own_arrays, **self.qp.current_updates()})
+
+    def _osqp_form(self) -> tuple[ca.SX, ca.SX, ca.SX, ca.SX]:
+        """``Ax, q, l, u`` as SX columns of the data expression (inequality ``u = +inf``)."""
+        nnz, n, m, n_eq = self.qp.A_nnz, self.qp.n_var, self.qp.n_con, self.qp.n_eq
+        data = self._data_sx
+        Ax = data[:nnz]
+        start = nnz
+        if self.qp.q_varies:
+            q = data[start : start + n]
+            start += n
+        else:
+            q = ca.SX(ca.DM(self.qp.fixed_q))
+        l = data[start : start + m]
+        u = ca.vertcat(data[start + m : start + m + n_eq], ca.SX(ca.DM.inf(m - n_eq)))
+        return Ax, q, l, u
+
+    # ------------------------------------------------------------------ hot loop
+    def set_parameters(self, x0: np.ndarray, Xbar: np.ndarray, Ubar: np.ndarray) -> None:
+        """Take the nominal ``Xbar: (N+1, n)``, ``Ubar: (N, q)``, the state ``x0`` and the
+        barriers' half-planes at ``Xbar`` (:meth:`CFTOC.set_parameters`, whose Jacobians and
+        ``ψ̃_0(x_0)`` the compiled call computes)."""
+        self._X[:] = Xbar
+        self._U[:] = Ubar
+        self._views["x0"][:] = x0
+        for barrier, G_view, e_view, _ in self._barrier_views:
+            G, e = barrier.linearize(Xbar, self._times, self._world_params)
+            G_view[:] = G.ravel()
+            e_view[:] = e
+
+    def qp_updates(self) -> dict[str, np.ndarray]:
+        """``A.data, q, l, u`` for the current inputs: one compiled call (same views as
+        :meth:`ParametricQP.updates`)."""
+        self._evaluate()
+        return self.qp.current_updates()
+
+    def qp_vectors(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        self._evaluate()
+        return self.qp.current_vectors()
+
+    def qp_data(self) -> QPData:
+        self._evaluate()
+        return self.qp.current_data()
+
+    def feed(self, solver: QPSolver) -> None:
+        """Hand the current data to ``solver``: its own arrays when it takes them
+        (:class:`OwnData`, the function built once per solver), else :meth:`qp_updates`."""
+        if not isinstance(solver, OwnData):
+            solver.update(**self.qp_updates())
+            return
+        if self._own is None or self._own[0] is not solver:
+            self._bind(solver)
+        self._evaluate()
+        solver.update_own(self._own[1])
+
+    def push_to_cvxpy(self) -> None:
+        raise NotImplementedError("the compiled path keeps no theta; the cvxpy path uses CFTOC")
