@@ -18,7 +18,8 @@ conversion of the rows.
 
 from __future__ import annotations
 
-from typing import Any, Protocol, runtime_checkable
+from collections.abc import Callable, Hashable
+from typing import Protocol, runtime_checkable
 
 import casadi as ca
 import numpy as np
@@ -34,14 +35,21 @@ from impc_framework.solvers.protocol import QPData, QPSolver
 class OwnData(Protocol):
     """A persistent solver that takes its own data from the compiled call.
 
-    ``own_data(Ax, q, l, u)`` gets the OSQP-form data of the QP as CasADi SX column vectors
-    and returns the solver's own arrays as SX expressions of them, by name;
-    ``update_own(arrays)`` then receives, every iteration, those arrays evaluated into fixed
-    buffers (views the next call overwrites), and the OSQP-form data beside them under the
-    names ``Ax, q, l, u`` (for the checks that every answer gets).
+    ``own_data(Ax, q, l, u)`` gets the OSQP-form data of the QP as CasADi SX columns (``q``
+    is ``None`` when no parameter enters it) and returns the solver's own arrays as SX
+    expressions of them, by name, or ``None`` when it takes the OSQP form after all. The
+    expressions depend on the QP's sparsity and the solver's options alone: solvers with
+    equal ``own_key`` get one function. ``update_own(arrays)`` then receives, every
+    iteration, those arrays evaluated into fixed buffers (views the next call overwrites),
+    with the OSQP-form ``Ax, l, u`` (and ``q`` when it varies) beside them, for the checks
+    every answer gets.
     """
 
-    def own_data(self, Ax: ca.SX, q: ca.SX, l: ca.SX, u: ca.SX) -> dict[str, ca.SX]: ...
+    own_key: Hashable
+
+    def own_data(
+        self, Ax: ca.SX, q: ca.SX | None, l: ca.SX, u: ca.SX
+    ) -> dict[str, ca.SX] | None: ...
 
     def update_own(self, arrays: dict[str, np.ndarray]) -> None: ...
 
@@ -79,9 +87,10 @@ class CompiledCFTOC(CFTOC):
         self._symbols = symbols
         self._theta_sx = self._theta_expression(symbols)
         self._data_sx = self._map_expression(self._theta_sx)
-        self._fn: ca.Function | None = None
-        self._own: tuple[Any, dict[str, np.ndarray]] | None = None
-        self._bind(None)
+        self._buffers: list[ca.FunctionBuffer] = []  # they own the bound memory views
+        self._evaluate, _ = self._compile({})
+        # Per solver structure (OwnData.own_key): the call and its arrays, built on first use.
+        self._own: dict[Hashable, tuple[Callable[[], None], dict[str, np.ndarray]] | None] = {}
 
     def _written_parameters(self) -> list[str]:
         names = ["x0", *(f"{k}{b}" for b in range(len(self.barriers)) for k in ("G", "e"))]
@@ -140,45 +149,44 @@ class CompiledCFTOC(CFTOC):
         return ca.densify(ca.mtimes(ca.DM(sparsity, M.data), theta))
 
     # ------------------------------------------------------------------ the call
-    def _bind(self, solver: Any) -> None:
-        """Build the function for the OSQP-form data, plus ``solver``'s own arrays when it
-        takes them (:class:`OwnData`), and bind its buffers."""
-        outputs, names = [self._data_sx], ["data"]
-        own_arrays: dict[str, np.ndarray] = {}
-        if solver is not None:
-            Ax, q, l, u = self._osqp_form()
-            own = solver.own_data(Ax, q, l, u)
-            for name, expr in own.items():
-                outputs.append(ca.densify(expr))
-                names.append(name)
-                own_arrays[name] = np.zeros(expr.numel())
-        inputs = list(self._symbols.values())
-        fn = ca.Function("cftoc_data", inputs, outputs, list(self._symbols), names)
-        self._fn = fn
+    def _compile(self, own: dict[str, ca.SX]) -> tuple[Callable[[], None], dict[str, np.ndarray]]:
+        """One SX function from the inputs to the OSQP-form buffer and the arrays ``own``,
+        its buffers bound: ``(evaluate, arrays)``, ``arrays`` holding the OSQP-form views and
+        one array per entry of ``own``."""
+        outputs = [self._data_sx, *(ca.densify(expr) for expr in own.values())]
+        fn = ca.Function(
+            "cftoc_data", list(self._symbols.values()), outputs, list(self._symbols), ["data", *own]
+        )
         buffer, evaluate = fn.buffer()
         for i, array in enumerate(self._inputs.values()):
             buffer.set_arg(i, memoryview(array))
         buffer.set_res(0, memoryview(self.qp.mapped))
-        for i, array in enumerate(own_arrays.values(), start=1):
-            buffer.set_res(i, memoryview(array))
-        self._buffer, self._evaluate = buffer, evaluate
-        if solver is not None:
-            self._own = (solver, {**own_arrays, **self.qp.current_updates()})
+        arrays = dict(self.qp.current_updates())
+        for i, (name, expr) in enumerate(own.items(), start=1):
+            arrays[name] = np.zeros(expr.numel())
+            buffer.set_res(i, memoryview(arrays[name]))
+        self._buffers.append(buffer)
+        return evaluate, arrays
 
-    def _osqp_form(self) -> tuple[ca.SX, ca.SX, ca.SX, ca.SX]:
-        """``Ax, q, l, u`` as SX columns of the data expression (inequality ``u = +inf``)."""
+    def _osqp_form(self) -> tuple[ca.SX, ca.SX | None, ca.SX, ca.SX]:
+        """``Ax, q, l, u`` as SX columns of the data expression (inequality ``u = +inf``;
+        ``q`` None when no parameter enters it)."""
         nnz, n, m, n_eq = self.qp.A_nnz, self.qp.n_var, self.qp.n_con, self.qp.n_eq
         data = self._data_sx
-        Ax = data[:nnz]
-        start = nnz
+        start, q = nnz, None
         if self.qp.q_varies:
             q = data[start : start + n]
             start += n
-        else:
-            q = ca.SX(ca.DM(self.qp.fixed_q))
         l = data[start : start + m]
         u = ca.vertcat(data[start + m : start + m + n_eq], ca.SX(ca.DM.inf(m - n_eq)))
-        return Ax, q, l, u
+        return data[:nnz], q, l, u
+
+    def _own_call(self, solver: OwnData) -> tuple[Callable[[], None], dict[str, np.ndarray]] | None:
+        key = solver.own_key
+        if key not in self._own:
+            own = solver.own_data(*self._osqp_form())
+            self._own[key] = None if own is None else self._compile(own)
+        return self._own[key]
 
     # ------------------------------------------------------------------ hot loop
     def set_parameters(self, x0: np.ndarray, Xbar: np.ndarray, Ubar: np.ndarray) -> None:
@@ -209,14 +217,14 @@ class CompiledCFTOC(CFTOC):
 
     def feed(self, solver: QPSolver) -> None:
         """Hand the current data to ``solver``: its own arrays when it takes them
-        (:class:`OwnData`, the function built once per solver), else :meth:`qp_updates`."""
-        if not isinstance(solver, OwnData):
+        (:class:`OwnData`), else :meth:`qp_updates`."""
+        call = self._own_call(solver) if isinstance(solver, OwnData) else None
+        if call is None:
             solver.update(**self.qp_updates())
             return
-        if self._own is None or self._own[0] is not solver:
-            self._bind(solver)
-        self._evaluate()
-        solver.update_own(self._own[1])
+        evaluate, arrays = call
+        evaluate()
+        solver.update_own(arrays)
 
     def push_to_cvxpy(self) -> None:
         raise NotImplementedError("the compiled path keeps no theta; the cvxpy path uses CFTOC")

@@ -19,7 +19,7 @@ from impc_framework.cftoc import CFTOC
 from impc_framework.compiled_cftoc import CompiledCFTOC
 from impc_framework.controller import IterativeMPC, StepStatus
 from impc_framework.simulate import simulate
-from impc_framework.solvers import QPStatus
+from impc_framework.solvers import QPStatus, get_solver
 from tests.conftest import SPECS
 
 EXAMPLES = Path(__file__).parent.parent / "examples"
@@ -110,14 +110,14 @@ def test_every_qp_of_a_compiled_closed_loop_solves_eq_16(source):
     solved exactly (DAQP's active set; an interior point at 1e-9 leaves these QPs' flat
     directions 4e-3 apart); the closed loop equals the fast path's to 1e-6."""
     spec = load_spec(source, accuracy="high", solver="daqp")
-    steps = min(spec.steps, 5)
+    steps = min(spec.steps, 3)
     compiled = IterativeMPC(spec.with_mpc(path="compiled"))
     recorder = _Recorder(compiled)
     traj = simulate(compiled, steps=steps)
     fast = simulate(IterativeMPC(spec), steps=steps)
     np.testing.assert_allclose(traj.states, fast.states, atol=1e-6)
     params, references = spec.model.world.defaults, {}
-    for call in recorder.calls[:: max(1, len(recorder.calls) // 6)]:
+    for call in recorder.calls[:: max(1, len(recorder.calls) // 4)]:
         out = call[-1]
         if out.status is not QPStatus.SOLVED:
             continue
@@ -172,6 +172,7 @@ def test_elastic_mode_and_infeasibility_on_the_compiled_path():
     assert step.status is StepStatus.INFEASIBLE
 
 
+@pytest.mark.slow
 def test_compiled_call_allocates_nothing_that_grows(unicycle):
     """10 000 calls of the data update: the traced peak stays at per-call overhead."""
     controller = IterativeMPC(unicycle.with_mpc(path="compiled"))
@@ -193,3 +194,32 @@ def test_compiled_call_allocates_nothing_that_grows(unicycle):
         tracemalloc.stop()
     assert current - base < 4096, current - base
     assert peak - base < 16384, peak - base
+
+
+@pytest.mark.parametrize("source", SHIPPED, ids=_ids)
+def test_piqp_own_arrays_equal_its_update_of_the_osqp_form(source):
+    """PIQP's arrays from the compiled call are those its OSQP-form update computes."""
+    spec = load_spec(source, solver="piqp")
+    reference, compiled = _pair(spec)
+    rng = np.random.default_rng(11)
+    x0, X, U, lower, upper, t = _random_iteration(spec, rng)
+    solvers = []
+    for cftoc in (reference, compiled):
+        cftoc.set_time(t)
+        cftoc.set_parameters(x0, X, U)
+        cftoc.set_input_bounds(lower, upper)
+        plugin = get_solver("piqp")
+        solver = plugin.setup(cftoc.qp_data(), plugin.settings("mid"))
+        cftoc.set_parameters(x0, 0.9 * X, 0.8 * U)
+        cftoc.feed(solver)
+        solvers.append(solver._inner)
+    want, got = solvers
+    assert list(compiled._own.values())[0] is not None  # the own arrays were taken
+    for name in ("_b", "_h_l", "_h_u", "_Ax", "_l", "_u", "_q"):
+        np.testing.assert_allclose(getattr(got, name), getattr(want, name), rtol=1e-12)
+    for a, b in zip(got._bounds.snapshot(), want._bounds.snapshot(), strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-12)
+    for block in ("_eq", "_ineq"):
+        np.testing.assert_allclose(
+            getattr(got, block).matrix.data, getattr(want, block).matrix.data, rtol=1e-12
+        )

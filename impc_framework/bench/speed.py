@@ -97,6 +97,16 @@ CONTENDERS: tuple[Contender, ...] = (
     Contender("impc tr osqp", "impc", "osqp", TRUST_REGION),
     Contender("impc tr piqp", "impc", "piqp", TRUST_REGION),
     Contender("impc tr-rti piqp", "impc", "piqp", RTI, protocols=("loop",)),
+    # The compiled per-iteration path (impc_framework/compiled_cftoc.py).
+    Contender("impc tr piqp compiled", "impc", "piqp", {**TRUST_REGION, "path": "compiled"}),
+    Contender("impc tr daqp compiled", "impc", "daqp", {**TRUST_REGION, "path": "compiled"}),
+    Contender(
+        "impc tr-rti piqp compiled",
+        "impc",
+        "piqp",
+        {**RTI, "path": "compiled"},
+        protocols=("loop",),
+    ),
     Contender(
         "impc paper-rti piqp",
         "impc",

@@ -145,6 +145,29 @@ class CheckedSolver:
         self._keep(q, l, u, Px, Ax)
         self._stale = self._inner is None
 
+    @property
+    def own_key(self) -> object:
+        """The wrapped solver's :class:`~impc_framework.compiled_cftoc.OwnData` key."""
+        return getattr(self._inner, "own_key", None)
+
+    def own_data(self, Ax: Any, q: Any, l: Any, u: Any) -> dict[str, Any] | None:
+        """The wrapped solver's own arrays as expressions of the OSQP-form data, or ``None``
+        when it takes the OSQP form (see the compiled path's ``OwnData``)."""
+        own = getattr(self._inner, "own_data", None)
+        return None if own is None else own(Ax, q, l, u)
+
+    def update_own(self, arrays: dict[str, np.ndarray]) -> None:
+        """:meth:`update` for the OSQP-form entries of ``arrays``, handing the solver its own
+        arrays when it holds the previous data (else it gets the OSQP form, as there)."""
+        q, l, u, Ax = arrays.get("q"), arrays["l"], arrays["u"], arrays["Ax"]
+        if self._inner is None or self._stale or self._scan(q=q, l=l, u=u, Ax=Ax):
+            self.update(q=q, l=l, u=u, Ax=Ax)
+            return
+        self._error = None
+        self._guarded(self._inner.update_own, arrays)
+        self._keep(q, l, u, None, Ax)
+        self._stale = self._inner is None
+
     def reset(self) -> None:
         """Forget the solves so far (see :class:`QPSolver`): the wrapped solver's own
         ``reset`` where it has one, else a new set-up from the kept data at the next update."""

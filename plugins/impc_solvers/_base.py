@@ -9,6 +9,7 @@ from importlib.metadata import PackageNotFoundError
 from importlib.metadata import version as dist_version
 from typing import Any, ClassVar
 
+import casadi as ca
 import numpy as np
 import scipy.sparse as sp
 
@@ -280,6 +281,45 @@ class BoundRows:
         np.divide(hi, a, out=hi)
         self.lower[self.vars] = np.maximum.reduceat(lo, self.starts, out=self._per_var)
         self.upper[self.vars] = np.minimum.reduceat(hi, self.starts, out=self._per_var)
+
+    def expressions(self, Ax: ca.SX, l: ca.SX, u: ca.SX) -> dict[str, ca.SX]:
+        """What :meth:`update` computes, as CasADi expressions of the data (the compiled
+        path): ``x_l``, ``x_u`` ``(nz,)`` and the rows' ``lo``, ``hi``, ``a`` (after the swap
+        and the division), which :meth:`set_from` takes back."""
+        k, nz = self.entries.size, self.lower.size
+        if not k:
+            empty = ca.SX(0, 1)
+            return {
+                "x_l": ca.SX(ca.DM(self.lower)),
+                "x_u": ca.SX(ca.DM(self.upper)),
+                "lo": empty,
+                "hi": empty,
+                "a": empty,
+            }
+        a = Ax[self.entries.tolist()]
+        lo, hi = l[self.rows.tolist()], u[self.rows.tolist()]
+        lo, hi = ca.if_else(a < 0, hi, lo) / a, ca.if_else(a < 0, lo, hi) / a
+        lower, upper = [ca.SX(-np.inf)] * nz, [ca.SX(np.inf)] * nz
+        stops = [*self.starts[1:], k]
+        for var, start, stop in zip(self.vars, self.starts, stops, strict=True):
+            lower[var], upper[var] = ca.mmax(lo[start:stop]), ca.mmin(hi[start:stop])
+        return {"x_l": ca.vertcat(*lower), "x_u": ca.vertcat(*upper), "lo": lo, "hi": hi, "a": a}
+
+    def set_from(self, arrays: Mapping[str, np.ndarray]) -> None:
+        """Take :meth:`expressions`' values (as :meth:`update` would have computed them)."""
+        if np.count_nonzero(arrays["a"]) < arrays["a"].size:
+            row = self.rows[np.flatnonzero(arrays["a"] == 0)[0]]
+            raise ValueError(
+                f"bounds: the only coefficient of row {row} became 0; set the solver up again"
+            )
+        for target, key in (
+            (self._lo, "lo"),
+            (self._hi, "hi"),
+            (self._a, "a"),
+            (self.lower, "x_l"),
+            (self.upper, "x_u"),
+        ):
+            np.copyto(target, arrays[key])
 
     def snapshot(self) -> tuple[np.ndarray, ...]:
         """The rows' current bounds and coefficients, for :meth:`duals` after later updates."""

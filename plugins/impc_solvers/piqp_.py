@@ -14,6 +14,7 @@ from __future__ import annotations
 import time
 from typing import Any, ClassVar
 
+import casadi as ca
 import numpy as np
 
 from impc_framework.solvers import QPData, QPSolution, QPStatus, SolverSettings, status_from_table
@@ -146,6 +147,52 @@ class _PIQPSolver:
         if self._fresh:
             self._setup()
         elif changes:
+            self._solver.update(**changes)
+
+    @property
+    def own_key(self) -> tuple[str, bool]:
+        """Equal for every instance on one CFTOC's QP with the same row split."""
+        return ("piqp", bool(self._bounds.entries.size))
+
+    def own_data(self, Ax: ca.SX, q: ca.SX | None, l: ca.SX, u: ca.SX) -> dict[str, ca.SX]:
+        """PIQP's own arrays as expressions of the OSQP-form data: :meth:`update`'s gathers
+        and bounds, so that on the compiled path an update is PIQP's call alone."""
+        pat, kept = self._pattern, self._bounds.kept.tolist()
+        own = {
+            "A": Ax[self._eq.index.tolist()] * ca.DM(self._eq.sign),
+            "G": Ax[self._ineq.index.tolist()] * ca.DM(self._ineq.sign),
+            "b": l[pat.eq.tolist()],
+            "h_l": l[kept],
+            "h_u": u[kept],
+            **self._bounds.expressions(Ax, l, u),
+        }
+        return own if q is None else {**own, "c": q}
+
+    def update_own(self, arrays: dict[str, np.ndarray]) -> None:
+        """PIQP's arrays from the compiled call (:meth:`own_data`) into PIQP."""
+        self._bounds.set_from(arrays)
+        np.copyto(self._eq.matrix.data, arrays["A"])
+        np.copyto(self._ineq.matrix.data, arrays["G"])
+        for target, key in ((self._b, "b"), (self._h_l, "h_l"), (self._h_u, "h_u")):
+            np.copyto(target, arrays[key])
+        # Kept so that an OSQP-form update after this one starts from the same data.
+        for target, key in ((self._Ax, "Ax"), (self._l, "l"), (self._u, "u")):
+            np.copyto(target, arrays[key])
+        changes = {
+            "A": self._eq.matrix,
+            "G": self._ineq.matrix,
+            "b": self._b,
+            "h_l": self._h_l,
+            "h_u": self._h_u,
+            "x_l": self._bounds.lower,
+            "x_u": self._bounds.upper,
+        }
+        if "c" in arrays:
+            np.copyto(self._q, arrays["c"])
+            changes["c"] = self._q
+        if self._fresh:
+            self._setup()
+        else:
             self._solver.update(**changes)
 
     def solve(self) -> QPSolution:
