@@ -5,6 +5,7 @@ Flow: model → cftoc → controller → simulate → bench/report.
 
 from impc_framework.baselines import NMPC
 from impc_framework.cftoc import CFTOC, shift_coefficients, z_coefficients
+from impc_framework.compiled_cftoc import CompiledCFTOC
 from impc_framework.config import ConvergenceConfig, MPCConfig
 from impc_framework.controller import IterativeMPC, StepResult, StepStatus, Timings
 from impc_framework.errors import SolverNotFound, SpecError
@@ -29,6 +30,7 @@ __version__ = "0.1.0"
 
 __all__ = [
     "CFTOC",
+    "CompiledCFTOC",
     "Barrier",
     "Circle",
     "ConvergenceConfig",

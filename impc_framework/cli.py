@@ -90,7 +90,11 @@ def simulate(
     accuracy: str = typer.Option(
         None, help="Solver accuracy tier low, mid or high, or the profile paper-osqp."
     ),
-    path: str = typer.Option(None, help="fast (persistent solver) or cvxpy (problem.solve)."),
+    path: str = typer.Option(
+        None,
+        help="fast (persistent solver), compiled (one CasADi call to the solver's data) or "
+        "cvxpy (problem.solve).",
+    ),
     linearization: str = typer.Option(None, help="previous-iterate (Eq. 16b) or sqp."),
     variant: str = typer.Option(None, help="NMPC formulation: clean or paper (nmpc only)."),
     initial_guess: str = typer.Option(None, help="NMPC initial guess: rollout or zeros (nmpc)."),
@@ -197,13 +201,18 @@ def simulate(
 @app.command()
 def solvers(json_out: bool = typer.Option(False, "--json", help="Print JSON instead.")) -> None:
     """List the solver plugins found through the entry-point group impc_framework.solvers."""
+    from impc_framework.config import DEFAULT_SOLVER, MPCConfig
     from impc_framework.solvers import registry
 
     rows = [registry.describe(name) for name in registry.solver_names()]
     if json_out:
         console.print_json(json.dumps(rows))
         return
-    table = Table(title=f"solver plugins ({registry.GROUP})")
+    table = Table(
+        title=f"solver plugins ({registry.GROUP})",
+        caption=f"default: {DEFAULT_SOLVER} at every horizon, path "
+        f"{MPCConfig.default('path')} (docs/choices.md)",
+    )
     for col in ("name", "version", "available", "warm start", "update", "options", "tiers"):
         table.add_column(col, overflow="fold")
     for row in rows:

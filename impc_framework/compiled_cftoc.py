@@ -19,7 +19,6 @@ conversion of the rows.
 from __future__ import annotations
 
 from collections.abc import Callable, Hashable
-from typing import Protocol, runtime_checkable
 
 import casadi as ca
 import numpy as np
@@ -28,30 +27,9 @@ from impc_framework.cftoc import CFTOC
 from impc_framework.config import MPCConfig
 from impc_framework.model.barriers import Model
 from impc_framework.model.world import Reference
-from impc_framework.solvers.protocol import QPData, QPSolver
+from impc_framework.solvers.protocol import OwnData, QPData, QPSolver
 
-
-@runtime_checkable
-class OwnData(Protocol):
-    """A persistent solver that takes its own data from the compiled call.
-
-    ``own_data(Ax, q, l, u)`` gets the OSQP-form data of the QP as CasADi SX columns (``q``
-    is ``None`` when no parameter enters it) and returns the solver's own arrays as SX
-    expressions of them, by name, or ``None`` when it takes the OSQP form after all. The
-    expressions depend on the QP's sparsity and the solver's options alone: solvers with
-    equal ``own_key`` get one function. ``update_own(arrays)`` then receives, every
-    iteration, those arrays evaluated into fixed buffers (views the next call overwrites),
-    with the OSQP-form ``Ax, l, u`` (and ``q`` when it varies) beside them, for the checks
-    every answer gets.
-    """
-
-    own_key: Hashable
-
-    def own_data(
-        self, Ax: ca.SX, q: ca.SX | None, l: ca.SX, u: ca.SX
-    ) -> dict[str, ca.SX] | None: ...
-
-    def update_own(self, arrays: dict[str, np.ndarray]) -> None: ...
+__all__ = ["CompiledCFTOC"]
 
 
 class CompiledCFTOC(CFTOC):

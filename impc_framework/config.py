@@ -22,7 +22,11 @@ ACCURACY_TIERS = {"low": 1e-3, "mid": 1e-6, "high": 1e-9}
 ACCURACY_PROFILES = {"paper-osqp": "osqp"}
 # At ``mid`` every shipped plugin ends the paper's closed loop within 1e-3 of the others, and
 # PIQP is the fastest of them there (tests/test_defaults.py, studies/solver_comparison.ipynb).
+# The same solver at every horizon: PIQP was the fastest per QP at each N measured, on the
+# fast and the compiled path alike (docs/choices.md, "QP solver and path per horizon").
 DEFAULT_SOLVER = "piqp"
+# ``compiled``: one CasADi call from (x(t), X̄, Ū) to the solver's data (compiled_cftoc.py);
+# within the noise of ``fast`` per QP (docs/choices.md), so ``fast`` stays the default.
 SOLVE_PATHS = ("fast", "cvxpy", "compiled")
 
 

@@ -1,6 +1,7 @@
 """The solver plugin interface, its statuses and the entry-point registry."""
 
 from impc_framework.solvers.protocol import (
+    OwnData,
     QPData,
     QPSolution,
     QPSolver,
@@ -14,6 +15,7 @@ from impc_framework.solvers.registry import GROUP, describe, get_solver, refresh
 
 __all__ = [
     "GROUP",
+    "OwnData",
     "QPData",
     "QPSolution",
     "QPSolver",

@@ -147,12 +147,12 @@ class CheckedSolver:
 
     @property
     def own_key(self) -> object:
-        """The wrapped solver's :class:`~impc_framework.compiled_cftoc.OwnData` key."""
+        """The wrapped solver's :class:`~impc_framework.solvers.protocol.OwnData` key."""
         return getattr(self._inner, "own_key", None)
 
     def own_data(self, Ax: Any, q: Any, l: Any, u: Any) -> dict[str, Any] | None:
         """The wrapped solver's own arrays as expressions of the OSQP-form data, or ``None``
-        when it takes the OSQP form (see the compiled path's ``OwnData``)."""
+        when it takes the OSQP form (:class:`~impc_framework.solvers.protocol.OwnData`)."""
         own = getattr(self._inner, "own_data", None)
         return None if own is None else own(Ax, q, l, u)
 

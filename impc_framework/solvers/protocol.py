@@ -11,7 +11,7 @@ equalities. It knows nothing of CVXPY or of MPC; it only keeps a persistent solv
 from __future__ import annotations
 
 import enum
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Hashable, Mapping
 from dataclasses import dataclass, field
 from functools import cached_property
 from typing import Any, Protocol, runtime_checkable
@@ -150,6 +150,28 @@ class SolverPlugin(Protocol):
 
     def setup(self, qp: QPData, settings: SolverSettings) -> QPSolver:
         """A persistent solver for this QP's sparsity pattern."""
+
+
+@runtime_checkable
+class OwnData(Protocol):
+    """A persistent solver that takes its own data from the compiled call
+    (:class:`impc_framework.compiled_cftoc.CompiledCFTOC`), skipping its own conversion.
+
+    ``own_data(Ax, q, l, u)`` gets the OSQP-form data of the QP as CasADi SX columns (``q``
+    is ``None`` when no parameter enters it) and returns the solver's own arrays as SX
+    expressions of them, by name, or ``None`` when it takes the OSQP form after all. The
+    expressions depend on the QP's sparsity and the solver's options alone: solvers with
+    equal ``own_key`` get one function. ``update_own(arrays)`` then receives, every
+    iteration, those arrays evaluated into fixed buffers (views the next call overwrites),
+    with the OSQP-form ``Ax, l, u`` (and ``q`` when it varies) beside them, for the checks
+    every answer gets.
+    """
+
+    own_key: Hashable
+
+    def own_data(self, Ax: Any, q: Any, l: Any, u: Any) -> dict[str, Any] | None: ...
+
+    def update_own(self, arrays: dict[str, np.ndarray]) -> None: ...
 
 
 def status_from_table(table: Mapping[Any, QPStatus], code: Any) -> QPStatus:
