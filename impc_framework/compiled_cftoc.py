@@ -52,8 +52,8 @@ class CompiledCFTOC(CFTOC):
         for name in self._written_parameters():
             self._inputs[name] = np.array(self._views[name])
             self._views[name] = self._inputs[name]
-        self._barrier_views = [
-            (barrier, self._views[f"G{b}"], self._views[f"e{b}"], None)
+        self._planes = [
+            (barrier, self._views[f"G{b}"], self._views[f"e{b}"])
             for b, barrier in enumerate(self.barriers)
         ]
         symbols = {
@@ -81,7 +81,8 @@ class CompiledCFTOC(CFTOC):
         pieces = {
             **self._dynamics_theta(s),
             **self._barrier_theta(s),
-            **{k: s[k] for k in ("u_lo", "u_hi", "zr") if k in s},
+            **self._input_box_theta(s),
+            **self._objective_theta(s),
         }
         entries = [ca.SX(0.0)] * self.theta.size
         entries[self.qp.param_cols[-1]] = ca.SX(1.0)
@@ -111,11 +112,19 @@ class CompiledCFTOC(CFTOC):
         :meth:`CFTOC._barrier_rows`."""
         out = {}
         for b, barrier in enumerate(self.barriers):
-            G, e, L = s[f"G{b}"], s[f"e{b}"], barrier.index.size
-            x0 = s["x0"]
-            h0 = e[0] + sum(G[j] * x0[int(idx)] for j, idx in enumerate(barrier.index[:L]))
+            G, e, x0 = s[f"G{b}"], s[f"e{b}"], s["x0"]
+            h0 = e[0] + sum(G[j] * x0[int(idx)] for j, idx in enumerate(barrier.index))
             out.update({f"G{b}": G, f"e{b}": e, f"h0_{b}": h0})
         return out
+
+    def _input_box_theta(self, s: dict[str, ca.SX]) -> dict[str, ca.SX]:
+        """``u_lo``, ``u_hi`` of :meth:`CFTOC._input_box_rows` as given (the state box of
+        :meth:`CFTOC._state_box_rows` has no parameter)."""
+        return {k: s[k] for k in ("u_lo", "u_hi") if k in s}
+
+    def _objective_theta(self, s: dict[str, ca.SX]) -> dict[str, ca.SX]:
+        """``zr`` of :meth:`CFTOC._objective` as given, when the reference moves."""
+        return {"zr": s["zr"]} if "zr" in s else {}
 
     def _map_expression(self, theta: ca.SX) -> ca.SX:
         """CVXPY's affine map of :class:`ParametricQP` applied to ``theta``: the buffer
@@ -174,7 +183,7 @@ class CompiledCFTOC(CFTOC):
         self._X[:] = Xbar
         self._U[:] = Ubar
         self._views["x0"][:] = x0
-        for barrier, G_view, e_view, _ in self._barrier_views:
+        for barrier, G_view, e_view in self._planes:
             G, e = barrier.linearize(Xbar, self._times, self._world_params)
             G_view[:] = G.ravel()
             e_view[:] = e

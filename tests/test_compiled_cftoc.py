@@ -223,3 +223,27 @@ def test_piqp_own_arrays_equal_its_update_of_the_osqp_form(source):
         np.testing.assert_allclose(
             getattr(got, block).matrix.data, getattr(want, block).matrix.data, rtol=1e-12
         )
+
+
+def test_hot_started_working_set_gives_the_cold_solve(unicycle):
+    """DAQP keeps its working set between the QPs of a closed loop on the compiled path;
+    each answer equals a DAQP set up anew on the same data (its exact active set)."""
+    spec = unicycle.with_mpc(path="compiled").with_solver("daqp")
+    controller = IterativeMPC(spec)
+    recorder = _Recorder(controller)
+    simulate(controller, steps=6)
+    plugin, settings = controller.plugin, controller.settings
+    cftoc = CompiledCFTOC(spec.model, spec.mpc.with_(elastic=None), spec.reference)
+    compared = 0
+    for x, Xbar, Ubar, lower, upper, elastic, t, out in recorder.calls:
+        if elastic or out.status is not QPStatus.SOLVED:
+            continue
+        cftoc.set_time(t)
+        cftoc.set_parameters(x, Xbar, Ubar)
+        cftoc.set_input_bounds(lower, upper)
+        cold = plugin.setup(cftoc.qp_data(), settings).solve()
+        X, U, _ = cftoc.unpack(cold.x)
+        np.testing.assert_allclose(out.U, U, atol=1e-8)
+        np.testing.assert_allclose(out.X, X, atol=1e-8)
+        compared += 1
+    assert compared >= 6
