@@ -10,7 +10,7 @@ overloaded machine the wall clock measures the other processes; only ratios carr
 
 Usage::
 
-    python benchmarks/qp_path.py [--horizons 8,12,24,48] [--steps 40] [--repeats 3]
+    python benchmarks/qp_path.py [--horizons 8,12,24,48,96] [--steps 40] [--repeats 3]
 """
 
 from __future__ import annotations
