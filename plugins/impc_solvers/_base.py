@@ -266,11 +266,7 @@ class BoundRows:
             return
         a, lo, hi, tmp, swap = self._a, self._lo, self._hi, self._tmp, self._swap
         np.take(Ax, self.entries, out=a, mode="clip")
-        if np.count_nonzero(a) < a.size:
-            row = self.rows[np.flatnonzero(a == 0)[0]]
-            raise ValueError(
-                f"bounds: the only coefficient of row {row} became 0; set the solver up again"
-            )
+        self._refuse_zero(a)
         np.take(l, self.rows, out=lo, mode="clip")
         np.take(u, self.rows, out=hi, mode="clip")
         if np.count_nonzero(np.less(a, 0.0, out=swap)):
@@ -281,6 +277,13 @@ class BoundRows:
         np.divide(hi, a, out=hi)
         self.lower[self.vars] = np.maximum.reduceat(lo, self.starts, out=self._per_var)
         self.upper[self.vars] = np.minimum.reduceat(hi, self.starts, out=self._per_var)
+
+    def _refuse_zero(self, a: np.ndarray) -> None:
+        if np.count_nonzero(a) < a.size:
+            row = self.rows[np.flatnonzero(a == 0)[0]]
+            raise ValueError(
+                f"bounds: the only coefficient of row {row} became 0; set the solver up again"
+            )
 
     def expressions(self, Ax: ca.SX, l: ca.SX, u: ca.SX) -> dict[str, ca.SX]:
         """What :meth:`update` computes, as CasADi expressions of the data (the compiled
@@ -307,11 +310,7 @@ class BoundRows:
 
     def set_from(self, arrays: Mapping[str, np.ndarray]) -> None:
         """Take :meth:`expressions`' values (as :meth:`update` would have computed them)."""
-        if np.count_nonzero(arrays["a"]) < arrays["a"].size:
-            row = self.rows[np.flatnonzero(arrays["a"] == 0)[0]]
-            raise ValueError(
-                f"bounds: the only coefficient of row {row} became 0; set the solver up again"
-            )
+        self._refuse_zero(arrays["a"])
         for target, key in (
             (self._lo, "lo"),
             (self._hi, "hi"),
