@@ -70,6 +70,10 @@ class CompiledCFTOC(CFTOC):
         # Per solver structure (OwnData.own_key): the call and its arrays, built on first use.
         self._own: dict[Hashable, tuple[Callable[[], None], dict[str, np.ndarray]] | None] = {}
 
+    def _bind_stage_linearization(self) -> None:
+        """Nothing to bind: the compiled call computes the Jacobians and residuals itself
+        (:meth:`_dynamics_theta`)."""
+
     def _written_parameters(self) -> list[str]:
         names = ["x0", *(f"{k}{b}" for b in range(len(self.barriers)) for k in ("G", "e"))]
         return [*names, *(k for k in ("u_lo", "u_hi", "zr") if k in self.params)]
