@@ -97,9 +97,9 @@ CONTENDERS: tuple[Contender, ...] = (
     Contender("impc tr osqp", "impc", "osqp", TRUST_REGION),
     Contender("impc tr piqp", "impc", "piqp", TRUST_REGION),
     Contender("impc tr-rti piqp", "impc", "piqp", RTI, protocols=("loop",)),
-    # The compiled per-iteration path (impc_framework/compiled_cftoc.py).
+    # The compiled per-iteration path (impc_framework/compiled_cftoc.py); DAQP on it loses to
+    # PIQP 2-20x from N = 24 on (benchmarks/qp_path.py), so it is measured there, not here.
     Contender("impc tr piqp compiled", "impc", "piqp", {**TRUST_REGION, "path": "compiled"}),
-    Contender("impc tr daqp compiled", "impc", "daqp", {**TRUST_REGION, "path": "compiled"}),
     Contender(
         "impc tr-rti piqp compiled",
         "impc",
