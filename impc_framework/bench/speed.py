@@ -104,6 +104,11 @@ CONTENDERS: tuple[Contender, ...] = (
         {**PAPER, "convergence": {"qps_per_step": 1}},
         protocols=("loop",),
     ),
+    # acados on the same stage-wise NLP, in its own environment (benchmarks/acados/setup.sh);
+    # skipped, with that command, where it is not built.
+    Contender("acados sqp", "acados", options={"variant": "sqp"}),
+    Contender("acados rti-1", "acados", options={"variant": "rti-1"}),
+    Contender("acados rti-3", "acados", options={"variant": "rti-3"}),
 )
 
 
@@ -152,7 +157,28 @@ def _build(spec: Spec, contender: Contender, horizon: int) -> Any:
     if contender.method == "impc":
         overrides.setdefault("accuracy", spec.mpc.accuracy)
     tuned = load_spec(spec.source, horizon=horizon, **overrides)
+    if contender.method == "acados":
+        from impc_framework.baselines.acados import AcadosNMPC
+
+        return AcadosNMPC(tuned, **contender.options)
     return make_controller(tuned, contender.method, contender.solver, **contender.options)
+
+
+def _available(contenders: Sequence[Contender], log: Any) -> tuple[list[Contender], dict]:
+    """The contenders that can run here, and the skipped ones with the reason."""
+    from impc_framework.baselines.acados import missing_reason
+
+    reason = missing_reason() if any(c.method == "acados" for c in contenders) else None
+    skipped = {c.label: reason for c in contenders if c.method == "acados" and reason}
+    for label in skipped:
+        log(f"{label}: skipped, {reason}")
+    return [c for c in contenders if c.label not in skipped], skipped
+
+
+def _pipe_ms(ctrl: Any) -> dict[str, float]:
+    """The mean pipe round trip beyond a worker's own step time (ms), for worker contenders."""
+    pipe = getattr(ctrl, "pipe_s", None)
+    return {"pipe_ms": 1e3 * float(np.mean(pipe))} if pipe else {}
 
 
 def _cold_summary(rows: list[dict[str, Any]], ref: list[dict[str, Any]]) -> dict[str, Any]:
@@ -201,6 +227,7 @@ def run(
     if not nmpcs:
         raise SpecError("contenders", [c.label for c in contenders], "need an NMPC reference")
     reference = nmpcs[0].label
+    contenders, skipped = _available(contenders, log)
     base = load_spec(spec) if accuracy is None else load_spec(spec, accuracy=accuracy)
     states_file = data_path("initial_states_1000.csv")
     states = np.loadtxt(states_file, delimiter=",", skiprows=1)[:count]
@@ -217,6 +244,7 @@ def run(
             for c in contenders
         ],
         "versions": versions(),
+        "skipped": skipped,
         "machine": machine(),
         "created_at": now(),
         "horizons": {},
@@ -243,6 +271,8 @@ def run(
                     start = time.perf_counter()
                     result = ctrl.step(x0)
                     wall = time.perf_counter() - start
+                    if c.method == "acados":  # the worker's own step, not the pipe
+                        wall = result.time_s
                     applied = result.status.applied
                     cost, min_h = plan_quality(base, x0, result.U) if applied else (np.nan, np.nan)
                     rows[c.label].append(
@@ -259,7 +289,11 @@ def run(
                     if c.method == "impc":
                         splits[c.label].append(result)
             out["cold"] = {
-                label: {**_cold_summary(r, rows[reference]), **_split(splits[label])}
+                label: {
+                    **_cold_summary(r, rows[reference]),
+                    **_split(splits[label]),
+                    **_pipe_ms(ctrls[label]),
+                }
                 for label, r in rows.items()
             }
             out["cold_trials"] = rows
@@ -269,6 +303,8 @@ def run(
             steps: dict[str, list] = {c.label: [] for c in loop}
             results: dict[str, list] = {c.label: [] for c in loop}
             trajs: dict[str, Any] = {}
+            for c in loop:  # the pipe of the loop alone
+                getattr(ctrls[c.label], "pipe_s", []).clear()
             for _ in range(repeats):
                 for i in rng.permutation(len(loop)):
                     c = loop[i]
@@ -288,9 +324,12 @@ def run(
                     "final_distance": traj.distance(base.mpc.target, base.mpc.distance_states),
                     "cost_ratio": _loop_cost(base, traj) / ref_cost,
                     **(_split(results[c.label]) if c.method == "impc" else {}),
+                    **_pipe_ms(ctrls[c.label]),
                 }
             _print_table(log, N, "closed loop, per step", out["loop"], reference, cold=False)
         record["horizons"][str(N)] = out
+        for ctrl in ctrls.values():
+            getattr(ctrl, "close", lambda: None)()
     return record
 
 
@@ -317,6 +356,8 @@ def _print_table(
         split = (
             f"{s['linearize']:.3f}/{s['map']:.3f}/{s['solver']:.3f}/{s['glue']:.3f}"
             if "linearize" in s
+            else f"pipe {s['pipe_ms']:.3f} ms per step"
+            if "pipe_ms" in s
             else "-"
         )
         head = (
