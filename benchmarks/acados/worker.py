@@ -37,8 +37,6 @@ from pathlib import Path
 
 import numpy as np
 
-BIG = 1e9  # acados 0.2 has no infinity: one-sided rows get this as their other bound
-
 
 def _versions() -> dict[str, str]:
     from importlib.metadata import version
@@ -126,7 +124,7 @@ class Worker:
                 con.idxbx_e = np.array(problem["idxbx_e"], dtype=int)
                 con.lbx_e, con.ubx_e = np.array(problem["lbx_e"]), np.array(problem["ubx_e"])
             nh = problem["nh"]
-            con.lh, con.uh = np.zeros(nh), np.full(nh, BIG)
+            con.lh, con.uh = np.zeros(nh), np.array(problem["uh"])
             opts = ocp.solver_options
             opts.integrator_type = "DISCRETE"
             # acados multiplies each stage cost by its time step: tf = N makes it 1.

@@ -55,8 +55,11 @@ from impc_framework.errors import SpecError
 from impc_framework.model.spec import Spec
 from impc_framework.model.world import check_time
 
-# The never-active bound of a padded row (acados 0.2 has no infinity).
-BIG = 1e9
+# acados 0.2 has no infinity: the DHOCBF rows' upper bound and the padded rows' lower bound.
+# HPIPM's interior point needs it moderate: at 1e9 its QPs end at 50 iterations unconverged
+# (status 1-2, which SQP-RTI passes on), at 1e4 they converge in 7-13. A step whose row
+# comes within a tenth of it is refused (the bound would be a constraint of its own).
+BIG = 1e4
 # Where the acados environment lives, relative to the repository root, and what builds it.
 ENV_DIR = Path("benchmarks") / "acados"
 SETUP_COMMAND = "bash benchmarks/acados/setup.sh"
@@ -179,9 +182,10 @@ def acados_problem(nmpc: NMPC) -> dict[str, Any]:
     ``nmpc`` must be built with ``nlp_solver="fatrop"`` (it then holds the stage-wise form).
     Keys: sizes ``N, nx, nu, np, nh``; ``functions`` (:func:`sx_tape` of ``dynamics(s, c, p)``,
     ``stage_cost(s, c, p)``, ``rows(s, c, p)``, ``terminal_cost(s, p)``); the boxes
-    ``idxbu/lbu/ubu``, ``idxbx/lbx/ubx`` (stages 1..N−1), ``idxbx_e/lbx_e/ubx_e``; ``lh: (N, nh)``
-    the rows' lower bounds; ``time_shift: (N+1,)``; ``guess_u`` the controls of the first
-    guess; ``slots`` per stage the full row positions it has, ``j_star``, ``n``, ``q``.
+    ``idxbu/lbu/ubu``, ``idxbx/lbx/ubx`` (stages 1..N−1), ``idxbx_e/lbx_e/ubx_e``;
+    ``lh: (N, nh)`` the rows' lower bounds, ``uh: (nh,)`` their upper ones (``BIG``);
+    ``time_shift: (N+1,)``; ``guess_u`` the controls of the first guess; ``slots`` per stage
+    the positions of its own rows among the ``nh``; ``j_star``, ``n``, ``q``.
     """
     stage = nmpc.stagewise
     if stage is None:
@@ -279,6 +283,7 @@ def acados_problem(nmpc: NMPC) -> dict[str, Any]:
         "lbx_e": terminal_box[1],
         "ubx_e": terminal_box[2],
         "lh": lh.tolist(),
+        "uh": [BIG] * nh,
         "time_shift": [(k - j_star) * dt for k in range(N)] + [0.0],
         "guess_u": [0.0] * q + [float(cfg.omega_ref)] * nh,
     }
@@ -440,11 +445,15 @@ class AcadosNMPC:
         message = "" if status is StepStatus.CONVERGED else f"acados reported {raw}"
         if not np.all(np.isfinite(w)):
             status, message = StepStatus.SOLVER_ERROR, f"acados reported {raw}, non-finite plan"
-        elif self.variant == "sqp" and status.applied:
+        elif status.applied:
             params = np.concatenate([x, [t], world])
-            worst = self.nmpc.violation(w, np.asarray(self.nmpc._constraints(w, params)).ravel())
+            g = np.asarray(self.nmpc._constraints(w, params)).ravel()
+            worst = self.nmpc.violation(w, g)
             tol = float(self.nmpc.settings["fatrop.constr_viol_tol"])
-            if worst > tol:
+            if np.max(g[g.size - self.nmpc._n_w :], initial=0.0) > BIG / 10:
+                status = StepStatus.SOLVER_ERROR
+                message = f"a DHOCBF row came within a tenth of acados' stand-in bound {BIG:g}"
+            elif self.variant == "sqp" and worst > tol:
                 status = StepStatus.SOLVER_ERROR
                 message = (
                     f"acados reported {raw} but its point violates the constraints by {worst:.3g}"

@@ -354,10 +354,10 @@ def _print_table(
     )
     for label, s in summary.items():
         split = (
-            f"{s['linearize']:.3f}/{s['map']:.3f}/{s['solver']:.3f}/{s['glue']:.3f}"
-            if "linearize" in s
-            else f"pipe {s['pipe_ms']:.3f} ms per step"
+            f"pipe {s['pipe_ms']:.3f} ms per step"
             if "pipe_ms" in s
+            else f"{s['linearize']:.3f}/{s['map']:.3f}/{s['solver']:.3f}/{s['glue']:.3f}"
+            if "linearize" in s
             else "-"
         )
         head = (
