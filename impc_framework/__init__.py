@@ -3,7 +3,7 @@
 Flow: model → cftoc → controller → simulate → bench/report.
 """
 
-from impc_framework.baselines import NMPC
+from impc_framework.baselines import NMPC, AcadosNMPC
 from impc_framework.cftoc import CFTOC, shift_coefficients, z_coefficients
 from impc_framework.config import ConvergenceConfig, MPCConfig
 from impc_framework.controller import IterativeMPC, StepResult, StepStatus, Timings
@@ -29,6 +29,7 @@ __version__ = "0.1.0"
 
 __all__ = [
     "CFTOC",
+    "AcadosNMPC",
     "Barrier",
     "Circle",
     "ConvergenceConfig",

@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 from impc_framework.baselines.acados import (
+    BIG,
     SETUP_COMMAND,
     AcadosNMPC,
     acados_problem,
@@ -26,6 +27,7 @@ from impc_framework.baselines.acados import (
 )
 from impc_framework.baselines.nmpc import NMPC
 from impc_framework.baselines.stagewise import lifted_states
+from impc_framework.bench import speed
 from impc_framework.data import data_path
 from impc_framework.errors import SpecError
 from impc_framework.model.spec import load_spec
@@ -97,7 +99,7 @@ def test_exported_stages_are_the_stagewise_nlp(source, t) -> None:
         rows = np.asarray(fn["rows"](X[k], U[k], _stage_p(problem, params, k))).ravel()
         lower = np.asarray(problem["lh"][k])
         assert len(own) == stage.stage_sizes[k][1] - q
-        assert np.all(lower[[j for j in range(problem["nh"]) if j not in own]] <= -1e9)
+        assert np.all(lower[[j for j in range(problem["nh"]) if j not in own]] == -BIG)
         start = sum(a + b for a, b in stage.stage_sizes[:k]) + problem["nx"] + q
         slack_at = stage.original_index[N * (spec.model.system.n + q) :]
         for pos, j in enumerate(own):
@@ -118,6 +120,15 @@ def test_missing_environment_names_the_command(tmp_path) -> None:
         AcadosNMPC(load_spec("unicycle", horizon=5), root=tmp_path)
     with pytest.raises(SpecError, match="acados.variant"):
         AcadosNMPC(load_spec("unicycle", horizon=5), variant="ipm")
+
+
+def test_bench_speed_skips_acados_without_its_environment(tmp_path) -> None:
+    lines: list[str] = []
+    kept, skipped = speed._available(speed.CONTENDERS, lines.append, root=tmp_path)
+    acados = [c.label for c in speed.CONTENDERS if c.method == "acados"]
+    assert sorted(skipped) == sorted(acados) and len(acados) == 3
+    assert [c.label for c in kept] == [c.label for c in speed.CONTENDERS if c.label not in acados]
+    assert len(lines) == 3 and all(SETUP_COMMAND in line and "skipped" in line for line in lines)
 
 
 @pytest.mark.slow

@@ -67,7 +67,7 @@ SETUP_COMMAND = "bash benchmarks/acados/setup.sh"
 # acados' solver settings per variant. ``calls`` solve calls per step; ``count_sqp``: a call's
 # QPs are its SQP iterations (else one per call, SQP-RTI). EXACT needs PROJECT: without it
 # 76 % of the paper's cold states fail (indefinite Hessians).
-VARIANTS: dict[str, dict[str, Any]] = {
+ACADOS_VARIANTS: dict[str, dict[str, Any]] = {
     "sqp": {
         "nlp_solver_type": "SQP",
         "hessian_approx": "EXACT",
@@ -323,7 +323,7 @@ class AcadosNMPC:
     spec
         Model and MPC configuration (the NMPC's ``clean`` variant is exported).
     variant
-        A key of :data:`VARIANTS`: ``sqp`` (SQP to tol 1e-6, exact Hessian), ``rti-1`` or
+        A key of :data:`ACADOS_VARIANTS`: ``sqp`` (SQP to tol 1e-6, exact Hessian), ``rti-1`` or
         ``rti-3`` (SQP-RTI, Gauss–Newton, 1 or 3 QPs per step).
     root
         The repository root holding ``benchmarks/acados`` (default: this checkout).
@@ -338,8 +338,9 @@ class AcadosNMPC:
     method = "acados"
 
     def __init__(self, spec: Spec, variant: str = "sqp", *, root: Path | None = None) -> None:
-        if variant not in VARIANTS:
-            raise SpecError("acados.variant", variant, f"must be one of {', '.join(VARIANTS)}")
+        if variant not in ACADOS_VARIANTS:
+            known = ", ".join(ACADOS_VARIANTS)
+            raise SpecError("acados.variant", variant, f"must be one of {known}")
         root = root or repository_root()
         env = acados_env(root)
         if env is None:
@@ -348,7 +349,7 @@ class AcadosNMPC:
         start = time.perf_counter()
         self.nmpc = NMPC(spec, nlp_solver="fatrop")
         self.problem = acados_problem(self.nmpc)
-        self.settings = dict(VARIANTS[variant])
+        self.settings = dict(ACADOS_VARIANTS[variant])
         self.pipe_s: list[float] = []
         self._process = subprocess.Popen(
             [str(root / ENV_DIR / ".venv" / "bin" / "python"), str(root / ENV_DIR / "worker.py")],

@@ -164,11 +164,15 @@ def _build(spec: Spec, contender: Contender, horizon: int) -> Any:
     return make_controller(tuned, contender.method, contender.solver, **contender.options)
 
 
-def _available(contenders: Sequence[Contender], log: Any) -> tuple[list[Contender], dict]:
-    """The contenders that can run here, and the skipped ones with the reason."""
+def _available(
+    contenders: Sequence[Contender], log: Any, root: Path | None = None
+) -> tuple[list[Contender], dict]:
+    """The contenders that can run here (acados' env looked for under ``root``, default this
+    checkout), and the skipped ones with the reason."""
     from impc_framework.baselines.acados import missing_reason
 
-    reason = missing_reason() if any(c.method == "acados" for c in contenders) else None
+    needed = any(c.method == "acados" for c in contenders)
+    reason = missing_reason(root) if needed else None
     skipped = {c.label: reason for c in contenders if c.method == "acados" and reason}
     for label in skipped:
         log(f"{label}: skipped, {reason}")
