@@ -365,7 +365,8 @@ class AcadosNMPC:
             variant={"name": variant.replace("-", "_"), **self.settings},
             build_dir=str(root / ENV_DIR / "build"),
         )
-        self.versions: dict[str, str] = built["versions"]
+        # The acados environment's versions (the record's ``versions`` are this process's).
+        self.worker_versions: dict[str, str] = built["versions"]
         self.solver_build_time_s = float(built["build_s"])
         self.compile_time_s = time.perf_counter() - start
 

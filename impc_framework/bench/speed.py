@@ -260,6 +260,13 @@ def run(
     log("versions: " + ", ".join(f"{k} {v}" for k, v in record["versions"].items()))
     for N in horizons:
         ctrls = {c.label: _build(base, c, N) for c in contenders}
+        # A worker's environment has versions of its own.
+        worker = {
+            k: v for c in ctrls.values() for k, v in getattr(c, "worker_versions", {}).items()
+        }
+        if worker and not worker.items() <= record["versions"].items():
+            record["versions"].update(worker)
+            log("worker versions: " + ", ".join(f"{k} {v}" for k, v in worker.items()))
         out: dict[str, Any] = {}
         if "cold" in protocols:
             cold = [c for c in contenders if "cold" in c.protocols]
