@@ -19,10 +19,7 @@ Requests (one JSON object per line) and replies:
     the solve calls, reading the solution): the pipe is not in it.
 ``{"cmd": "objective", "x": [[…]], "u": [[…]], "t": t, "p": […], "x0": […]}``
     acados' own cost at a stage-wise point.
-``{"cmd": "quit"}``
-    end.
-
-Errors are replied as ``{"error": "…"}``; the worker keeps running.
+Errors are replied as ``{"error": "…"}``; the worker keeps running until its input ends.
 """
 
 from __future__ import annotations
@@ -230,8 +227,6 @@ def main() -> None:
     for line in sys.stdin:
         request = json.loads(line)
         cmd = request.pop("cmd")
-        if cmd == "quit":
-            break
         try:
             if cmd == "reset":
                 worker.guess = None

@@ -43,13 +43,14 @@ import subprocess
 import time
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import casadi as ca
 import numpy as np
 
 from impc_framework import validate
 from impc_framework.baselines.nmpc import NMPC
+from impc_framework.baselines.stagewise import StagewiseNLP
 from impc_framework.controller import StepResult, StepStatus, Timings
 from impc_framework.errors import SpecError
 from impc_framework.model.spec import Spec
@@ -349,6 +350,7 @@ class AcadosNMPC:
         start = time.perf_counter()
         self.nmpc = NMPC(spec, nlp_solver="fatrop")
         self.problem = acados_problem(self.nmpc)
+        self._stage = cast(StagewiseNLP, self.nmpc.stagewise)  # acados_problem refuses None
         self.settings = dict(ACADOS_VARIANTS[variant])
         self.pipe_s: list[float] = []
         self._process = subprocess.Popen(
@@ -359,12 +361,16 @@ class AcadosNMPC:
             env=env,
             text=True,
         )
-        built = self._ask(
-            "build",
-            problem=self.problem,
-            variant={"name": variant.replace("-", "_"), **self.settings},
-            build_dir=str(root / ENV_DIR / "build"),
-        )
+        try:
+            built = self._ask(
+                "build",
+                problem=self.problem,
+                variant={"name": variant.replace("-", "_"), **self.settings},
+                build_dir=str(root / ENV_DIR / "build"),
+            )
+        except RuntimeError:
+            self._process.kill()
+            raise
         # The acados environment's versions (the record's ``versions`` are this process's).
         self.worker_versions: dict[str, str] = built["versions"]
         self.solver_build_time_s = float(built["build_s"])
@@ -389,18 +395,10 @@ class AcadosNMPC:
         return reply
 
     def close(self) -> None:
-        """End the worker process."""
-        if self._process.poll() is None:
-            try:
-                self._ask_quit()
-            finally:
-                self._process.wait(timeout=10)
-
-    def _ask_quit(self) -> None:
-        assert self._process.stdin is not None
-        self._process.stdin.write(json.dumps({"cmd": "quit"}) + "\n")
-        self._process.stdin.flush()
-        self._process.stdin.close()
+        """End the worker process (it ends at the end of its input)."""
+        if self._process.poll() is None and self._process.stdin is not None:
+            self._process.stdin.close()
+            self._process.wait(timeout=10)
 
     def __del__(self) -> None:
         process = getattr(self, "_process", None)
@@ -415,7 +413,7 @@ class AcadosNMPC:
         """acados' own cost at the stage-wise point ``v`` (``x_0`` read from it)."""
         X, U = to_acados(self.problem, v)
         world = self.model.world.resolve(parameters)
-        x0 = v[self.nmpc.stagewise.state0_index] if self.nmpc.stagewise else X[0]
+        x0 = v[self._stage.state0_index]
         reply = self._ask(
             "objective", x0=x0.tolist(), X=X.tolist(), U=U.tolist(), t=t, p=world.tolist()
         )
@@ -443,7 +441,7 @@ class AcadosNMPC:
         if self.variant != "sqp" and code == 0:
             raw = "rti"
         v = from_acados(self.problem, np.asarray(reply["X"]), np.asarray(reply["U"]))
-        w = self.nmpc.stagewise.to_original(v) if self.nmpc.stagewise else v
+        w = self._stage.to_original(v)
         message = "" if status is StepStatus.CONVERGED else f"acados reported {raw}"
         if not np.all(np.isfinite(w)):
             status, message = StepStatus.SOLVER_ERROR, f"acados reported {raw}, non-finite plan"
