@@ -74,8 +74,15 @@ def _stage_p(problem: dict, params: np.ndarray, k: int) -> np.ndarray:
 
 @pytest.mark.parametrize(
     ("source", "t"),
-    [("unicycle", 0.0), ("unicycle", 0.7), ("examples/moving_obstacle.yaml", 1.3), (JERK, 0.0)],
-    ids=["unicycle", "unicycle-t", "moving-obstacle", "jerk-mcbf3"],
+    [
+        ("unicycle", 0.0),
+        ("unicycle", 0.7),
+        ("examples/moving_obstacle.yaml", 1.3),
+        ("examples/reference_tracking.yaml", 0.9),
+        ("examples/polygon_room.yaml", 0.0),
+        (JERK, 0.0),
+    ],
+    ids=["unicycle", "unicycle-t", "moving-obstacle", "reference", "polygon", "jerk-mcbf3"],
 )
 def test_exported_stages_are_the_stagewise_nlp(source, t) -> None:
     spec = load_spec(source, horizon=7) if isinstance(source, str) else load_spec(source)
@@ -133,23 +140,34 @@ def test_bench_speed_skips_acados_without_its_environment(tmp_path) -> None:
 
 @pytest.mark.slow
 @pytest.mark.skipif(NO_ACADOS is not None, reason=f"acados: {NO_ACADOS}")
-def test_acados_objective_equals_ours_and_solves_the_same_nlp() -> None:
-    spec = load_spec("unicycle", horizon=12)
+@pytest.mark.parametrize(
+    ("source", "horizon", "t"),
+    [("unicycle", 12, 0.0), ("examples/moving_obstacle.yaml", None, 1.3)],
+    ids=["unicycle", "moving-obstacle-t"],
+)
+def test_acados_objective_equals_ours_and_solves_the_same_nlp(source, horizon, t) -> None:
+    spec = load_spec(source) if horizon is None else load_spec(source, horizon=horizon)
     acados = AcadosNMPC(spec, "sqp")
     try:
         nmpc = NMPC(spec)
-        x0 = PAPER_STATES[0]
-        ours = nmpc.step(x0)
+        x0 = PAPER_STATES[0] if source == "unicycle" else np.asarray(spec.initial_state, float)
+        ours = nmpc.step(x0, t=t)
         assert ours.status.applied
         w = np.concatenate([ours.X[1:].ravel(), ours.U.ravel(), nmpc._slack_vector(ours.omega)])
-        stage = acados.nmpc.stagewise
-        lifted = lifted_states(nmpc.barriers, ours.X, spec.mpc.mcbf)
-        v = stage.to_stagewise(x0, w, lifted)
-        ours_cost = nmpc.objective(ours)
-        assert acados.objective(v) == pytest.approx(ours_cost, rel=1e-10, abs=1e-10)
-        theirs = acados.step(x0)
+        world = spec.model.world.resolve(None)
+        times = t + spec.model.system.dt * np.arange(ours.X.shape[0])
+        lifted = lifted_states(nmpc.barriers, ours.X, spec.mpc.mcbf, times, world)
+        v = acados.nmpc.stagewise.to_stagewise(x0, w, lifted)
+        ours_cost = nmpc.objective(ours, t)
+        # acados' own cost at our solution, through the environment's CasADi 3.6 and acados.
+        assert acados.objective(v, t) == pytest.approx(ours_cost, rel=1e-10, abs=1e-10)
+        # Its SQP stops at a point of ours (the original constraints hold: it is applied) that
+        # is at least as good as IPOPT's (from the paper's first state, the same optimum).
+        theirs = acados.step(x0, t=t)
         assert theirs.status.applied, theirs.message
-        assert nmpc.objective(theirs) == pytest.approx(ours_cost, rel=1e-6)
-        np.testing.assert_allclose(theirs.u, ours.u, atol=1e-4)
+        assert nmpc.objective(theirs, t) <= ours_cost * (1 + 1e-6)
+        if source == "unicycle":
+            assert nmpc.objective(theirs, t) == pytest.approx(ours_cost, rel=1e-6)
+            np.testing.assert_allclose(theirs.u, ours.u, atol=1e-4)
     finally:
         acados.close()
