@@ -20,7 +20,10 @@ update call), ``solver`` (the solver's own reported time) and ``glue`` (the rest
 iteration: the solve call's Python side, unpacking, the merit of a trust region).
 
 Contenders are rows of :data:`CONTENDERS`: ``(label, method, solver, mpc overrides,
-controller options, protocols)``; a baseline such as FATROP is one more row.
+controller options, protocols)``; a baseline such as FATROP is one more row. acados
+(:mod:`~impc_framework.baselines.acados`) runs in a worker process in its own environment: its
+step time is the worker's, the pipe's round trip beyond it is reported as ``pipe_ms``; where
+that environment is not built its rows are skipped, with the command that builds it.
 
 The record :func:`run` returns (``impc bench-speed --json``) is read back by the report
 (``studies/speed_benchmark.ipynb``) through :func:`load_record`, :func:`summary_frame`,
@@ -274,6 +277,7 @@ def run(
             splits: dict[str, list] = {c.label: [] for c in cold}
             for c in cold:
                 ctrls[c.label].step(states[0])
+                getattr(ctrls[c.label], "pipe_s", []).clear()
             for x0 in states:
                 for i in rng.permutation(len(cold)):
                     c = cold[i]
