@@ -148,6 +148,8 @@ class Worker:
 
     # ------------------------------------------------------------------ per step
     def _parameters(self, x: np.ndarray, t: float, p: np.ndarray) -> None:
+        if not self.problem.get("uses_parameters", True):
+            return
         for k, shift in enumerate(self.problem["time_shift"]):
             self.solver.set(k, "p", np.concatenate([x, [t + shift], p]))
 

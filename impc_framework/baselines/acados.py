@@ -185,8 +185,9 @@ def acados_problem(nmpc: NMPC) -> dict[str, Any]:
     ``stage_cost(s, c, p)``, ``rows(s, c, p)``, ``terminal_cost(s, p)``); the boxes
     ``idxbu/lbu/ubu``, ``idxbx/lbx/ubx`` (stages 1..N−1), ``idxbx_e/lbx_e/ubx_e``;
     ``lh: (N, nh)`` the rows' lower bounds, ``uh: (nh,)`` their upper ones (``BIG``);
-    ``time_shift: (N+1,)``; ``guess_u`` the controls of the first guess; ``slots`` per stage
-    the positions of its own rows among the ``nh``; ``j_star``, ``n``, ``q``.
+    ``time_shift: (N+1,)``; ``uses_parameters`` whether any function reads ``p``;
+    ``guess_u`` the controls of the first guess; ``slots`` per stage the positions of its own
+    rows among the ``nh``; ``j_star``, ``n``, ``q``.
     """
     stage = nmpc.stagewise
     if stage is None:
@@ -236,6 +237,10 @@ def acados_problem(nmpc: NMPC) -> dict[str, Any]:
     s_end = ca.SX.sym("s", nx)
     terminal_cost = cost(with_stage(int(starts[N]), s_end), p)
 
+    # A time-invariant problem (the paper's) reads no parameter: the worker then sets none.
+    uses_parameters = any(
+        ca.depends_on(expr, p) for expr in (dynamics, stage_cost, rows, terminal_cost)
+    )
     functions = {
         "dynamics": ca.Function("dynamics", [s, c, p], [dynamics]),
         "stage_cost": ca.Function("stage_cost", [s, c, p], [stage_cost]),
@@ -286,6 +291,7 @@ def acados_problem(nmpc: NMPC) -> dict[str, Any]:
         "lh": lh.tolist(),
         "uh": [BIG] * nh,
         "time_shift": [(k - j_star) * dt for k in range(N)] + [0.0],
+        "uses_parameters": bool(uses_parameters),
         "guess_u": [0.0] * q + [float(cfg.omega_ref)] * nh,
     }
 
