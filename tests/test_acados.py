@@ -160,7 +160,7 @@ def test_acados_objective_equals_ours_and_solves_the_same_nlp(source, horizon, t
         v = acados.nmpc.stagewise.to_stagewise(x0, w, lifted)
         ours_cost = nmpc.objective(ours, t)
         # acados' own cost at our solution, through the environment's CasADi 3.6 and acados.
-        assert acados.objective(v, t) == pytest.approx(ours_cost, rel=1e-10, abs=1e-10)
+        assert acados.acados_cost(v, t) == pytest.approx(ours_cost, rel=1e-10, abs=1e-10)
         # Its SQP stops at a point of ours (the original constraints hold: it is applied) that
         # is at least as good as IPOPT's (from the paper's first state, the same optimum).
         theirs = acados.step(x0, t=t)

@@ -415,7 +415,7 @@ class AcadosNMPC:
         """Forget the warm start (the next step starts from ``u = 0`` rolled out)."""
         self._ask("reset")
 
-    def objective(self, v: np.ndarray, t: float = 0.0, parameters: Any = None) -> float:
+    def acados_cost(self, v: np.ndarray, t: float = 0.0, parameters: Any = None) -> float:
         """acados' own cost at the stage-wise point ``v`` (``x_0`` read from it)."""
         X, U = to_acados(self.problem, v)
         world = self.model.world.resolve(parameters)
