@@ -3,7 +3,7 @@
 Flow: model → cftoc → controller → simulate → bench/report.
 """
 
-from impc_framework.baselines import NMPC
+from impc_framework.baselines import NMPC, AcadosNMPC
 from impc_framework.cftoc import CFTOC, shift_coefficients, z_coefficients
 from impc_framework.compiled_cftoc import CompiledCFTOC
 from impc_framework.config import ConvergenceConfig, MPCConfig
@@ -31,6 +31,7 @@ __version__ = "0.1.0"
 __all__ = [
     "CFTOC",
     "CompiledCFTOC",
+    "AcadosNMPC",
     "Barrier",
     "Circle",
     "ConvergenceConfig",
