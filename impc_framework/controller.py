@@ -17,7 +17,7 @@ from impc_framework.model.spec import Spec
 from impc_framework.model.world import check_time
 
 # Re-exported: the result types live in results.py, below every controller.
-from impc_framework.results import StepResult, StepStatus, Timings
+from impc_framework.results import StepResult, StepStatus, Timings, project_input
 from impc_framework.solvers import QPSolver, QPStatus, SolverPlugin, get_solver
 
 __all__ = ["IterativeMPC", "StepResult", "StepStatus", "Timings", "shift_guess"]
@@ -151,7 +151,7 @@ class IterativeMPC:
         t1 = time.perf_counter()
         solve = self._solve_fast if self.config.path == "fast" else self._solve_cvxpy
         try:
-            sol, qp_status, raw, solver_time, n_iter, t_update = solve(elastic)
+            sol, qp_status, raw, solver_time, n_iter, t_update, residual = solve(elastic)
         except Exception as exc:  # noqa: BLE001 - a third-party plugin's exceptions are its own
             # ValueError is the protocol's refused update; anything else a plugin raises (one
             # not built on the shipped checks) is that solver's failure, never a traceback.
@@ -160,12 +160,13 @@ class IterativeMPC:
                 if isinstance(exc, ValueError)
                 else (f"{self.plugin.name} raised {type(exc).__name__}: {exc}")
             )
-            sol, qp_status, solver_time, n_iter, t_update = (
+            sol, qp_status, solver_time, n_iter, t_update, residual = (
                 None,
                 QPStatus.SOLVER_ERROR,
                 float("nan"),
                 0,
                 0.0,
+                float("nan"),
             )
         t2 = time.perf_counter()
         times = (t1 - t0, t_update, t2 - t1 - t_update, solver_time, t2 - t0)
@@ -177,10 +178,12 @@ class IterativeMPC:
         X, U, omega = cftoc.unpack(sol)
         value = cftoc.objective_value(sol)
         return QPOutcome(
-            X, U, omega, cftoc.elastic_slack(sol), value, qp_status, raw, n_iter, times
+            X, U, omega, cftoc.elastic_slack(sol), value, qp_status, raw, n_iter, times, residual
         )
 
-    def _solve_fast(self, elastic: bool) -> tuple[np.ndarray, QPStatus, str, float, int, float]:
+    def _solve_fast(
+        self, elastic: bool
+    ) -> tuple[np.ndarray, QPStatus, str, float, int, float, float]:
         cftoc = self._cftocs[elastic]
         start = time.perf_counter()
         solver = self._solvers.get(elastic)
@@ -190,9 +193,20 @@ class IterativeMPC:
             solver.update(**cftoc.qp_updates())
         t_update = time.perf_counter() - start
         sol = solver.solve()
-        return sol.x, sol.status, sol.raw_status, sol.solve_time_s, sol.iterations, t_update
+        residual = float(sol.info.get("primal_residual", np.nan))
+        return (
+            sol.x,
+            sol.status,
+            sol.raw_status,
+            sol.solve_time_s,
+            sol.iterations,
+            t_update,
+            residual,
+        )
 
-    def _solve_cvxpy(self, elastic: bool) -> tuple[np.ndarray, QPStatus, str, float, int, float]:
+    def _solve_cvxpy(
+        self, elastic: bool
+    ) -> tuple[np.ndarray, QPStatus, str, float, int, float, float]:
         cftoc = self._cftocs[elastic]
         start = time.perf_counter()
         cftoc.push_to_cvxpy()
@@ -212,11 +226,12 @@ class IterativeMPC:
                 float("nan"),
                 0,
                 t_update,
+                float("nan"),
             )
         status = _CVXPY_STATUS.get(problem.status, QPStatus.SOLVER_ERROR)
         iters = problem.solver_stats.num_iters or 0
         sol = cftoc.cvxpy_solution()
-        return sol, status, str(problem.status), float("nan"), int(iters), t_update
+        return sol, status, str(problem.status), float("nan"), int(iters), t_update, float("nan")
 
     def step(
         self,
@@ -241,7 +256,12 @@ class IterativeMPC:
         if status is StepStatus.MAX_ITERATIONS and conv.budget(first) < conv.max_iterations:
             message = message or f"real-time iteration: {conv.qps_per_step} QP(s) per step"
         applied = status.applied
-        u = Ubar[0].copy() if applied else np.full(self.model.system.q, np.nan)
+        system = self.model.system
+        u, projection = (
+            project_input(Ubar[0], system.u_lower, system.u_upper)
+            if applied
+            else (np.full(system.q, np.nan), 0.0)
+        )
         self._U_prev = Ubar if applied else None
         timings = Timings(*(np.array(col) for col in zip(*run.rows, strict=True)))
         return StepResult(
@@ -260,4 +280,5 @@ class IterativeMPC:
             message=message,
             settings=dict(self.settings.options),
             iterates=tuple(run.iterates),
+            input_projection=projection,
         )

@@ -39,7 +39,9 @@ class QPOutcome:
 
     ``X: (N+1, n)``, ``U: (N, q)``, ``omega: (n_barriers, m_cbf, N)``, ``elastic: (N, boxed
     states)`` (NaN unless solved); ``model_value`` the QP's objective at its solution (Eq. (16a)
-    plus the elastic penalty); ``times`` ``(linearize, update, solve, solver, total)`` in s.
+    plus the elastic penalty); ``times`` ``(linearize, update, solve, solver, total)`` in s;
+    ``residual`` the solution's achieved worst row violation (NaN where the path does not
+    measure it: CVXPY's).
     """
 
     X: np.ndarray
@@ -51,6 +53,7 @@ class QPOutcome:
     raw: str
     qp_iterations: int
     times: tuple[float, float, float, float, float]
+    residual: float = float("nan")
 
     @property
     def solved(self) -> bool:
@@ -108,10 +111,24 @@ class IterationRun:
         self.raw = outcome.raw
 
     def fail(self, outcome: QPOutcome, solver: str) -> None:
-        """End the step on a QP that was not solved: infeasible or a solver error."""
-        infeasible = outcome.status is QPStatus.INFEASIBLE
-        self.status = StepStatus.INFEASIBLE if infeasible else StepStatus.SOLVER_ERROR
+        """End the step on a QP that was not solved: infeasible (the solver's certificate),
+        inaccurate (solved, refined where possible, less accurately than asked) or a solver
+        error."""
+        self.status = _FAILED.get(outcome.status, StepStatus.SOLVER_ERROR)
         self.message = f"{solver} reported {outcome.status.value} ({outcome.raw})"
+
+
+_FAILED = {
+    QPStatus.INFEASIBLE: StepStatus.INFEASIBLE,
+    QPStatus.SOLVED_INACCURATE: StepStatus.INACCURATE,
+}
+
+# An elastic plan is infeasible only when its box slack and its rollout's box violation both
+# exceed this many times the QP's accuracy: the worse of the tolerance asked (the tier's,
+# scaled as the solvers scale it) and the residual achieved. Below it the slack is the
+# solver's rounding (OSQP's 1e-5 on a double integrator at rest, which zero input keeps in
+# its box).
+VERDICT_MARGIN = 10.0
 
 
 class IterationScheme(Protocol):
@@ -297,9 +314,11 @@ class TrustRegion:
     mode (with ``mpc.elastic``, for the rest of the step), then with ``Δ = max_radius``, i.e.
     the plain input box; infeasible then, the step is. The step has converged when the QP
     predicts a decrease below ``decrease · φ(Ū)``, or when the convergence policy holds for
-    ``‖X* − X̄‖``. With an elastic box, a plan whose rollout still leaves the state box by
-    more than the QPs' tolerance ``ε (1 + max |bound|)`` (the tier's or the profile's; the
-    solvers' own test of a row) makes the step infeasible.
+    ``‖X* − X̄‖``. A step that entered the elastic mode is infeasible when the last elastic
+    QP's box slack and the plan's rollout's box violation both exceed :data:`VERDICT_MARGIN`
+    times that QP's accuracy ``max(ε (1 + max |bound|), achieved residual)`` (``ε`` the
+    tier's or the profile's tolerance, scaled as the solvers test a row); a step that never
+    needed it was solved with the hard box, which no verdict overrides.
     """
 
     name = "trust-region"
@@ -336,6 +355,7 @@ class TrustRegion:
         extra = time.perf_counter() - start
         run = IterationRun(Xbar, Ubar, _no_slacks(cftoc))
         radius, elastic = cfg.radius, False
+        slack, residual = 0.0, float("nan")
         for _ in range(budget):
             lower = np.maximum(lo_box, Ubar - radius)
             upper = np.minimum(hi_box, Ubar + radius)
@@ -352,6 +372,8 @@ class TrustRegion:
                 run.fail(out, oracle.solver_name)
                 break
             start = time.perf_counter()
+            if elastic:
+                slack, residual = float(np.max(out.elastic, initial=0.0)), out.residual
             trial, X_trial = merit(x, out.U)
             predicted, actual = phi - out.model_value, phi - trial
             step = float(np.max(np.abs(out.U - Ubar), initial=0.0))
@@ -399,19 +421,21 @@ class TrustRegion:
                 run.message = f"trust region collapsed (Δ < {_MIN_RADIUS:g}) before convergence"
                 break
         run.X, run.U = Xbar, Ubar
-        if self.elastic is not None and run.status.applied:
+        if elastic and run.status.applied:
             worst = float(
                 max(
                     np.max(system.x_lower - Xbar[1:], initial=0.0),
                     np.max(Xbar[1:] - system.x_upper, initial=0.0),
                 )
             )
-            tol = oracle.tolerance * box_scale
-            if worst > tol:
+            accuracy = max(oracle.tolerance * box_scale, np.nan_to_num(residual))
+            bound = VERDICT_MARGIN * accuracy
+            if slack > bound and worst > bound:
                 run.status = StepStatus.INFEASIBLE
                 run.message = (
-                    f"the plan's rollout leaves the state box by {worst:.3g} > {tol:g} "
-                    "(elastic slack at the optimum): no input keeps the box"
+                    f"the plan's rollout leaves the state box by {worst:.3g}, its QP's elastic "
+                    f"slack is {slack:.3g}, both > {bound:.3g} ({VERDICT_MARGIN:g}× the QP's "
+                    f"accuracy {accuracy:.3g}): no input keeps the box"
                 )
         return run
 

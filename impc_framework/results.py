@@ -20,6 +20,9 @@ class StepStatus(enum.Enum):
     CONVERGED = "converged"
     MAX_ITERATIONS = "max_iterations"
     INFEASIBLE = "infeasible"
+    # A QP the solver (refined, where it can be) solved less accurately than the tier asks:
+    # neither a solution to apply nor a claim that none exists.
+    INACCURATE = "inaccurate"
     SOLVER_ERROR = "solver_error"
 
     @property
@@ -51,7 +54,9 @@ class StepResult:
 
     ``u: (q,)`` the input to apply (NaN unless ``status.applied``); ``X: (N+1, n)``,
     ``U: (N, q)`` the last nominal trajectory; ``omega: (n_barriers, m_cbf, N)`` slacks
-    (NaN where absent); ``time_s`` the wall time of the whole step.
+    (NaN where absent); ``time_s`` the wall time of the whole step; ``input_projection`` how
+    far the plan's first input lay outside the input box, ``max |u − U[0]|`` (``u`` is its
+    projection onto the box: solvers meet bounds only to their tolerance).
     """
 
     u: np.ndarray
@@ -69,3 +74,12 @@ class StepResult:
     message: str = ""
     settings: Mapping[str, Any] = field(default_factory=dict)
     iterates: tuple[np.ndarray, ...] = ()
+    input_projection: float = 0.0
+
+
+def project_input(u: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> tuple[np.ndarray, float]:
+    """``(u projected onto [lower, upper], max |projected − u|)`` for ``u, lower, upper: (q,)``
+    (0.0 for an input inside the box; NaN entries stay NaN)."""
+    projected = np.minimum(np.maximum(u, lower), upper)
+    moved = np.abs(projected - u)
+    return projected, float(np.max(moved, initial=0.0, where=np.isfinite(moved)))

@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from impc_framework.config import ACCURACY_TIERS
 from impc_framework.controller import StepStatus
 from impc_framework.model.spec import Spec
 from impc_framework.simulate import Trajectory
@@ -51,7 +52,10 @@ class RunSummary:
     ``unsafe_steps`` are the time indices ``t`` of the plant states with some true
     ``h(x_t) < 0``; ``max_iterations_steps`` the steps that stopped at ``j_max`` (their input
     was applied, as in Algorithm 1); ``infeasible_steps`` the steps the solver declared
-    infeasible; ``solver_errors`` every other failed step, with the solver's own message.
+    infeasible; ``inaccurate_steps`` those whose QP was solved (and refined) less accurately
+    than the tier asks; ``solver_errors`` every other failed step, with the solver's own
+    message; ``max_input_projection`` the largest distance of a plan's first input from the
+    input box (the applied input is its projection).
     """
 
     name: str
@@ -64,6 +68,7 @@ class RunSummary:
     unsafe_steps: tuple[int, ...]
     max_iterations_steps: tuple[int, ...]
     infeasible_steps: tuple[int, ...]
+    inaccurate_steps: tuple[int, ...]
     solver_errors: tuple[SolverError, ...]
     stalled: bool
     initial_distance: float
@@ -74,6 +79,10 @@ class RunSummary:
     mean_iterations: float
     max_iterations: int
     mean_step_time_s: float
+    max_input_projection: float = 0.0
+    # What the solvers may leave outside the input box: the tier's tolerance times
+    # ``max(1, max |input bound|)``, as they test a row; the table shows only more than that.
+    input_tolerance: float = 0.0
 
     @property
     def safe(self) -> bool:
@@ -98,6 +107,11 @@ class RunSummary:
             lines.append(
                 f"INFEASIBLE: {len(self.infeasible_steps)} step(s) "
                 f"(t = {', '.join(map(str, self.infeasible_steps))})"
+            )
+        if self.inaccurate_steps:
+            lines.append(
+                f"INACCURATE: {len(self.inaccurate_steps)} step(s) solved less accurately than "
+                f"the tier asks (t = {', '.join(map(str, self.inaccurate_steps))})"
             )
         for err in self.solver_errors:
             lines.append(f"SOLVER ERROR at t = {err.t}: {err.message or err.status}")
@@ -154,6 +168,7 @@ def summarize_run(spec: Spec, traj: Trajectory, stall: StallTest | None = None) 
         unsafe_steps=unsafe,
         max_iterations_steps=tuple(by_status[StepStatus.MAX_ITERATIONS]),
         infeasible_steps=tuple(by_status[StepStatus.INFEASIBLE]),
+        inaccurate_steps=tuple(by_status[StepStatus.INACCURATE]),
         solver_errors=errors,
         stalled=_stalled(spec, traj, stall, initial, final),
         initial_distance=initial,
@@ -164,7 +179,17 @@ def summarize_run(spec: Spec, traj: Trajectory, stall: StallTest | None = None) 
         mean_iterations=float(np.mean(iters)),
         max_iterations=int(max(iters)),
         mean_step_time_s=float(np.mean([r.time_s for r in traj.results] or [np.nan])),
+        max_input_projection=max((r.input_projection for r in traj.results), default=0.0),
+        input_tolerance=_input_tolerance(spec),
     )
+
+
+def _input_tolerance(spec: Spec) -> float:
+    bounds = np.abs(np.r_[spec.model.system.u_lower, spec.model.system.u_upper])
+    scale = max(1.0, float(np.max(bounds[np.isfinite(bounds)], initial=0.0)))
+    # A profile (paper-osqp, eps 1e-3) counts as the loosest tier.
+    tier = ACCURACY_TIERS.get(spec.mpc.accuracy, max(ACCURACY_TIERS.values()))
+    return tier * scale
 
 
 def trajectory_record(spec: Spec, traj: Trajectory, summary: RunSummary) -> dict[str, Any]:
@@ -188,6 +213,7 @@ def trajectory_record(spec: Spec, traj: Trajectory, summary: RunSummary) -> dict
             "iterations": result.iterations,
             "status": result.status.value,
             "qp_status": result.qp_status,
+            "input_projection": result.input_projection,
             "time_s": result.time_s,
             "message": result.message,
         }
@@ -224,11 +250,15 @@ def summary_table(summary: RunSummary, title: str):
     table.add_row("unsafe steps (h < 0)", _steps(summary.unsafe_steps))
     table.add_row("steps at j_max", _steps(summary.max_iterations_steps))
     table.add_row("infeasible steps", _steps(summary.infeasible_steps))
+    if summary.inaccurate_steps:
+        table.add_row("inaccurate steps", _steps(summary.inaccurate_steps))
     table.add_row(
         "solver errors",
         "\n".join(f"t = {e.t}: {e.message or e.status}" for e in summary.solver_errors) or "none",
     )
     table.add_row("stalled", "STALLED" if summary.stalled else "no")
+    if summary.max_input_projection > summary.input_tolerance:
+        table.add_row("input projected onto box", f"by at most {summary.max_input_projection:.3g}")
     table.add_row("final state", np.array2string(np.array(summary.final_state), precision=3))
     table.add_row("final distance to target", f"{summary.final_distance:.4f}")
     table.add_row(

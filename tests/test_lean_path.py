@@ -98,18 +98,23 @@ def test_bound_rows_follow_coefficients_of_either_sign_and_refuse_zero():
         solver.update(Ax=Ax)
 
 
-def _with_wrong_point(solver, shift: float):
-    """Make the wrapped solver claim success on a point moved by ``shift`` in z[0]."""
+def _with_wrong_point(solver, shift: float, refined_too: bool = True):
+    """Make the wrapped solver claim success on a point moved by ``shift`` in z[0] (and its
+    refinement too, unless ``refined_too`` is false)."""
     inner = solver._inner
-    honest = inner.solve
 
-    def solve():
-        sol = honest()
-        x = sol.x.copy()
-        x[0] += shift
-        return dataclasses.replace(sol, x=x)
+    def wrong(honest):
+        def solve(*args):
+            sol = honest(*args)
+            x = sol.x.copy()
+            x[0] += shift
+            return dataclasses.replace(sol, x=x)
 
-    inner.solve = solve
+        return solve
+
+    inner.solve = wrong(inner.solve)
+    if refined_too and hasattr(inner, "refine"):
+        inner.refine = wrong(inner.refine)
 
 
 @pytest.mark.parametrize("name", PLUGINS)
@@ -123,6 +128,33 @@ def test_residual_check_turns_a_violating_solution_into_solver_error(name, unicy
     assert sol.status is QPStatus.SOLVER_ERROR
     assert "of the QP is violated by 32" in sol.raw_status
     assert np.isnan(sol.x).all()
+
+
+@pytest.mark.parametrize("name", PLUGINS)
+def test_a_point_slightly_outside_the_tier_is_inaccurate_not_an_error(name, unicycle):
+    """Between the allowance and INACCURATE_FACTOR times it, a claimed point is a solve less
+    accurate than asked: ``solved_inaccurate`` with the numbers, its point kept."""
+    _, qp = _first_qp(unicycle)
+    plugin = get_solver(name)
+    solver = plugin.setup(qp, plugin.settings("mid"))
+    _with_wrong_point(solver, 1e-3)  # x_0 row violated by 1e-3; allowed 10 · 1e-6 · 3
+    sol = solver.solve()
+    assert sol.status is QPStatus.SOLVED_INACCURATE
+    assert "worst row violated by 0.001" in sol.raw_status
+    assert sol.info["primal_residual"] == pytest.approx(1e-3)
+    assert np.isfinite(sol.x).all()
+
+
+def test_osqp_refines_a_solve_the_check_refuses(unicycle):
+    """OSQP's refinement (a new solver warm from the iterate, polishing) answers anew: a
+    claim the check refuses is replaced by the refined solution, which passes."""
+    _, qp = _first_qp(unicycle)
+    plugin = get_solver("osqp")
+    solver = plugin.setup(qp, plugin.settings("mid"))
+    _with_wrong_point(solver, 32.0, refined_too=False)
+    sol = solver.solve()
+    assert sol.status is QPStatus.SOLVED and sol.info["refined"]
+    assert sol.info["primal_residual"] < 1e-5
 
 
 @pytest.mark.parametrize("name", PLUGINS)

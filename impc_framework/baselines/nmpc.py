@@ -83,6 +83,7 @@ from impc_framework.controller import StepResult, StepStatus, Timings, shift_gue
 from impc_framework.errors import SpecError
 from impc_framework.model.spec import Spec
 from impc_framework.model.world import check_time
+from impc_framework.results import project_input
 
 VARIANTS = ("clean", "paper")
 INITIAL_GUESSES = ("rollout", "zeros")
@@ -422,7 +423,11 @@ class NMPC:
         X, U, omega = self._unpack(x, w)
         applied = status.applied
         self._prev = (U, w[self._n_x + self._n_u :]) if applied else None
-        u = U[0].copy() if applied else np.full(system.q, np.nan)
+        u, projection = (
+            project_input(U[0], system.u_lower, system.u_upper)
+            if applied
+            else (np.full(system.q, np.nan), 0.0)
+        )
         iterations = int(stats.get("iter_count", 0)) if sol is not None else 0
         t_end = time.perf_counter()
         timings = Timings(
@@ -447,6 +452,7 @@ class NMPC:
             errors=np.zeros(0),
             message=message,
             settings=dict(self.settings),
+            input_projection=projection,
         )
 
     def _outcome(self, stats: Mapping[str, Any]) -> tuple[str, StepStatus, float]:

@@ -13,8 +13,9 @@ from impc_framework.bench.worker import ERROR
 CELL = ("spec", "method", "solver", "horizon", "mcbf", "gamma", "policy", "accuracy")
 # Statuses whose step yields an input (reaching j_max included, as the paper counted it).
 APPLIED = ("converged", "max_iterations")
-# The solver's claim that the step yields no input; ``error`` trials are counted apart.
-NOT_APPLIED = ("infeasible", "solver_error")
+# Steps that yield no input (``inaccurate`` too, as the paper counted OSQP's); ``error`` trials
+# are counted apart.
+NOT_APPLIED = ("infeasible", "inaccurate", "solver_error")
 
 
 def summarize(
@@ -39,7 +40,8 @@ def summarize(
         ``by`` columns, then ``trials``; ``feasible`` (status converged or max_iterations);
         ``mean_s``, ``std_s`` (ddof 1), ``median_s``, ``p90_s`` of the step's wall time over
         feasible trials (the paper's mean ± std leaves infeasible ones out);
-        ``infeasible_rate`` (infeasible or solver_error, over all trials, as the paper);
+        ``infeasible_rate`` (infeasible, inaccurate or solver_error, over all trials, as the
+        paper);
         ``max_iterations_rate`` (j_max reached, counted feasible); ``errors`` (trials whose
         controller raised); ``mean_iterations`` over feasible trials; ``mean_solver_s`` the
         solver's own time summed over a step, over feasible trials.

@@ -6,12 +6,22 @@ messages): such a QP is a ``solver_error`` naming the vector and the entry. And 
 every point a solver calls solved against the original rows ``l ≤ A z ≤ u``: a solver that
 transformed the QP (bounds from rows, a condensed QP) or simply erred cannot report success
 on a point that violates the QP (a condensed DAQP solve once did, by 32 on one row).
+
+A solve that ends less accurate than the tier asks — the solver's own ``solved_inaccurate``
+or iteration limit, or a claimed solution whose rows the test finds violated — is refined
+before any verdict, where the solver can (its ``refine``: OSQP warm-started again with
+polishing and a slower ρ schedule). What the refinement cannot make accurate is
+``solved_inaccurate`` (a point, less accurate than asked), never ``infeasible``; a claimed
+point that misses a row by more than :data:`INACCURATE_FACTOR` times the allowance is a
+wrong answer, ``solver_error``. Every checked solution carries its achieved worst row
+violation as ``info["primal_residual"]``, for verdicts that must scale with it.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -25,6 +35,14 @@ from impc_framework.solvers.protocol import QPData, QPSolution, QPSolver, QPStat
 # (measured: the worst ratio over the closed loops of every shipped spec, plugin and tier
 # was 1.7, OSQP's and PIQP's at the low tier).
 RESIDUAL_FACTOR = 10.0
+
+# A claimed solution that violates a row by at most this many times the allowance is a point
+# solved less accurately than asked (OSQP's ADMM stopped at 4.6e-5 against 2.1e-5 on
+# examples/reference_tracking.yaml); beyond it, the claim is wrong (DAQP's 32).
+INACCURATE_FACTOR = 1e3
+
+# Statuses worth a refinement: the solver stopped short of the tier on a point it has.
+_REFINABLE = (QPStatus.SOLVED, QPStatus.SOLVED_INACCURATE, QPStatus.MAX_ITERATIONS)
 
 # The infinity each vector may hold (an absent side of a row); elsewhere every entry is finite.
 _ALLOWED_INFINITY = {"l": -np.inf, "u": np.inf}
@@ -172,8 +190,8 @@ class CheckedSolver:
         )
 
     def solve(self) -> QPSolution:
-        """The wrapped solver's answer, or ``solver_error`` with the numbers when the data
-        were not finite or a claimed solution violates the original rows.
+        """The wrapped solver's answer, refined where it fell short of the tier, or
+        ``solved_inaccurate`` / ``solver_error`` with the numbers (see the module's text).
 
         The allowed violation is ``RESIDUAL_FACTOR · tolerance · max(1, ‖A z‖∞)``: at a
         feasible point the active bounds are of the size of ``A z``.
@@ -185,9 +203,56 @@ class CheckedSolver:
         sol = self._guarded(self._inner.solve)
         if sol is None:
             return nan_solution(n, m, QPStatus.SOLVER_ERROR, self._error, 0.0)
-        if sol.status is not QPStatus.SOLVED:
+        if sol.status not in _REFINABLE:
             return sol
-        # Into fixed buffers by SciPy's compiled kernel: this runs after every solve.
+        worst, bound = self._violation_of(sol)
+        refine = getattr(self._inner, "refine", None)
+        if not (sol.status is QPStatus.SOLVED and worst <= bound) and refine is not None:
+            first = sol
+            sol = self._guarded(refine, self.data())
+            if sol is None:
+                return nan_solution(n, m, QPStatus.SOLVER_ERROR, self._error, 0.0)
+            sol = replace(
+                sol,
+                iterations=first.iterations + sol.iterations,
+                solve_time_s=first.solve_time_s + sol.solve_time_s,
+                info={**sol.info, "refined": True},
+            )
+            if sol.status not in _REFINABLE:
+                return sol
+            worst, bound = self._violation_of(sol)
+        if sol.status is QPStatus.SOLVED and worst <= bound:
+            # The dict ``finish`` made for this solve: one more entry, no copy of the result.
+            sol.info["primal_residual"] = worst
+            return sol
+        refined = " after refinement" if sol.info.get("refined") else ""
+        if sol.status is QPStatus.SOLVED and not worst <= INACCURATE_FACTOR * bound:
+            worst_row = int(np.argmax(self._violation))  # the first NaN, if any
+            raw = (
+                f"{self._name} reported {sol.raw_status}{refined} but row {worst_row} of the QP "
+                f"is violated by {self._violation[worst_row]:.3g} (allowed {bound:.3g})"
+            )
+            return nan_solution(
+                n, m, QPStatus.SOLVER_ERROR, raw, sol.solve_time_s, sol.iterations, sol.info
+            )
+        if sol.status is QPStatus.MAX_ITERATIONS:
+            return sol
+        raw = (
+            f"{self._name} reported {sol.raw_status}{refined}; worst row violated by "
+            f"{worst:.3g} (allowed {bound:.3g})"
+        )
+        return replace(
+            sol,
+            status=QPStatus.SOLVED_INACCURATE,
+            raw_status=raw,
+            info={**sol.info, "primal_residual": worst},
+        )
+
+    def _violation_of(self, sol: QPSolution) -> tuple[float, float]:
+        """``(worst row violation, allowed violation)`` of ``sol.x`` on the kept rows; the
+        worst is NaN when ``x`` is (fixed buffers, SciPy's compiled kernel: this runs after
+        every solve)."""
+        n, m = self._P.shape[0], self._A.shape[0]
         Az, violation, A = self._Az, self._violation, self._A
         Az.fill(0.0)
         csc_matvec(m, n, A.indptr, A.indices, A.data, sol.x, Az)
@@ -195,13 +260,7 @@ class CheckedSolver:
         np.maximum(violation, np.subtract(Az, self._u, out=self._scratch), out=violation)
         largest = float(np.abs(Az, out=self._scratch).max(initial=0.0))
         bound = RESIDUAL_FACTOR * self._tolerance * max(1.0, largest)
-        if violation.max(initial=0.0) <= bound and math.isfinite(float(sol.x.sum())):
-            return sol
-        worst = int(np.argmax(violation))  # the first NaN, if any
-        raw = (
-            f"{self._name} reported {sol.raw_status} but row {worst} of the QP is violated by "
-            f"{violation[worst]:.3g} (allowed {bound:.3g})"
-        )
-        return nan_solution(
-            n, m, QPStatus.SOLVER_ERROR, raw, sol.solve_time_s, sol.iterations, sol.info
-        )
+        worst = float(violation.max(initial=0.0))
+        if not math.isfinite(float(sol.x.sum())):
+            worst = math.nan
+        return worst, bound

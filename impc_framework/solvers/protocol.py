@@ -97,6 +97,12 @@ class QPSolver(Protocol):
     start, scaling, adapted parameters), so that the next solve after an update is the one a
     new set-up on that data would give, while the solver keeps what depends on the sparsity
     alone. :meth:`IterativeMPC.reset` calls it where it exists and sets up anew otherwise.
+
+    Optionally it has ``refine(qp: QPData) -> QPSolution``: solve the QP of the last solve
+    (``qp``, its data) again, more accurately than that solve ended — warm from its iterate,
+    polishing, more iterations, whatever the solver offers. The checks call it when a solve
+    stopped short of the tier (inaccurate, at its iteration limit, or rows found violated)
+    before any verdict.
     """
 
     def update(

@@ -13,7 +13,13 @@ from impc_framework.solvers import QPData, QPSolution, QPStatus, SolverSettings,
 from impc_solvers._base import PluginBase, finish
 
 # Options of the plugin's own scheme, never passed to OSQP.
-_PLUGIN_OPTIONS = ("setup_every_iteration", "polish_first")
+_PLUGIN_OPTIONS = ("setup_every_iteration", "polish_first", "refine")
+
+# A refinement adapts ρ this many times less often: at the fixed interval of 25, ADMM stalled
+# at 4.6e-5 after 50 000 iterations on a QP of examples/reference_tracking.yaml and at 3.4e-5
+# on examples/triple_integrator.yaml's first; every 100 iterations, warm from those iterates
+# with polishing, it solved them in 1 525 and 2 200 (benchmarks/plugin_matrix.py's runs).
+_REFINE_RHO_SLOWER = 4
 
 _STATUS = {
     "solved": QPStatus.SOLVED,
@@ -48,6 +54,12 @@ class OSQPPlugin(PluginBase):
     solve (``warm_starting``). Reported time: OSQP's ``update_time + solve_time +
     polish_time`` (the matrix update refactorizes the KKT system, which is solver work).
 
+    ``refine`` (the plugin's own option): a solve that ends inaccurate, at the iteration limit
+    or with rows the checks find violated is solved once more by a new OSQP on the same data,
+    warm-started from its iterate, with polishing and ρ adapted every
+    ``4 · adaptive_rho_interval`` iterations, under the same iteration limit; the persistent
+    solver then continues warm from the refined point. Off in ``paper-osqp``.
+
     Profile ``paper-osqp`` (the authors' code): OSQP's defaults of the time — eps 1e-3,
     polishing off, 4000 iterations — and ``setup_every_iteration``: every ``update`` builds a
     new OSQP from the current data, so no iteration is warm-started and each pays a set-up
@@ -63,6 +75,7 @@ class OSQPPlugin(PluginBase):
         "max_iter": 50_000,
         "polishing": False,
         "polish_first": 1e-4,
+        "refine": True,
         "adaptive_rho_interval": 25,
         "warm_starting": True,
         "verbose": False,
@@ -79,6 +92,7 @@ class OSQPPlugin(PluginBase):
             "verbose": False,
             "setup_every_iteration": True,
             "polish_first": None,
+            "refine": False,
         }
     }
 
@@ -90,7 +104,8 @@ class OSQPPlugin(PluginBase):
         return {k: v for k, v in settings.options.items() if k not in _PLUGIN_OPTIONS}
 
     def build(self, qp: QPData, settings: SolverSettings) -> _OSQPSolver:
-        return _OSQPSolver(qp, settings)
+        refining = settings.options.get("refine", False)
+        return (_RefiningOSQPSolver if refining else _OSQPSolver)(qp, settings)
 
 
 class _OSQPSolver:
@@ -98,6 +113,7 @@ class _OSQPSolver:
         import osqp
 
         self._options = dict(settings.options)
+        self._options.pop("refine", None)
         self._anew = bool(self._options.pop("setup_every_iteration", False))
         loose = self._options.pop("polish_first", None)
         self._max_iter = int(self._options.get("max_iter", 4000))  # OSQP's own default
@@ -203,21 +219,27 @@ class _OSQPSolver:
         return abs(gap) <= tol * (1.0 + max(abs(quad), abs(linear), abs(support)))
 
     def solve(self) -> QPSolution:
+        return self._run(self._solver, self._ladder)
+
+    def _run(self, solver: Any, ladder: tuple[dict, dict] | None) -> QPSolution:
+        """Solve with ``solver`` (through ``ladder``: the loose polished solve, then the
+        tier's, when the first does not meet the tier) and keep the last iterate."""
         start = time.perf_counter()
-        result = self._solver.solve(raise_error=False)
+        result = solver.solve(raise_error=False)
         info = result.info
         reported = float(info.update_time + info.solve_time + info.polish_time)
         iterations = int(info.iter)
         budget = self._max_iter - iterations
-        if self._ladder is not None and budget > 0 and not self._polished(result):
+        if ladder is not None and budget > 0 and not self._polished(result):
             # The iteration limit holds for both solves together.
-            first, final = self._ladder
-            self._solver.update_settings(**final, max_iter=budget)
-            result = self._solver.solve(raise_error=False)
-            self._solver.update_settings(**first, max_iter=self._max_iter)
+            first, final = ladder
+            solver.update_settings(**final, max_iter=budget)
+            result = solver.solve(raise_error=False)
+            solver.update_settings(**first, max_iter=self._max_iter)
             info = result.info
             reported += float(info.solve_time + info.polish_time)
             iterations += int(info.iter)
+        self._last = result
         wall = time.perf_counter() - start
         reported += float(info.setup_time) if self._anew else 0.0
         extra = {
@@ -237,3 +259,31 @@ class _OSQPSolver:
             reported,
             extra,
         )
+
+
+class _RefiningOSQPSolver(_OSQPSolver):
+    """:class:`_OSQPSolver` with ``refine`` (the plugin's ``refine`` option)."""
+
+    def refine(self, qp: QPData) -> QPSolution:
+        """Solve ``qp`` (the last solve's data) again: a new OSQP, warm from the last iterate,
+        polishing, ρ adapted :data:`_REFINE_RHO_SLOWER` times less often; the persistent
+        solver is then warm-started from the refined point."""
+        import osqp
+
+        last = self._last
+        options = dict(self._options)
+        options["polishing"] = True
+        interval = int(options.get("adaptive_rho_interval", 0))
+        options["adaptive_rho_interval"] = _REFINE_RHO_SLOWER * interval
+        solver = osqp.OSQP()
+        solver.setup(qp.P, qp.q, qp.A, self._lower(qp.l), self._upper(qp.u), **options)
+        if np.all(np.isfinite(last.x)) and np.all(np.isfinite(last.y)):
+            solver.warm_start(x=last.x, y=last.y)
+        ladder = None
+        if self._ladder is not None:
+            first, final = self._ladder
+            ladder = (first, {**final, "polishing": True})
+        sol = self._run(solver, ladder)
+        if np.all(np.isfinite(self._last.x)):
+            self._solver.warm_start(x=self._last.x, y=self._last.y)
+        return sol
