@@ -43,6 +43,7 @@ nav:
   - Gallery: gallery.md
   - A changing world: changing-world.md
   - Choices to know about: choices.md
+  - Plugin matrix: plugin-matrix.md
   - Command line: cli.md
   - Python API: api.md
 exclude_docs: |

@@ -49,7 +49,8 @@ class IterativeMPC:
     solver
         Plugin name or object; defaults to the spec's solver.
     solver_options
-        Overrides of the plugin's options for the configured accuracy tier.
+        Overrides of the plugin's options for the configured accuracy tier (over the spec's
+        ``solver.options``).
     record_iterates
         Keep ``X`` of every iteration in :attr:`StepResult.iterates` (for convergence plots).
     iteration
@@ -72,7 +73,11 @@ class IterativeMPC:
         self.model = spec.model
         self.config = spec.mpc
         self.plugin = get_solver(solver or spec.solver) if not hasattr(solver, "setup") else solver
-        self.settings = self.plugin.settings(self.config.accuracy, solver_options)
+        # The spec's ``solver.options`` belong to its solver; the argument's override them.
+        own = spec.solver_options if self.plugin.name == spec.solver else {}
+        self.settings = self.plugin.settings(
+            self.config.accuracy, {**own, **dict(solver_options or {})}
+        )
         self.record_iterates = record_iterates
         self.scheme = iteration if iteration is not None else scheme_for(self.config)
         start = time.perf_counter()

@@ -356,3 +356,20 @@ def test_trust_region_closed_loops_of_other_systems_stay_safe(name):
     spec = load_spec(SPECS / name, linearization="sqp")
     traj = simulate(IterativeMPC(spec))
     assert traj.status == "completed" and traj.min_h >= 0
+
+
+def test_a_state_at_rest_inside_its_box_is_never_called_infeasible():
+    """The 3-D double integrator at rest, which zero input keeps in its box: OSQP's plan
+    rolls out 1e-5 outside the box (its accuracy), and no verdict overrides a step solved
+    with the hard box (issue 19: it was called infeasible)."""
+    from pathlib import Path
+
+    from impc_framework import load_spec
+    from impc_framework.controller import IterativeMPC
+    from impc_framework.results import StepStatus
+
+    spec = load_spec(Path(__file__).resolve().parent.parent / "examples/double_integrator_3d.yaml")
+    result = IterativeMPC(spec, "osqp").step(spec.initial_state)
+    assert result.status is StepStatus.CONVERGED, result.message
+    system = spec.model.system
+    assert np.all(result.u >= system.u_lower) and np.all(result.u <= system.u_upper)

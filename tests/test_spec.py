@@ -119,3 +119,34 @@ def test_unknown_builtin_or_missing_file(tmp_path):
         load_spec("no_such_builtin")
     with pytest.raises(SpecError, match="no such file"):
         load_spec(tmp_path / "missing.yaml")
+
+
+def test_a_spec_carries_solver_options_checked_by_the_plugin(tmp_path):
+    """``solver: {name, options}``: the options reach the plugin's settings; an unknown or
+    mistyped one is a one-line error naming ``solver.options.<key>``; another solver asked
+    for runs at its own defaults."""
+    from impc_framework.controller import IterativeMPC
+    from impc_framework.errors import SpecError
+
+    base = {
+        "system": {"states": ["x"], "inputs": ["u"], "dynamics": {"x": "u"}},
+        "barriers": [{"type": "expression", "h": "1 - x"}],
+        "mpc": {"horizon": 5},
+    }
+    spec = load_spec({**base, "solver": {"name": "osqp", "options": {"polish_first": None}}})
+    assert spec.solver == "osqp" and spec.solver_options == {"polish_first": None}
+    assert IterativeMPC(spec).settings.options["polish_first"] is None
+    assert load_spec({**base, "solver": "piqp"}).solver_options == {}
+    other = load_spec(
+        {**base, "solver": {"name": "osqp", "options": {"max_iter": 9}}}, solver="piqp"
+    )
+    assert other.solver == "piqp" and other.solver_options == {}
+    for options, field in (
+        ({"eps_abz": 1e-3}, "solver.options.eps_abz"),
+        ({"max_iter": 2.5}, "solver.options.max_iter"),
+    ):
+        bad = load_spec({**base, "solver": {"name": "osqp", "options": options}})
+        with pytest.raises(SpecError, match=field.replace(".", r"\.")):
+            IterativeMPC(bad)
+    with pytest.raises(SpecError, match="solver"):
+        load_spec({**base, "solver": {"options": {}}})

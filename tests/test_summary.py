@@ -141,3 +141,29 @@ def test_animate_rejects_other_suffixes(tmp_path, suffix):
     proc = _impc("simulate", "unicycle", "--steps", "1", "--animate", str(tmp_path / f"a{suffix}"))
     assert proc.returncode == 2
     assert "--animate" in proc.stderr and ".gif or .mp4" in proc.stderr
+
+
+def test_the_applied_input_is_the_plans_projected_onto_the_box():
+    """``project_input``: inside the box nothing moves; outside, the distance is recorded."""
+    from impc_framework.results import project_input
+
+    lower, upper = np.array([-7.0, -5.0]), np.array([7.0, 5.0])
+    u, moved = project_input(np.array([1.0, -2.0]), lower, upper)
+    assert moved == 0.0 and u.tolist() == [1.0, -2.0]
+    u, moved = project_input(np.array([7.00000007, -5.00036]), lower, upper)
+    assert u.tolist() == [7.0, -5.0] and moved == pytest.approx(3.6e-4)
+
+
+def test_inaccurate_steps_are_counted_apart_and_projections_recorded(unicycle):
+    import dataclasses
+
+    from impc_framework.controller import StepStatus
+
+    traj = simulate(IterativeMPC(unicycle), steps=2)
+    results = list(traj.results)
+    results[-1] = dataclasses.replace(results[-1], status=StepStatus.INACCURATE)
+    results[0] = dataclasses.replace(results[0], input_projection=0.5)
+    summary = summarize_run(unicycle, dataclasses.replace(traj, results=tuple(results)))
+    assert summary.inaccurate_steps == (1,) and not summary.solver_errors
+    assert any(line.startswith("INACCURATE: 1 step(s)") for line in summary.problems)
+    assert summary.max_input_projection == 0.5 > summary.input_tolerance

@@ -6,7 +6,7 @@ Spec files are data: every expression goes through :func:`parse_expression`'s wh
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -77,7 +77,9 @@ _COMMON_BARRIER_KEYS = {"type", "name", "linearization", "relative_degree"}
 class Spec:
     """A resolved spec: what :class:`IterativeMPC` and :func:`simulate` need.
 
-    ``initial_state: (n,)``; ``steps`` time steps of closed loop; ``solver`` a plugin name.
+    ``initial_state: (n,)``; ``steps`` time steps of closed loop; ``solver`` a plugin name;
+    ``solver_options`` overrides of that plugin's options (the spec's ``solver.options``),
+    validated by the plugin when a controller is built.
     """
 
     name: str
@@ -88,6 +90,7 @@ class Spec:
     solver: str
     source: str
     reference: Reference | None = None
+    solver_options: Mapping[str, Any] = field(default_factory=dict)
 
     def with_mpc(self, **changes: Any) -> Spec:
         """A copy with MPC fields changed (validated again); a new ``target`` or ``input_ref``
@@ -111,8 +114,9 @@ class Spec:
         return self.reference.evaluate(np.array([float(time)]), params)[0][0]
 
     def with_solver(self, solver: str) -> Spec:
-        """A copy that uses another solver plugin."""
-        return replace(self, solver=solver)
+        """A copy that uses another solver plugin (the spec's options belong to its own)."""
+        options = self.solver_options if solver == self.solver else {}
+        return replace(self, solver=solver, solver_options=options)
 
     def resolved(self) -> dict[str, Any]:
         """The resolved configuration as plain JSON-ready data."""
@@ -153,6 +157,7 @@ class Spec:
             "initial_state": self.initial_state.tolist(),
             "steps": self.steps,
             "solver": self.solver,
+            **({"solver_options": dict(self.solver_options)} if self.solver_options else {}),
             **(
                 {"parameters": dict(zip(world.names, world.defaults.tolist(), strict=True))}
                 if world.size
@@ -560,8 +565,23 @@ def load_spec(
     steps = sim.get("steps", 50)
     if isinstance(steps, bool) or not isinstance(steps, int) or steps < 1:
         raise SpecError("simulation.steps", steps, "must be an integer ≥ 1")
-    chosen = solver or d.get("solver", DEFAULT_SOLVER)
-    if not isinstance(chosen, str):
-        raise SpecError("solver", chosen, "must be a solver name")
-    chosen = _profile_solver(mpc.accuracy, chosen, explicit=solver is not None)
-    return Spec(model.name, model, mpc, x0, steps, chosen, origin, reference)
+    named, options = _solver(d.get("solver", DEFAULT_SOLVER))
+    chosen = _profile_solver(mpc.accuracy, solver or named, explicit=solver is not None)
+    # The spec's options are its own solver's: another solver asked for runs at its defaults.
+    options = options if chosen == named else {}
+    return Spec(model.name, model, mpc, x0, steps, chosen, origin, reference, options)
+
+
+def _solver(value: Any) -> tuple[str, dict[str, Any]]:
+    """``solver``: a plugin name, or ``{name: …, options: {…}}`` (the options are checked by
+    the plugin, which alone knows them)."""
+    if isinstance(value, Mapping):
+        d = _check_keys(value, {"name", "options"}, "solver", ["name"])
+        name, options = d["name"], d.get("options") or {}
+        if not isinstance(options, Mapping) or not all(isinstance(k, str) for k in options):
+            raise SpecError("solver.options", options, "must be a mapping of option: value")
+    else:
+        name, options = value, {}
+    if not isinstance(name, str):
+        raise SpecError("solver" if value is name else "solver.name", name, "must be a solver name")
+    return name, dict(options)

@@ -3,6 +3,7 @@ and the one-time conversion of ``l ≤ A z ≤ u`` into the row blocks other sol
 
 from __future__ import annotations
 
+import difflib
 import importlib
 from collections.abc import Mapping
 from importlib.metadata import PackageNotFoundError
@@ -66,7 +67,29 @@ class PluginBase:
     def tier_options(self, tolerance: float) -> dict[str, Any]:
         raise NotImplementedError
 
+    def native_options(self) -> Mapping[str, Any]:
+        """The solver's own settings, each with a value of its type (its default)."""
+        return {}
+
+    def check_options(self, options: Mapping[str, Any]) -> None:
+        """Raise :class:`SpecError` naming ``solver.options.<key>`` for an option that is
+        neither the solver's nor the plugin's, or whose value has the wrong type."""
+        known = dict(self.native_options())
+        for owned in (self.defaults, *self.profiles.values()):
+            known.update({k: v for k, v in owned.items() if k not in known})
+        known.update({k: 0.0 for k in self.tier_options(1.0) if k not in known})
+        for key, value in options.items():
+            field = f"solver.options.{key}"
+            if key not in known:
+                close = difflib.get_close_matches(key, known, n=1)
+                hint = f"; did you mean {close[0]!r}?" if close else ""
+                raise SpecError(field, value, f"is not an option of {self.name}{hint}")
+            reason = _type_error(known[key], value)
+            if reason:
+                raise SpecError(field, value, reason)
+
     def settings(self, accuracy: str, overrides: Mapping[str, Any] | None = None) -> SolverSettings:
+        self.check_options(overrides or {})
         if accuracy in self.profiles:
             base = dict(self.profiles[accuracy])
         elif accuracy in ACCURACY_PROFILES:
@@ -103,11 +126,37 @@ class PluginBase:
         )
 
 
+def _type_error(example: Any, value: Any) -> str | None:
+    """Why ``value`` cannot stand where ``example`` (an option's default) does, or None.
+
+    ``None`` is accepted where the default is ``None`` or for the plugin's own options that
+    take it; bool where an integer is (OSQP's flags are integers); any number where a float is.
+    """
+    if value is None or example is None:
+        return None
+    if isinstance(example, bool):
+        return None if isinstance(value, bool) else "must be true or false"
+    if isinstance(example, int):
+        return None if isinstance(value, int) else "must be an integer"
+    if isinstance(example, float):
+        ok = isinstance(value, int | float) and not isinstance(value, bool)
+        return None if ok else "must be a number"
+    if isinstance(example, str):
+        return None if isinstance(value, str) else "must be a string"
+    return None
+
+
+def settings_of(target: Any) -> dict[str, Any]:
+    """The public data attributes of a solver's settings object, with their values."""
+    names = (k for k in dir(target) if not k.startswith("_"))
+    return {k: v for k in names if not callable(v := getattr(target, k))}
+
+
 def apply_options(target: Any, options: Mapping[str, Any], solver: str) -> Any:
     """Set each option as an attribute of a solver's settings object, naming unknown ones."""
     for key, value in options.items():
         if not hasattr(target, key):
-            raise SpecError("solver_options", key, f"is not a {solver} setting")
+            raise SpecError(f"solver.options.{key}", options[key], f"is not a {solver} setting")
         setattr(target, key, value)
     return target
 

@@ -14,7 +14,14 @@ from typing import Any, ClassVar
 import numpy as np
 
 from impc_framework.solvers import QPData, QPSolution, QPStatus, SolverSettings, status_from_table
-from impc_solvers._base import PluginBase, RowMap, RowPattern, apply_options, finish
+from impc_solvers._base import (
+    PluginBase,
+    RowMap,
+    RowPattern,
+    apply_options,
+    finish,
+    settings_of,
+)
 
 _STATUS = {
     "Solved": QPStatus.SOLVED,
@@ -61,6 +68,11 @@ class ClarabelPlugin(PluginBase):
 
     def tier_options(self, tolerance: float) -> dict[str, Any]:
         return {"tol_gap_abs": tolerance, "tol_gap_rel": tolerance, "tol_feas": tolerance}
+
+    def native_options(self) -> dict[str, Any]:
+        import clarabel
+
+        return settings_of(clarabel.DefaultSettings())
 
     def build(self, qp: QPData, settings: SolverSettings) -> _ClarabelSolver:
         return _ClarabelSolver(qp, settings)

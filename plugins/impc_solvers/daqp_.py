@@ -27,6 +27,7 @@ DAQP solve for its status.
 
 from __future__ import annotations
 
+import inspect
 import time
 from typing import Any, ClassVar
 
@@ -73,6 +74,17 @@ class DAQPPlugin(PluginBase):
 
     def tier_options(self, tolerance: float) -> dict[str, Any]:
         return {"primal_tol": tolerance}
+
+    def native_options(self) -> dict[str, Any]:
+        import daqp
+
+        # DAQP's settings are keyword arguments of daqp.solve (iter_limit is ``max_iter``).
+        data = {"H", "f", "A", "bupper", "blower", "sense", "break_points", "is_avi"}
+        data |= {"primal_start", "dual_start"}
+        params = inspect.signature(daqp.solve).parameters.values()
+        options = {p.name: p.default for p in params if p.name not in data}
+        options["max_iter"] = options.pop("iter_limit")
+        return options
 
     def cvxpy_options(self, settings: SolverSettings) -> dict[str, Any]:
         options = dict(settings.options)

@@ -10,7 +10,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from impc_framework.solvers import QPData, QPSolution, QPStatus, SolverSettings, status_from_table
-from impc_solvers._base import PluginBase, finish
+from impc_solvers._base import PluginBase, finish, settings_of
 
 # Options of the plugin's own scheme, never passed to OSQP.
 _PLUGIN_OPTIONS = ("setup_every_iteration", "polish_first", "refine")
@@ -98,6 +98,12 @@ class OSQPPlugin(PluginBase):
 
     def tier_options(self, tolerance: float) -> dict[str, Any]:
         return {"eps_abs": tolerance, "eps_rel": tolerance}
+
+    def native_options(self) -> dict[str, Any]:
+        import osqp
+
+        # OSQP's settings struct as its binding builds it (defaults are set at set-up).
+        return settings_of(osqp.OSQP().ext.OSQPSettings())
 
     def cvxpy_options(self, settings: SolverSettings) -> dict[str, Any]:
         # problem.solve builds its own OSQP per call: the plugin-level options are not OSQP's.

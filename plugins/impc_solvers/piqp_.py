@@ -24,6 +24,7 @@ from impc_solvers._base import (
     RowPattern,
     apply_options,
     finish,
+    settings_of,
 )
 
 _STATUS = {
@@ -70,6 +71,11 @@ class PIQPPlugin(PluginBase):
             "eps_duality_gap_abs": tolerance,
             "eps_duality_gap_rel": tolerance,
         }
+
+    def native_options(self) -> dict[str, Any]:
+        import piqp
+
+        return settings_of(piqp.SparseSolver().settings)
 
     def cvxpy_options(self, settings: SolverSettings) -> dict[str, Any]:
         return {k: v for k, v in settings.options.items() if k != "bounds_from_rows"}

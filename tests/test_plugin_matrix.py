@@ -1,0 +1,40 @@
+"""docs/plugin-matrix.md is what a new run of benchmarks/plugin_matrix.py gives, and every cell
+of it passes: every shipped spec × every plugin completes, safe and on target, the plugins'
+finals within 1e-3 (the NMPC on FATROP shown, not yet required: KNOWN_FAILING)."""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+import pytest
+
+SCRIPT = Path(__file__).resolve().parent.parent / "benchmarks" / "plugin_matrix.py"
+
+
+def _matrix():
+    spec = importlib.util.spec_from_file_location("plugin_matrix", SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_failures_reads_a_bad_cell_and_a_wide_spread():
+    matrix = _matrix()
+    text = "\n".join(
+        [
+            "| spec | osqp | nmpc-fatrop | spread |",
+            "|---|---|---|---|",
+            "| `a` | ok 0.1 / 0.0 | solver_error at t = 1 | ≤ 1e-3 |",
+            "| `b` | infeasible at t = 0 | ok 0.1 / 0.0 | ≤ 1e-3 |",
+            "| `c` | ok 0.1 / 0.0 | ok 0.1 / 0.0 | 0.04 > 1e-3 |",
+        ]
+    )
+    bad = matrix.failures(text, ("nmpc-fatrop",))
+    assert [line.split("|")[1].strip() for line in bad] == ["`b`", "`c`"]
+    assert len(matrix.failures(text)) == 3
+
+
+@pytest.mark.slow
+def test_the_committed_matrix_is_current_and_passes():
+    assert _matrix().main(["--check", "--workers", "2"]) == 0
