@@ -19,6 +19,9 @@ class StepStatus(enum.Enum):
 
     CONVERGED = "converged"
     MAX_ITERATIONS = "max_iterations"
+    # The NLP solver asked for stopped without an answer and another solved the step
+    # (FATROP's StopAtTinyStep, then IPOPT): an input to apply, counted apart.
+    FALLBACK = "fallback"
     INFEASIBLE = "infeasible"
     # A QP the solver (refined, where it can be) solved less accurately than the tier asks:
     # neither a solution to apply nor a claim that none exists.
@@ -28,7 +31,7 @@ class StepStatus(enum.Enum):
     @property
     def applied(self) -> bool:
         """Whether the step yields an input to apply (j_max reached still does, as in the paper)."""
-        return self in (StepStatus.CONVERGED, StepStatus.MAX_ITERATIONS)
+        return self in (StepStatus.CONVERGED, StepStatus.MAX_ITERATIONS, StepStatus.FALLBACK)
 
 
 @dataclass(frozen=True)

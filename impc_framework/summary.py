@@ -53,9 +53,10 @@ class RunSummary:
     ``h(x_t) < 0``; ``max_iterations_steps`` the steps that stopped at ``j_max`` (their input
     was applied, as in Algorithm 1); ``infeasible_steps`` the steps the solver declared
     infeasible; ``inaccurate_steps`` those whose QP was solved (and refined) less accurately
-    than the tier asks; ``solver_errors`` every other failed step, with the solver's own
-    message; ``max_input_projection`` the largest distance of a plan's first input from the
-    input box (the applied input is its projection).
+    than the tier asks; ``fallback_steps`` those another NLP solver answered (FATROP's
+    StopAtTinyStep solved by IPOPT; applied); ``solver_errors`` every other failed step, with
+    the solver's own message; ``max_input_projection`` the largest distance of a plan's first
+    input from the input box (the applied input is its projection).
     """
 
     name: str
@@ -69,6 +70,7 @@ class RunSummary:
     max_iterations_steps: tuple[int, ...]
     infeasible_steps: tuple[int, ...]
     inaccurate_steps: tuple[int, ...]
+    fallback_steps: tuple[int, ...]
     solver_errors: tuple[SolverError, ...]
     stalled: bool
     initial_distance: float
@@ -112,6 +114,11 @@ class RunSummary:
             lines.append(
                 f"INACCURATE: {len(self.inaccurate_steps)} step(s) solved less accurately than "
                 f"the tier asks (t = {', '.join(map(str, self.inaccurate_steps))})"
+            )
+        if self.fallback_steps:
+            lines.append(
+                f"FALLBACK: {len(self.fallback_steps)} step(s) solved by the fallback NLP solver "
+                f"(t = {', '.join(map(str, self.fallback_steps))})"
             )
         for err in self.solver_errors:
             lines.append(f"SOLVER ERROR at t = {err.t}: {err.message or err.status}")
@@ -169,6 +176,7 @@ def summarize_run(spec: Spec, traj: Trajectory, stall: StallTest | None = None) 
         max_iterations_steps=tuple(by_status[StepStatus.MAX_ITERATIONS]),
         infeasible_steps=tuple(by_status[StepStatus.INFEASIBLE]),
         inaccurate_steps=tuple(by_status[StepStatus.INACCURATE]),
+        fallback_steps=tuple(by_status[StepStatus.FALLBACK]),
         solver_errors=errors,
         stalled=_stalled(spec, traj, stall, initial, final),
         initial_distance=initial,
@@ -252,6 +260,8 @@ def summary_table(summary: RunSummary, title: str):
     table.add_row("infeasible steps", _steps(summary.infeasible_steps))
     if summary.inaccurate_steps:
         table.add_row("inaccurate steps", _steps(summary.inaccurate_steps))
+    if summary.fallback_steps:
+        table.add_row("fallback steps", _steps(summary.fallback_steps))
     table.add_row(
         "solver errors",
         "\n".join(f"t = {e.t}: {e.message or e.status}" for e in summary.solver_errors) or "none",

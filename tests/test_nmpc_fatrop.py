@@ -364,3 +364,25 @@ def test_stores_without_the_new_columns_stay_readable(tmp_path):
     after = load_trials(store)
     assert list(after.nlp_solver) == [None, "ipopt"]
     assert list(after.variant) == [None, None]
+
+
+def test_a_step_fatrop_stops_on_is_ipopts_and_named_fallback():
+    """The slalom's t = 1: FATROP stops on a tiny step (no answer); IPOPT solves the same NLP
+    from the same guess, the step is ``fallback`` (applied, counted in the summary), and its
+    timings hold both solves."""
+    from pathlib import Path
+
+    from impc_framework.summary import summarize_run
+
+    spec = load_spec(
+        Path(__file__).resolve().parent.parent / "examples/double_integrator_slalom.yaml"
+    )
+    traj = simulate(NMPC(spec, nlp_solver="fatrop"), steps=2)
+    first, second = traj.results
+    assert first.status is StepStatus.CONVERGED
+    assert second.status is StepStatus.FALLBACK and second.status.applied
+    assert second.qp_status.startswith("StopAtTinyStep; ipopt ") and "fallback" in second.message
+    assert second.solver == "fatrop" and second.timings.total.shape == (2,)
+    summary = summarize_run(spec, traj)
+    assert summary.status == "completed" and summary.fallback_steps == (1,)
+    assert any(line.startswith("FALLBACK: 1 step(s)") for line in summary.problems)

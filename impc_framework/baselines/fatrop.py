@@ -49,6 +49,12 @@ FATROP_FLAGS = (
     "InternalError",
     "Unknown",
 )
+# Flags after which the NMPC solves the step again with IPOPT (``NMPC.step``): FATROP stopped
+# on a tiny step with no answer on the three double integrators of examples/ at t = 1, warm
+# from its own solution of t = 0, under every option or initialization tried (mu_init,
+# bound_push, tol_acceptable, a zero guess), and then reported a local infeasibility (an
+# interior point method's local statement, not a certificate) where IPOPT solves the step.
+FALLBACK_FLAGS = ("StopAtTinyStep", "LocalInfeasibility")
 _STATUS = {
     "Success": StepStatus.CONVERGED,
     "StopAtAcceptablePoint": StepStatus.CONVERGED,

@@ -65,6 +65,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Mapping
+from dataclasses import fields, replace
 from typing import Any
 
 import casadi as ca
@@ -72,6 +73,7 @@ import numpy as np
 
 from impc_framework import validate
 from impc_framework.baselines.fatrop import (
+    FALLBACK_FLAGS,
     FATROP_DEFAULTS,
     JIT_OPTIONS,
     check_fatrop_options,
@@ -215,6 +217,8 @@ class NMPC:
         self._build()
         self.compile_time_s = time.perf_counter() - start
         self._prev: tuple[np.ndarray, np.ndarray] | None = None
+        # IPOPT on the same NLP, for FATROP's steps that stop without an answer (see step).
+        self._fallback: NMPC | None = None
 
     # ------------------------------------------------------------------ build (once)
     def _build(self) -> None:
@@ -370,7 +374,44 @@ class NMPC:
         parameters: Mapping[str, float] | None = None,
     ) -> StepResult:
         """Solve Eq. (8) from state ``x: (n,)`` at time ``t`` (s), with run-time
-        ``parameters``, and return the input to apply."""
+        ``parameters``, and return the input to apply.
+
+        A FATROP step that ends on a flag of :data:`FALLBACK_FLAGS` is solved again by IPOPT
+        on the same NLP from the same guess (built on first need, IPOPT's defaults): status
+        ``fallback`` when IPOPT answers, FATROP's failure otherwise; FATROP continues warm from
+        IPOPT's solution.
+        """
+        prev = self._prev
+        result = self._step(x, t, parameters)
+        if self.nlp_solver != "fatrop" or result.qp_status not in FALLBACK_FLAGS:
+            return result
+        if self._fallback is None:
+            self._fallback = NMPC(
+                self.spec, variant=self.variant, initial_guess=self.initial_guess_mode
+            )
+        self._fallback._prev = prev
+        rescue = self._fallback._step(x, t, parameters)
+        if not rescue.status.applied:
+            return result
+        self._prev = self._fallback._prev
+        both = (result.timings, rescue.timings)
+        return replace(
+            rescue,
+            status=StepStatus.FALLBACK,
+            qp_status=f"{result.qp_status}; ipopt {rescue.qp_status}",
+            solver=self.solver_name,
+            message=f"fatrop reported {result.qp_status}; ipopt solved the step (fallback)",
+            iterations=result.iterations + rescue.iterations,
+            qp_iterations=np.concatenate([result.qp_iterations, rescue.qp_iterations]),
+            time_s=result.time_s + rescue.time_s,
+            timings=Timings(
+                *(np.concatenate([getattr(t, f.name) for t in both]) for f in fields(Timings))
+            ),
+            settings=dict(self.settings),
+        )
+
+    def _step(self, x: np.ndarray, t: float, parameters: Mapping[str, float] | None) -> StepResult:
+        """One solve of Eq. (8) by this controller's NLP solver (see :meth:`step`)."""
         system = self.model.system
         x = validate.state(x, system.n)
         t = check_time(t)

@@ -12,7 +12,7 @@ from impc_framework.bench.worker import ERROR
 
 CELL = ("spec", "method", "solver", "horizon", "mcbf", "gamma", "policy", "accuracy")
 # Statuses whose step yields an input (reaching j_max included, as the paper counted it).
-APPLIED = ("converged", "max_iterations")
+APPLIED = ("converged", "max_iterations", "fallback")
 # Steps that yield no input (``inaccurate`` too, as the paper counted OSQP's); ``error`` trials
 # are counted apart.
 NOT_APPLIED = ("infeasible", "inaccurate", "solver_error")
@@ -37,12 +37,14 @@ def summarize(
     Returns
     -------
     DataFrame
-        ``by`` columns, then ``trials``; ``feasible`` (status converged or max_iterations);
+        ``by`` columns, then ``trials``; ``feasible`` (status converged, max_iterations or
+        fallback);
         ``mean_s``, ``std_s`` (ddof 1), ``median_s``, ``p90_s`` of the step's wall time over
         feasible trials (the paper's mean ± std leaves infeasible ones out);
         ``infeasible_rate`` (infeasible, inaccurate or solver_error, over all trials, as the
         paper);
-        ``max_iterations_rate`` (j_max reached, counted feasible); ``errors`` (trials whose
+        ``max_iterations_rate`` (j_max reached, counted feasible); ``fallbacks`` (steps
+        another NLP solver answered, counted feasible); ``errors`` (trials whose
         controller raised); ``mean_iterations`` over feasible trials; ``mean_solver_s`` the
         solver's own time summed over a step, over feasible trials.
     """
@@ -56,6 +58,7 @@ def summarize(
             feasible=status.isin(APPLIED),
             infeasible=status.isin(NOT_APPLIED),
             max_iterations=status.eq("max_iterations"),
+            fallbacks=status.eq("fallback"),
             errors=status.eq(ERROR),
         )
         .groupby(by, sort=True)
@@ -64,6 +67,7 @@ def summarize(
             feasible=("feasible", "sum"),
             infeasible=("infeasible", "sum"),
             max_iterations=("max_iterations", "sum"),
+            fallbacks=("fallbacks", "sum"),
             errors=("errors", "sum"),
         )
     )
@@ -91,6 +95,7 @@ def summarize(
         "p90_s",
         "infeasible_rate",
         "max_iterations_rate",
+        "fallbacks",
         "errors",
         "mean_iterations",
         "mean_solver_s",
