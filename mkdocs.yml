@@ -44,6 +44,7 @@ nav:
   - A changing world: changing-world.md
   - Choices to know about: choices.md
   - Study your own system: study.md
+  - Plugin matrix: plugin-matrix.md
   - Command line: cli.md
   - Python API: api.md
 exclude_docs: |
