@@ -27,6 +27,7 @@ from impc_framework.bench.grid import BENCH_METHODS, Grid, SpecSource
 from impc_framework.bench.sampling import StateSet
 from impc_framework.config import ACCURACY_PROFILES, ACCURACY_TIERS
 from impc_framework.errors import SpecError
+from impc_framework.plotting import resolve_plane
 from impc_framework.report import ReportDefinition, ReportResult, Study, run_report
 from impc_framework.solvers import get_solver, solver_names
 
@@ -64,20 +65,6 @@ SPEC_REPORT = ReportDefinition(
         ),
     ),
 )
-
-
-def _plane_indices(spec, plane: Sequence[str] | None) -> tuple[int, int] | None:
-    """State indices of ``plane`` (two distinct state names of ``spec``), or ``None``.
-
-    Placeholder for ``impc_framework.plotting.resolve_plane`` until it is on main.
-    """
-    if plane is None:
-        return None
-    names = list(spec.model.system.states)
-    plane = list(plane)
-    if len(plane) != 2 or len(set(plane)) != 2 or not set(plane) <= set(names):
-        raise SpecError("plane", ",".join(plane), f"must be two distinct states of {names}")
-    return names.index(plane[0]), names.index(plane[1])
 
 
 def _file_hash(origin: str) -> str:
@@ -298,7 +285,7 @@ def plan_study(
     chosen_plane = None
     if plane is not None:
         chosen_plane = tuple(name.strip() for name in plane)
-        _plane_indices(base, chosen_plane)
+        resolve_plane(base, chosen_plane)
     plan = StudyPlan(
         spec=str(spec),
         solvers=solvers,

@@ -368,7 +368,9 @@ def test_a_state_at_rest_inside_its_box_is_never_called_infeasible():
     from impc_framework.controller import IterativeMPC
     from impc_framework.results import StepStatus
 
-    spec = load_spec(Path(__file__).resolve().parent.parent / "examples/double_integrator_3d.yaml")
+    spec = load_spec(
+        Path(__file__).resolve().parent.parent / "examples/double_integrator_sphere.yaml"
+    )
     result = IterativeMPC(spec, "osqp").step(spec.initial_state)
     assert result.status is StepStatus.CONVERGED, result.message
     system = spec.model.system
