@@ -9,6 +9,7 @@ from impc_framework.config import ConvergenceConfig, MPCConfig
 from impc_framework.controller import IterativeMPC, StepResult, StepStatus, Timings
 from impc_framework.errors import SolverNotFound, SpecError
 from impc_framework.model import (
+    AgentLayout,
     Barrier,
     Circle,
     Ellipse,
@@ -18,6 +19,7 @@ from impc_framework.model import (
     Spec,
     System,
     World,
+    agents,
     builtin_specs,
     load_spec,
     relative_degree,
@@ -29,6 +31,7 @@ __version__ = "0.1.0"
 
 __all__ = [
     "CFTOC",
+    "AgentLayout",
     "Barrier",
     "Circle",
     "ConvergenceConfig",
@@ -50,6 +53,7 @@ __all__ = [
     "Trajectory",
     "World",
     "__version__",
+    "agents",
     "builtin_specs",
     "get_solver",
     "load_spec",

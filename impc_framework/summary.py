@@ -52,6 +52,9 @@ class RunSummary:
     ``h(x_t) < 0``; ``max_iterations_steps`` the steps that stopped at ``j_max`` (their input
     was applied, as in Algorithm 1); ``infeasible_steps`` the steps the solver declared
     infeasible; ``solver_errors`` every other failed step, with the solver's own message.
+    A spec of several agents adds the least distance between two agents over the run,
+    recomputed from the states (``min_pairwise_distance``, ``None`` for one robot), and each
+    agent's final distance to its target (``agent_final_distances``).
     """
 
     name: str
@@ -74,6 +77,8 @@ class RunSummary:
     mean_iterations: float
     max_iterations: int
     mean_step_time_s: float
+    min_pairwise_distance: float | None = None
+    agent_final_distances: tuple[float, ...] = ()
 
     @property
     def safe(self) -> bool:
@@ -141,6 +146,7 @@ def summarize_run(spec: Spec, traj: Trajectory, stall: StallTest | None = None) 
         for t in by_status[StepStatus.SOLVER_ERROR]
     )
     iters = [r.iterations for r in traj.results] or [0]
+    team = spec.agents
     return RunSummary(
         name=spec.name,
         method=traj.method,
@@ -164,6 +170,12 @@ def summarize_run(spec: Spec, traj: Trajectory, stall: StallTest | None = None) 
         mean_iterations=float(np.mean(iters)),
         max_iterations=int(max(iters)),
         mean_step_time_s=float(np.mean([r.time_s for r in traj.results] or [np.nan])),
+        min_pairwise_distance=None if team is None else team.min_pairwise_distance(traj.states),
+        agent_final_distances=()
+        if team is None
+        else team.final_distances(
+            traj.states[-1], spec.target_at(traj.times[-1], traj.parameters[-1])
+        ),
     )
 
 
@@ -231,6 +243,12 @@ def summary_table(summary: RunSummary, title: str):
     table.add_row("stalled", "STALLED" if summary.stalled else "no")
     table.add_row("final state", np.array2string(np.array(summary.final_state), precision=3))
     table.add_row("final distance to target", f"{summary.final_distance:.4f}")
+    if summary.min_pairwise_distance is not None:
+        table.add_row("min distance between agents", f"{summary.min_pairwise_distance:.4f}")
+        table.add_row(
+            "each agent's final distance",
+            ", ".join(f"{d:.3f}" for d in summary.agent_final_distances),
+        )
     table.add_row(
         "iterations per step",
         f"mean {summary.mean_iterations:.1f}, max {summary.max_iterations}",

@@ -10,12 +10,15 @@ from impc_framework.model.barriers import (
     relative_degree,
 )
 from impc_framework.model.expressions import FUNCTIONS, parse_expression
+from impc_framework.model.multi_agent import AgentLayout
 from impc_framework.model.spec import Spec, builtin_specs, load_spec
 from impc_framework.model.system import System
+from impc_framework.model.team import agents
 from impc_framework.model.world import Reference, World
 
 __all__ = [
     "FUNCTIONS",
+    "AgentLayout",
     "Barrier",
     "Circle",
     "Ellipse",
@@ -26,6 +29,7 @@ __all__ = [
     "Spec",
     "System",
     "World",
+    "agents",
     "builtin_specs",
     "load_spec",
     "parse_expression",

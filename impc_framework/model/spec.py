@@ -29,6 +29,7 @@ from impc_framework.errors import SpecError
 from impc_framework.model.barriers import Barrier, Circle, Ellipse, Halfspace, Model, Polygon
 from impc_framework.model.documents import load_document
 from impc_framework.model.expressions import parse_expression
+from impc_framework.model.multi_agent import AgentLayout, expand_agents
 from impc_framework.model.system import System
 from impc_framework.model.world import Reference, World
 
@@ -77,7 +78,8 @@ _COMMON_BARRIER_KEYS = {"type", "name", "linearization", "relative_degree"}
 class Spec:
     """A resolved spec: what :class:`IterativeMPC` and :func:`simulate` need.
 
-    ``initial_state: (n,)``; ``steps`` time steps of closed loop; ``solver`` a plugin name.
+    ``initial_state: (n,)``; ``steps`` time steps of closed loop; ``solver`` a plugin name;
+    ``agents`` where each agent lives when the spec was expanded from an ``agents`` block.
     """
 
     name: str
@@ -88,6 +90,7 @@ class Spec:
     solver: str
     source: str
     reference: Reference | None = None
+    agents: AgentLayout | None = None
 
     def with_mpc(self, **changes: Any) -> Spec:
         """A copy with MPC fields changed (validated again); a new ``target`` or ``input_ref``
@@ -163,6 +166,7 @@ class Spec:
                 if self.reference is not None and self.reference.varies
                 else {}
             ),
+            **({"agents": self.agents.describe(self.model.system.states)} if self.agents else {}),
         }
 
 
@@ -520,6 +524,9 @@ def load_spec(
             f"unknown keyword overrides; allowed: {', '.join(sorted(_MPC_KEYS))}",
         )
     data, origin = read_spec(source)
+    agents = None
+    if "agents" in data:
+        data, agents = expand_agents(data, origin, read_spec)
     d = _check_keys(data, _TOP_KEYS, "spec", ["system"])
     system, names = _system(d["system"])
     parameters = d.get("parameters") or {}
@@ -564,4 +571,4 @@ def load_spec(
     if not isinstance(chosen, str):
         raise SpecError("solver", chosen, "must be a solver name")
     chosen = _profile_solver(mpc.accuracy, chosen, explicit=solver is not None)
-    return Spec(model.name, model, mpc, x0, steps, chosen, origin, reference)
+    return Spec(model.name, model, mpc, x0, steps, chosen, origin, reference, agents)
