@@ -212,6 +212,36 @@ def growth(rows: list[dict]) -> list[dict]:
     return fits
 
 
+def _write(args: argparse.Namespace, caps: list[int], rows: list[dict], argv) -> None:
+    record = {
+        "benchmark": "agents",
+        "command": "python benchmarks/agents.py "
+        + " ".join(sys.argv[1:] if argv is None else argv),
+        "seed": SEED,
+        "settings": {
+            "counts": args.counts,
+            "families": args.families,
+            "steps": args.steps,
+            "nmpc_steps": caps,
+            "time_cap_s": args.time_cap,
+            "jit_max_agents": args.jit_max_agents,
+            "separation_radius": SEPARATION,
+            "success_radius": SUCCESS_RADIUS,
+            "horizon": 24,
+            "mcbf": 2,
+        },
+        "rows": rows,
+        "fits": growth(rows),
+        "versions": versions(),
+        "machine": machine(),
+        "created_at": now(),
+    }
+    args.json.parent.mkdir(parents=True, exist_ok=True)
+    tmp = args.json.with_suffix(".tmp")
+    tmp.write_text(json.dumps(record, indent=1) + "\n")
+    tmp.replace(args.json)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--quick", action="store_true", help="2 and 4 agents, 15 steps (CI)")
@@ -222,15 +252,15 @@ def main(argv: list[str] | None = None) -> int:
         "--nmpc-steps",
         type=int,
         nargs="+",
-        default=[80, 80, 20, 5],
+        default=[80, 40, 15, 4],
         help="NMPC steps per count (one number, or one per --counts entry)",
     )
-    parser.add_argument("--time-cap", type=float, default=150.0, help="s of NMPC steps per case")
-    parser.add_argument("--jit-max-agents", type=int, default=8)
+    parser.add_argument("--time-cap", type=float, default=120.0, help="s of NMPC steps per case")
+    parser.add_argument("--jit-max-agents", type=int, default=2)
     parser.add_argument("--json", type=Path, help="write the record here")
     args = parser.parse_args(argv)
     if args.quick:
-        args.counts, args.steps, args.nmpc_steps = [2, 4], 15, [15]
+        args.counts, args.steps, args.nmpc_steps, args.jit_max_agents = [2, 4], 15, [15], 0
     caps = args.nmpc_steps * len(args.counts) if len(args.nmpc_steps) == 1 else args.nmpc_steps
     if len(caps) != len(args.counts):
         parser.error("--nmpc-steps needs one number or one per --counts entry")
@@ -256,38 +286,13 @@ def main(argv: list[str] | None = None) -> int:
                     ),
                     flush=True,
                 )
-    fits = growth(rows)
-    for fit in fits:
+            if args.json:  # after every case: an interrupted study keeps what it measured
+                _write(args, caps, rows, argv)
+    for fit in growth(rows):
         print(
             f"fit {fit['family']:18s} {fit['contender']:12s} time ∝ agents^{fit['exponent']:.2f} "
             f"(R² {fit['r2']:.3f}, agents {fit['agents']})"
         )
-    if args.json:
-        record = {
-            "benchmark": "agents",
-            "command": "python benchmarks/agents.py "
-            + " ".join(sys.argv[1:] if argv is None else argv),
-            "seed": SEED,
-            "settings": {
-                "counts": args.counts,
-                "families": args.families,
-                "steps": args.steps,
-                "nmpc_steps": caps,
-                "time_cap_s": args.time_cap,
-                "jit_max_agents": args.jit_max_agents,
-                "separation_radius": SEPARATION,
-                "success_radius": SUCCESS_RADIUS,
-                "horizon": 24,
-                "mcbf": 2,
-            },
-            "rows": rows,
-            "fits": fits,
-            "versions": versions(),
-            "machine": machine(),
-            "created_at": now(),
-        }
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(record, indent=1) + "\n")
     return 0
 
 

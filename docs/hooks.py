@@ -2,8 +2,9 @@
 
 - ``cli.md``: the help of every ``impc`` command, rendered by the CLI (so it cannot drift).
 - ``gallery.md`` and ``gallery/*.png``: every spec in ``examples/`` run in closed loop, with
-  its summary, its plot and its source. The examples are globbed, so a new file there appears
-  here without an edit.
+  its summary, its plot and its source (a spec of several agents also gets an animation,
+  ``gallery/*.gif``). The examples are globbed, so a new file there appears here without an
+  edit.
 """
 
 from __future__ import annotations
@@ -105,7 +106,17 @@ def _description(text: str) -> str:
     return " ".join(lines)
 
 
-def _gallery_entry(path: Path) -> tuple[str, bytes]:
+def _animation(spec, traj) -> bytes:
+    """The closed loop as a GIF (every agent's path, disc and prediction per frame)."""
+    import tempfile
+
+    from impc_framework.animation import animate_closed_loop
+
+    with tempfile.TemporaryDirectory() as folder:
+        return animate_closed_loop(spec, traj, Path(folder) / "run.gif", dpi=60).read_bytes()
+
+
+def _gallery_entry(path: Path) -> tuple[str, bytes, bytes | None]:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -137,6 +148,15 @@ def _gallery_entry(path: Path) -> tuple[str, bytes]:
         f"![{spec.name}: closed loop, barriers, start, target and predicted horizons]"
         f"(gallery/{path.stem}.png)",
         "",
+        *(
+            [
+                f"![{spec.name}: every agent's path, separation disc and prediction, step by"
+                f" step](gallery/{path.stem}.gif)",
+                "",
+            ]
+            if spec.agents is not None
+            else []
+        ),
         "| quantity | value |",
         "|---|---|",
         f"| system | {system.n} states, {system.q} inputs, `{system.integrator}`, "
@@ -152,6 +172,17 @@ def _gallery_entry(path: Path) -> tuple[str, bytes]:
         f"| min h on the plant | {summary.min_h:.4f} ({verdict}) |",
         f"| final distance to target | {summary.final_distance:.4f} "
         f"(from {summary.initial_distance:.3g}) after {summary.steps_run} steps |",
+        *(
+            [
+                f"| min distance between agents | {summary.min_pairwise_distance:.4f}"
+                f" (separation {spec.agents.separation:g}) |",
+                "| each agent's final distance | "
+                + ", ".join(f"{d:.3f}" for d in summary.agent_final_distances)
+                + " |",
+            ]
+            if spec.agents is not None
+            else []
+        ),
         f"| QPs per step | mean {summary.mean_iterations:.1f}, max {summary.max_iterations} |",
         f"| trouble | {'; '.join(summary.problems) or 'none'} |",
         "",
@@ -164,7 +195,8 @@ def _gallery_entry(path: Path) -> tuple[str, bytes]:
         "    ```",
         "",
     ]
-    return "\n".join(md), buffer.getvalue()
+    gif = _animation(spec, traj) if spec.agents is not None else None
+    return "\n".join(md), buffer.getvalue(), gif
 
 
 def gallery_page(config) -> tuple[str, list[File]]:
@@ -182,9 +214,11 @@ def gallery_page(config) -> tuple[str, list[File]]:
     ]
     images = []
     for path in example_paths():
-        md, png = _gallery_entry(path)
+        md, png, gif = _gallery_entry(path)
         parts.append(md)
         images.append(File.generated(config, f"gallery/{path.stem}.png", content=png))
+        if gif is not None:
+            images.append(File.generated(config, f"gallery/{path.stem}.gif", content=gif))
     return "\n".join(parts), images
 
 

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from impc_framework.agent_drawing import agent_frames
 from impc_framework.errors import SpecError
 from impc_framework.model.spec import Spec
 from impc_framework.plotting import draw_closed_loops, position_plane
@@ -87,6 +88,9 @@ def animate_closed_loop(
         status = traj.results[t].status.value if t < T else traj.status
         title.set_text(f"{spec.name}: t = {t} ({t * dt:.1f} s), step {status}")
         return done, now, plan, title
+
+    if spec.agents is not None:
+        frame = agent_frames(ax, spec, traj, title)  # every agent instead of agent 1
 
     frames = len(traj.states) if traj.status == "completed" else T
     anim = animation.FuncAnimation(fig, frame, frames=max(frames, 1), blit=False)

@@ -211,9 +211,15 @@ def draw_closed_loops(
     ``runs``: ``(label, Trajectory)`` or ``(label, Trajectory, matplotlib line style)``;
     ``unit`` labels the axes (``"m"``). The axes are limited to :func:`view_box` of the
     paths, start, target, the predictions drawn and the circles and ellipses the path passes;
-    every barrier is clipped to that box, which is returned.
+    every barrier is clipped to that box, which is returned. A spec of several agents is
+    drawn agent by agent (:func:`~impc_framework.agent_drawing.draw_agents`).
     """
     from matplotlib import patches
+
+    if spec.agents is not None:
+        from impc_framework.agent_drawing import draw_agents  # builds on this module
+
+        return draw_agents(ax, spec, runs, unit=unit, predictions=predictions)
 
     i, j = position_plane(spec)
     first = runs[0][1]

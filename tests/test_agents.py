@@ -123,9 +123,14 @@ def test_unicycle_heading_points_at_the_target():
     assert [b.name for b in spec.model.barriers][:4] == [f"obstacle_{a}" for a in range(1, 5)]
 
 
-def test_summary_counts_pairwise_distance_and_each_agent():
+@pytest.fixture(scope="module")
+def two_agents():
     spec = load_spec(document(members=MEMBERS[:2]))
-    traj = simulate(IterativeMPC(spec))
+    return spec, simulate(IterativeMPC(spec))
+
+
+def test_summary_counts_pairwise_distance_and_each_agent(two_agents):
+    spec, traj = two_agents
     summary = summarize_run(spec, traj)
     P = traj.states[:, [0, 1, 4, 5]].reshape(-1, 2, 2)
     assert summary.min_pairwise_distance == pytest.approx(
@@ -185,3 +190,27 @@ def test_stacked_names_that_clash_are_refused():
     with pytest.raises(SpecError, match="clash") as err:
         load_spec(doc)
     assert err.value.field == "agents"
+
+
+def test_plot_and_animation_draw_every_agent(two_agents, tmp_path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from matplotlib.patches import Circle
+    from PIL import Image
+
+    from impc_framework.animation import animate_closed_loop
+    from impc_framework.plotting import plot_trajectories
+
+    spec, traj = two_agents
+    fig = plot_trajectories(spec, [("impc", traj)], predictions=[0, 2])
+    ax = fig.axes[0]
+    labels = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert {"agent 1", "agent 2", "separation disc r = 0.3"} <= set(labels)
+    assert not any("separation_1_2" in label for label in labels)  # no "not drawn" entries
+    discs = [p for p in ax.patches if isinstance(p, Circle) and p.radius == pytest.approx(0.3)]
+    ends = traj.states[-1, [0, 1, 4, 5]].reshape(2, 2)
+    np.testing.assert_allclose(sorted(tuple(d.center) for d in discs), sorted(map(tuple, ends)))
+    assert len([line for line in ax.lines if line.get_gid() == "prediction"]) == 2 * 2
+    gif = animate_closed_loop(spec, traj, tmp_path / "run.gif", dpi=40)
+    assert Image.open(gif).n_frames == len(traj.states)
