@@ -7,14 +7,15 @@ around a central pillar of radius 0.5 m. N = 24, m_cbf = 2, γ = 0.4 (the unicyc
 
 Contenders, each on its own closed loop, stepped **interleaved** (at every time step each
 contender takes its step in an order rotated per step): the default iMPC (PIQP, trust region),
-the NMPC baseline on IPOPT and on FATROP with JIT (without JIT above ``--jit-max-agents``:
-the C compile of those NLPs takes minutes). Per case and contender: build time (apart), time
-per closed-loop step (mean, median, p90), QPs per step (iMPC) or NLP iterations per step,
-safety recomputed from the states (least pairwise distance, least obstacle ``h``), success
-(every agent within 0.3 m of its target at the end) and speed-ups over the iMPC on the steps
-both ran. The NMPC runs are bounded (``--nmpc-steps``, ``--time-cap``): where they stop early,
-the record says so and success is not judged. The growth exponent in the number of agents is
-a least-squares fit of ``log(median step time)`` on ``log(agents)``.
+the NMPC baseline on IPOPT and on FATROP with JIT up to ``--jit-max-agents`` (default 2; above
+it FATROP runs without JIT: the C compile of the larger NLPs takes minutes on a loaded
+machine). Per case and contender: build time (apart), time per closed-loop step (mean,
+median, p90), QPs per step (iMPC) or NLP iterations per step, safety recomputed from the
+states (least pairwise distance, least obstacle ``h``), success (every agent within 0.3 m of
+its target at the end) and speed-ups over the iMPC on the steps both ran. The NMPC runs are
+bounded (``--nmpc-steps``, ``--time-cap``): where they stop early, the record says so and
+success is not judged. The growth exponent in the number of agents is a least-squares fit of
+``log(median step time)`` on ``log(agents)``.
 
 Usage::
 
@@ -184,13 +185,13 @@ def run_case(family: str, count: int, steps: int, nmpc_steps: int, cap: float, j
 def growth(rows: list[dict]) -> list[dict]:
     """Per family and contender: ``median step time ≈ c · agents^p``, least squares in logs."""
     fits = []
-    keys = sorted({(r["family"], r["contender"].split("+")[0]) for r in rows})
+    keys = sorted({(r["family"], r["contender"]) for r in rows})
     for family, contender in keys:
         pts = [
             (r["agents"], r["median_ms"])
             for r in rows
             if r["family"] == family
-            and r["contender"].split("+")[0] == contender
+            and r["contender"] == contender
             and np.isfinite(r["median_ms"])
         ]
         if len(pts) < 2:

@@ -90,6 +90,14 @@ STUDIES: tuple[Study, ...] = (
         ("speed_cold", "speed_loop", "speed_targets"),
         ("out_dir", "quick", "seed"),
     ),
+    # Reads benchmarks/results/agents.json (python benchmarks/agents.py --json), quick or not.
+    Study(
+        "agents",
+        "Many agents — time per step against the number of agents",
+        ("agents_time_vs_agents",),
+        ("agents_scaling", "agents_fit"),
+        ("out_dir", "quick", "seed"),
+    ),
 )
 
 # The report's opening text and its explanations belong to the studies, not to this runner:
