@@ -190,9 +190,7 @@ def growth(rows: list[dict]) -> list[dict]:
         pts = [
             (r["agents"], r["median_ms"])
             for r in rows
-            if r["family"] == family
-            and r["contender"] == contender
-            and np.isfinite(r["median_ms"])
+            if r["family"] == family and r["contender"] == contender and np.isfinite(r["median_ms"])
         ]
         if len(pts) < 2:
             continue
