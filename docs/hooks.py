@@ -2,7 +2,7 @@
 
 - ``cli.md``: the help of every ``impc`` command, rendered by the CLI (so it cannot drift).
 - ``gallery.md`` and ``gallery/*.png``: every spec in ``examples/`` run in closed loop, with
-  its summary, its plot and its source (a spec of several agents also gets an animation,
+  its summary, its plot and its source (those in ``ANIMATED`` also get an animation,
   ``gallery/*.gif``). The examples are globbed, so a new file there appears here without an
   edit.
 """
@@ -20,6 +20,8 @@ EXAMPLES = ROOT / "examples"
 SPEC_SUFFIXES = (".yaml", ".yml", ".toml")
 # The paper's case study opens the gallery; the rest follow by name.
 FIRST = ("unicycle",)
+# Examples shown as an animation too (a GIF of every step costs a minute on a loaded machine).
+ANIMATED = ("agents_swap",)
 
 CLI_COMMANDS = (
     (),
@@ -107,7 +109,7 @@ def _description(text: str) -> str:
 
 
 def _animation(spec, traj) -> bytes:
-    """The closed loop as a GIF (every agent's path, disc and prediction per frame)."""
+    """The closed loop as a GIF, one frame per step."""
     import tempfile
 
     from impc_framework.animation import animate_closed_loop
@@ -154,7 +156,7 @@ def _gallery_entry(path: Path) -> tuple[str, bytes, bytes | None]:
                 f" step](gallery/{path.stem}.gif)",
                 "",
             ]
-            if spec.agents is not None
+            if path.stem in ANIMATED
             else []
         ),
         "| quantity | value |",
@@ -195,7 +197,7 @@ def _gallery_entry(path: Path) -> tuple[str, bytes, bytes | None]:
         "    ```",
         "",
     ]
-    gif = _animation(spec, traj) if spec.agents is not None else None
+    gif = _animation(spec, traj) if path.stem in ANIMATED else None
     return "\n".join(md), buffer.getvalue(), gif
 
 

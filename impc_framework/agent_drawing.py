@@ -70,8 +70,10 @@ def draw_agents(
     start = team.positions(spec.initial_state)[0]
     target = team.positions(spec.mpc.target)[0]
     path = paths[0]
+    # The first run's own style may fade it (an animation's background); colours stay per agent.
+    alpha = runs[0][2].get("alpha", 1.0) if len(runs[0]) > 2 else 1.0
     for a, color in enumerate(colors):
-        ax.plot(*path[:, a].T, color=color, lw=1.5, zorder=3, label=f"agent {a + 1}")
+        ax.plot(*path[:, a].T, color=color, lw=1.5, alpha=alpha, zorder=3, label=f"agent {a + 1}")
         ax.plot(*start[a], "D", color=color, ms=5, zorder=4)
         ax.plot(*target[a], "*", color=color, ms=10, mec="k", mew=0.4, zorder=4)
         ax.add_patch(
@@ -138,9 +140,7 @@ def agent_frames(ax, spec: Spec, traj: Trajectory, title) -> Callable[[int], tup
             plans[a].set_data(*(plan[:, a].T if plan is not None else ([], [])))
         status = traj.results[t].status.value if t < T else traj.status
         gap = team.min_pairwise_distance(traj.states[t])
-        title.set_text(
-            f"{spec.name}: t = {t} ({t * dt:.1f} s), step {status}, closest pair {gap:.2f}"
-        )
+        title.set_text(f"{spec.name}: t = {t * dt:.1f} s, {status}, closest pair {gap:.2f} m")
         return (*done, *discs, *plans, title)
 
     return frame
