@@ -214,3 +214,11 @@ def test_plot_and_animation_draw_every_agent(two_agents, tmp_path):
     assert len([line for line in ax.lines if line.get_gid() == "prediction"]) == 2 * 2
     gif = animate_closed_loop(spec, traj, tmp_path / "run.gif", dpi=40)
     assert Image.open(gif).n_frames == len(traj.states)
+
+
+def test_names_are_renamed_token_by_token():
+    from impc_framework.model.expressions import rename_names
+
+    text = "xv*cos(x) + x^2 - x_1"
+    assert rename_names(text, {"x": "x_2"}) == "xv*cos(x_2) + x_2^2 - x_1"
+    assert rename_names(0.5, {"x": "x_2"}) == 0.5

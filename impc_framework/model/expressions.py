@@ -22,7 +22,7 @@ import casadi as ca
 from impc_framework import limits, validate
 from impc_framework.errors import SpecError
 
-__all__ = ["FUNCTIONS", "parse_expression"]
+__all__ = ["FUNCTIONS", "parse_expression", "rename_names"]
 
 FUNCTIONS: Mapping[str, Callable] = MappingProxyType(
     {
@@ -57,6 +57,23 @@ _UNARYOPS: Mapping[type, Callable] = MappingProxyType(
 )
 
 
+def _substitute_tokens(text: str, replacement: Callable[[tokenize.TokenInfo], str | None]) -> str:
+    """``text`` with every token for which ``replacement`` gives a string replaced by it; the
+    rest of the text, spacing included, is kept as written."""
+    lines = io.StringIO(text).readlines()
+    starts = [0]
+    for line in lines:
+        starts.append(starts[-1] + len(line))
+    hits = []
+    for tok in tokenize.generate_tokens(io.StringIO(text).readline):
+        new = replacement(tok)
+        if new is not None:
+            hits.append((starts[tok.start[0] - 1] + tok.start[1], len(tok.string), new))
+    for offset, size, new in reversed(hits):
+        text = text[:offset] + new + text[offset + size :]
+    return text
+
+
 def _caret_to_pow(text: str) -> str:
     """Rewrite every ``^`` operator token as ``**``.
 
@@ -64,18 +81,22 @@ def _caret_to_pow(text: str) -> str:
     the lowest arithmetic precedence (``x^2 + 1`` would mean ``x^(2+1)``). Rewriting the token gives
     it the precedence and right associativity of ``**``, which is what users mean.
     """
-    lines = io.StringIO(text).readlines()
-    starts = [0]
-    for line in lines:
-        starts.append(starts[-1] + len(line))
-    offsets = [
-        starts[tok.start[0] - 1] + tok.start[1]
-        for tok in tokenize.generate_tokens(io.StringIO(text).readline)
-        if tok.type == tokenize.OP and tok.string == "^"
-    ]
-    for offset in reversed(offsets):
-        text = text[:offset] + "**" + text[offset + 1 :]
-    return text
+    return _substitute_tokens(
+        text, lambda tok: "**" if tok.type == tokenize.OP and tok.string == "^" else None
+    )
+
+
+def rename_names(text: str | int | float, mapping: Mapping[str, str]) -> str | int | float:
+    """An expression with every name in ``mapping`` replaced (numbers pass through unchanged).
+
+    Token by token, so a name inside a longer one (``x`` in ``xv``) is never touched; call it
+    on text :func:`parse_expression` accepted (it does not check the grammar itself).
+    """
+    if not isinstance(text, str):
+        return text
+    return _substitute_tokens(
+        text, lambda tok: mapping.get(tok.string) if tok.type == tokenize.NAME else None
+    )
 
 
 def parse_expression(

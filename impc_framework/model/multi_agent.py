@@ -11,16 +11,14 @@ the spec's barriers (obstacles) once per agent, the weights block-diagonal, the 
 initial states stacked. The layers below see a spec like any other; only :class:`AgentLayout`
 (``Spec.agents``) remembers where each agent lives, for plots, summaries and the JSON record.
 
-Names are substituted token by token after the whitelist parser accepted every expression
-(:func:`parse_expression`), so nothing is evaluated and a name inside a longer one is never
-touched.
+Names are substituted token by token (:func:`rename_names`) after the whitelist parser
+accepted every expression (:func:`parse_expression`), so nothing is evaluated and a name
+inside a longer one is never touched.
 """
 
 from __future__ import annotations
 
-import io
 import math
-import tokenize
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from itertools import combinations
@@ -33,7 +31,7 @@ import numpy as np
 from impc_framework import validate
 from impc_framework.config import weight_matrix
 from impc_framework.errors import SpecError
-from impc_framework.model.expressions import parse_expression
+from impc_framework.model.expressions import parse_expression, rename_names
 
 _AGENTS_KEYS = {"model", "separation", "members", "antipodal"}
 _SEPARATION_KEYS = {"radius", "position"}
@@ -121,28 +119,6 @@ def agent_name(name: str, agent: int) -> str:
     The suffix after the last underscore is the agent, so two different names never meet.
     """
     return f"{name}_{agent}"
-
-
-def _rename(text: Any, mapping: Mapping[str, str]) -> Any:
-    """``text`` with every name token in ``mapping`` replaced (numbers pass through).
-
-    Called only on expressions :func:`parse_expression` accepted, so the tokens are the
-    whitelist's: names, numbers, operators and parentheses.
-    """
-    if not isinstance(text, str):
-        return text
-    lines = io.StringIO(text).readlines()
-    starts = [0]
-    for line in lines:
-        starts.append(starts[-1] + len(line))
-    hits = [
-        (starts[tok.start[0] - 1] + tok.start[1], tok.string)
-        for tok in tokenize.generate_tokens(io.StringIO(text).readline)
-        if tok.type == tokenize.NAME and tok.string in mapping
-    ]
-    for offset, name in reversed(hits):
-        text = text[:offset] + mapping[name] + text[offset + len(name) :]
-    return text
 
 
 def _mapping(data: Any, allowed: set[str], field: str, required: Sequence[str] = ()) -> dict:
@@ -343,7 +319,7 @@ def expand_agents(
     stacked["states"] = [r[s] for r in renames for s in states]
     stacked["inputs"] = [r[u] for r in renames for u in inputs]
     stacked["dynamics"] = {
-        r[k]: _rename(v, r) for r in renames for k, v in dynamics.items() if k in r
+        r[k]: rename_names(v, r) for r in renames for k, v in dynamics.items() if k in r
     }
     for key, size in (("state_bounds", n), ("input_bounds", q)):
         bounds = system.get(key)
@@ -367,7 +343,7 @@ def expand_agents(
                 copy["position"] = [r.get(p, p) for p in _names(b["position"], "position")]
             if "h" in b:
                 parse_expression(b["h"], names, field=f"barriers[{index}].h")
-                copy["h"] = _rename(b["h"], r)
+                copy["h"] = rename_names(b["h"], r)
             barriers.append(copy)
     pairs = tuple(combinations(range(count), 2))
     pair_names = tuple(f"separation_{a + 1}_{b + 1}" for a, b in pairs)
