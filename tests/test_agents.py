@@ -222,3 +222,23 @@ def test_names_are_renamed_token_by_token():
     text = "xv*cos(x) + x^2 - x_1"
     assert rename_names(text, {"x": "x_2"}) == "xv*cos(x_2) + x_2^2 - x_1"
     assert rename_names(0.5, {"x": "x_2"}) == 0.5
+
+
+@pytest.mark.parametrize(
+    ("change", "field"),
+    [
+        ({"dynamics": {"x": "vx", "y": "vy", "vx": "ax"}}, "system.dynamics"),
+        (
+            {"dynamics": {"x": "vx", "y": "vy", "vx": "ax", "vy": "ay + import"}},
+            "system.dynamics.vy",
+        ),
+        ({"constants": {"g": "nine"}}, "system.constants.g"),
+    ],
+)
+def test_bad_robot_under_agents_is_one_line_naming_the_field(change, field):
+    doc = document(members=MEMBERS[:2])
+    doc["system"].update(change)
+    doc["parameters"] = 3
+    with pytest.raises(SpecError) as err:
+        load_spec(doc)
+    assert err.value.field == field and "\n" not in str(err.value)

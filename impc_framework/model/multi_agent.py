@@ -283,12 +283,15 @@ def expand_agents(
     inputs = _names(system.get("inputs"), "system.inputs")
     n, q = len(states), len(inputs)
     constants = system.get("constants") or {}
-    # Every one-robot expression through the whitelist first, with the one-robot names.
-    symbols = {s: ca.SX.sym(s) for s in [*states, *inputs]}
-    names = {**symbols, **(constants if isinstance(constants, Mapping) else {})}
+    constants = constants if isinstance(constants, Mapping) else {}
+    # Every one-robot expression through the whitelist first, with the one-robot names (the
+    # constants as symbols: their values are checked when the stacked spec is loaded).
+    names = {s: ca.SX.sym(str(s)) for s in [*states, *inputs, *constants]}
     dynamics = system.get("dynamics")
-    if not isinstance(dynamics, Mapping):
-        raise SpecError("system.dynamics", dynamics, "must map every state to an expression")
+    if not isinstance(dynamics, Mapping) or set(dynamics) != set(states):
+        raise SpecError(
+            "system.dynamics", dynamics, f"must map every state of {states} to an expression"
+        )
     for key, text in dynamics.items():
         parse_expression(text, names, field=f"system.dynamics.{key}")
 
@@ -310,7 +313,8 @@ def expand_agents(
     _check_separation(ends, pos, 2 * radius, field, "target")
 
     renames = [{s: agent_name(s, a) for s in [*states, *inputs]} for a in range(1, count + 1)]
-    taken = {*(constants if isinstance(constants, Mapping) else {}), *(doc.get("parameters") or {})}
+    parameters = doc.get("parameters")
+    taken = {*constants, *(parameters if isinstance(parameters, Mapping) else {})}
     clash = sorted(taken & {v for r in renames for v in r.values()})
     if clash:
         raise SpecError("agents", clash, "stacked names clash with constants or parameters")
@@ -318,9 +322,7 @@ def expand_agents(
     stacked = dict(system)
     stacked["states"] = [r[s] for r in renames for s in states]
     stacked["inputs"] = [r[u] for r in renames for u in inputs]
-    stacked["dynamics"] = {
-        r[k]: rename_names(v, r) for r in renames for k, v in dynamics.items() if k in r
-    }
+    stacked["dynamics"] = {r[k]: rename_names(v, r) for r in renames for k, v in dynamics.items()}
     for key, size in (("state_bounds", n), ("input_bounds", q)):
         bounds = system.get(key)
         if isinstance(bounds, Mapping):
