@@ -10,6 +10,7 @@ from impc_framework.config import ConvergenceConfig, MPCConfig
 from impc_framework.controller import IterativeMPC, StepResult, StepStatus, Timings
 from impc_framework.errors import SolverNotFound, SpecError
 from impc_framework.model import (
+    AgentLayout,
     Barrier,
     Circle,
     Ellipse,
@@ -19,6 +20,7 @@ from impc_framework.model import (
     Spec,
     System,
     World,
+    agents,
     builtin_specs,
     load_spec,
     relative_degree,
@@ -32,6 +34,7 @@ __all__ = [
     "CFTOC",
     "CompiledCFTOC",
     "AcadosNMPC",
+    "AgentLayout",
     "Barrier",
     "Circle",
     "ConvergenceConfig",
@@ -53,6 +56,7 @@ __all__ = [
     "Trajectory",
     "World",
     "__version__",
+    "agents",
     "builtin_specs",
     "get_solver",
     "load_spec",

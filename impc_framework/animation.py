@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from impc_framework.agent_drawing import agent_frames
 from impc_framework.errors import SpecError
 from impc_framework.model.spec import Spec
 from impc_framework.plotting import (
@@ -130,6 +131,9 @@ def animate_closed_loop(
         dynamic[:] = [done, now, plan, title, *sections]
         return dynamic
 
+    if spec.agents is not None:
+        frame = agent_frames(ax, spec, traj, title)  # every agent instead of agent 1
+
     frames = max(len(traj.states) if traj.status == "completed" else T, 1)
     path.parent.mkdir(parents=True, exist_ok=True)
     if writer_name == "pillow":
@@ -146,6 +150,9 @@ def _write_gif(fig, frame, frames: int, path: Path, fps: int) -> None:
     from PIL import Image
 
     canvas = fig.canvas
+    # What the frames change stays out of the background they are drawn on.
+    for artist in frame(0):
+        artist.set_animated(True)
     canvas.draw()
     background = canvas.copy_from_bbox(fig.bbox)
     rgb = []

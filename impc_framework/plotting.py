@@ -321,9 +321,15 @@ def draw_closed_loops(
     ellipses the path passes; every barrier is clipped to that box, which is returned. A
     barrier that moves, or depends on states off the plane, is drawn at ``instants`` times of
     the first run (its section through the run's other states then; ``0``: not drawn, only
-    its legend entry, as the animation does, which draws it in every frame).
+    its legend entry, as the animation does, which draws it in every frame). A spec of
+    several agents is drawn agent by agent (:func:`~impc_framework.agent_drawing.draw_agents`).
     """
     from matplotlib import patches
+
+    if spec.agents is not None:
+        from impc_framework.agent_drawing import draw_agents  # builds on this module
+
+        return draw_agents(ax, spec, runs, unit=unit, predictions=predictions)
 
     i, j = resolve_plane(spec, plane)
     first = runs[0][1]

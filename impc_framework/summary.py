@@ -59,6 +59,9 @@ class RunSummary:
     input from the input box (the applied input is its projection).
     ``nonfinite_steps`` the time indices of the plant states where some ``h`` is NaN or ±inf:
     nothing is known of their safety, so they are never counted safe.
+    A spec of several agents adds the least distance between two agents over the run,
+    recomputed from the states (``min_pairwise_distance``, ``None`` for one robot), and each
+    agent's final distance to its target (``agent_final_distances``).
     """
 
     name: str
@@ -88,6 +91,8 @@ class RunSummary:
     # What the solvers may leave outside the input box: the tier's tolerance times
     # ``max(1, max |input bound|)``, as they test a row; the table shows only more than that.
     input_tolerance: float = 0.0
+    min_pairwise_distance: float | None = None
+    agent_final_distances: tuple[float, ...] = ()
 
     @property
     def safe(self) -> bool:
@@ -171,6 +176,7 @@ def summarize_run(spec: Spec, traj: Trajectory, stall: StallTest | None = None) 
         for t in by_status[StepStatus.SOLVER_ERROR]
     )
     iters = [r.iterations for r in traj.results] or [0]
+    team = spec.agents
     return RunSummary(
         name=spec.name,
         method=traj.method,
@@ -199,6 +205,12 @@ def summarize_run(spec: Spec, traj: Trajectory, stall: StallTest | None = None) 
         nonfinite_steps=nonfinite,
         max_input_projection=max((r.input_projection for r in traj.results), default=0.0),
         input_tolerance=_input_tolerance(spec),
+        min_pairwise_distance=None if team is None else team.min_pairwise_distance(traj.states),
+        agent_final_distances=()
+        if team is None
+        else team.final_distances(
+            traj.states[-1], spec.target_at(traj.times[-1], traj.parameters[-1])
+        ),
     )
 
 
@@ -287,6 +299,12 @@ def summary_table(summary: RunSummary, title: str):
         table.add_row("input projected onto box", f"by at most {summary.max_input_projection:.3g}")
     table.add_row("final state", np.array2string(np.array(summary.final_state), precision=3))
     table.add_row("final distance to target", f"{summary.final_distance:.4f}")
+    if summary.min_pairwise_distance is not None:
+        table.add_row("min distance between agents", f"{summary.min_pairwise_distance:.4f}")
+        table.add_row(
+            "each agent's final distance",
+            ", ".join(f"{d:.3f}" for d in summary.agent_final_distances),
+        )
     table.add_row(
         "iterations per step",
         f"mean {summary.mean_iterations:.1f}, max {summary.max_iterations}",

@@ -31,6 +31,7 @@ from impc_framework.model.barriers import Barrier, Circle, Ellipse, Halfspace, M
 from impc_framework.model.documents import load_document
 from impc_framework.model.expressions import parse_expression
 from impc_framework.model.finite import check_spec_numbers
+from impc_framework.model.multi_agent import AgentLayout, expand_agents
 from impc_framework.model.system import System
 from impc_framework.model.world import Reference, World
 
@@ -81,7 +82,8 @@ class Spec:
 
     ``initial_state: (n,)``; ``steps`` time steps of closed loop; ``solver`` a plugin name;
     ``solver_options`` overrides of that plugin's options (the spec's ``solver.options``),
-    validated by the plugin when a controller is built.
+    validated by the plugin when a controller is built; ``agents`` where each agent lives when
+    the spec was expanded from an ``agents`` block.
     """
 
     name: str
@@ -93,6 +95,7 @@ class Spec:
     source: str
     reference: Reference | None = None
     solver_options: Mapping[str, Any] = field(default_factory=dict)
+    agents: AgentLayout | None = None
 
     def with_mpc(self, **changes: Any) -> Spec:
         """A copy with MPC fields changed (validated again); a new ``target`` or ``input_ref``
@@ -170,6 +173,7 @@ class Spec:
                 if self.reference is not None and self.reference.varies
                 else {}
             ),
+            **({"agents": self.agents.describe(self.model.system.states)} if self.agents else {}),
         }
 
 
@@ -547,6 +551,9 @@ def load_spec(
             f"unknown keyword overrides; allowed: {', '.join(sorted(_MPC_KEYS))}",
         )
     data, origin = read_spec(source)
+    agents = None
+    if "agents" in data:
+        data, agents = expand_agents(data, origin, read_spec)
     d = _check_keys(data, _TOP_KEYS, "spec", ["system"])
     system, names = _system(d["system"])
     parameters = d.get("parameters") or {}
@@ -592,7 +599,7 @@ def load_spec(
     chosen = _profile_solver(mpc.accuracy, solver or named, explicit=solver is not None)
     # The spec's options are its own solver's: another solver asked for runs at its defaults.
     options = options if chosen == named else {}
-    return Spec(model.name, model, mpc, x0, steps, chosen, origin, reference, options)
+    return Spec(model.name, model, mpc, x0, steps, chosen, origin, reference, options, agents)
 
 
 def _solver(value: Any) -> tuple[str, dict[str, Any]]:
