@@ -179,6 +179,33 @@ class ElasticConfig:
             raise SpecError("mpc.elastic.weight", w, "must be a finite number > 0")
 
 
+ESCAPE_TRIGGERS = ("stalled", "always")
+# Each seed is a full iteration from a cold guess on a stalled step: 64 bound a step's cost.
+MAX_ESCAPE_SEEDS = 64
+
+
+@dataclass(frozen=True)
+class EscapeConfig:
+    """The escape from deadlocks (:mod:`impc_framework.escape`), off unless ``mpc.escape``.
+
+    ``trigger``: ``stalled`` runs the escape on a step whose plan is stalled (the rule of
+    :class:`~impc_framework.stall.StallTest` on the planned inputs and terminal state),
+    ``always`` on every step. ``seeds``: how many initial input sequences are tried besides the
+    step's own plan (1 … 64); ``seed`` makes the sampled ones reproducible.
+    """
+
+    seeds: int = 8
+    trigger: str = "stalled"
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        validate.integer(self.seeds, "mpc.escape.seeds", minimum=1)
+        if self.seeds > MAX_ESCAPE_SEEDS:
+            raise SpecError("mpc.escape.seeds", self.seeds, f"must be at most {MAX_ESCAPE_SEEDS}")
+        validate.choice(self.trigger, ESCAPE_TRIGGERS, "mpc.escape.trigger")
+        validate.integer(self.seed, "mpc.escape.seed", minimum=0)
+
+
 @dataclass(frozen=True)
 class MPCConfig:
     """Everything that defines one CFTOC (Eq. (16)) and the iteration around it.
@@ -211,6 +238,8 @@ class MPCConfig:
     # within 1e-3 and reproduce the authors' iteration counts (DESIGN.md §5).
     accuracy: str = "mid"
     path: str = "fast"
+    # Off: the paper's figures are made without it (docs/deadlocks.md).
+    escape: EscapeConfig | None = None
 
     def __post_init__(self) -> None:
         validate.integer(self.horizon, "mpc.horizon", minimum=1)
@@ -250,6 +279,8 @@ class MPCConfig:
             raise SpecError("mpc.damping", self.damping, "applies only to globalization: none")
         validate.choice(self.accuracy, [*ACCURACY_TIERS, *ACCURACY_PROFILES], "mpc.accuracy")
         validate.choice(self.path, SOLVE_PATHS, "mpc.path")
+        if not (self.escape is None or isinstance(self.escape, EscapeConfig)):
+            raise SpecError("mpc.escape", self.escape, "must be true, false or {seeds, …}")
         validate.number(self.omega_ref, "mpc.omega_ref")
         for name, size in (("target", self.Q.shape[0]), ("input_ref", self.R.shape[0])):
             validate.vector(list(getattr(self, name)), size, f"mpc.{name}")

@@ -10,9 +10,17 @@ import numpy as np
 
 from impc_framework import validate
 from impc_framework.cftoc import CFTOC
-from impc_framework.config import ACCURACY_TIERS
+from impc_framework.config import ACCURACY_TIERS, ElasticConfig
 from impc_framework.errors import SpecError
-from impc_framework.iteration import IterationScheme, QPOutcome, scheme_for
+from impc_framework.escape import Escape
+from impc_framework.iteration import (
+    IterationRun,
+    IterationScheme,
+    Merit,
+    QPOutcome,
+    TrustRegion,
+    scheme_for,
+)
 from impc_framework.model.spec import Spec
 from impc_framework.model.world import check_time
 
@@ -90,6 +98,8 @@ class IterativeMPC:
         # only when a step enters the elastic mode (its set-up costs 12 µs a step otherwise).
         self._world_now: tuple[float, np.ndarray | None] = (0.0, None)
         self._timed: set[bool] = {False}
+        self.escape = Escape(spec) if self.config.escape is not None else None
+        self._merit: Merit | None = None
 
     @property
     def solver_name(self) -> str:
@@ -110,6 +120,8 @@ class IterativeMPC:
         keeps what depends on the sparsity alone, which a new set-up costs 0.45 ms at
         N = 24."""
         self._U_prev = None
+        if self.escape is not None:
+            self.escape.reset()
         for key, solver in list(self._solvers.items()):
             restart = getattr(solver, "reset", None)
             if restart is None:
@@ -218,6 +230,38 @@ class IterativeMPC:
         sol = cftoc.cvxpy_solution()
         return sol, status, str(problem.status), float("nan"), int(iters), t_update
 
+    def merit(self, x: np.ndarray, U: np.ndarray) -> float:
+        """The trust region's merit :class:`~impc_framework.iteration.Merit` of a plan
+        ``U: (N, q)`` from ``x: (n,)`` at the current step (built once, on first use)."""
+        if self._merit is None:
+            if isinstance(self.scheme, TrustRegion):
+                self._merit = self.scheme.merit(self.cftoc)
+            else:
+                weight = (self.config.elastic_box or ElasticConfig()).weight
+                self._merit = Merit(self.cftoc, weight)
+        return self._merit(x, U)[0]
+
+    def _escape(self, escape: Escape, x: np.ndarray, run: IterationRun) -> tuple[IterationRun, str]:
+        """Multi-start from the escape's seeds (:mod:`impc_framework.escape`); every QP of every
+        seed counts in the step's rows."""
+        budget = self.config.convergence.budget(True)
+        tried: list[IterationRun] = []
+
+        def solve(U: np.ndarray) -> tuple[IterationRun, float]:
+            X = self.model.system.rollout(x, U)
+            cand = self.scheme.run(self, x, X, U, budget, False)
+            tried.append(cand)
+            return cand, (self.merit(x, cand.U) if cand.status.applied else float("inf"))
+
+        choice = escape.choose(run, self.merit(x, run.U), solve)
+        chosen = choice.plan
+        rows, qp_iterations = list(run.rows), list(run.qp_iterations)
+        for cand in tried:
+            rows += cand.rows
+            qp_iterations += cand.qp_iterations
+        chosen.rows, chosen.qp_iterations = rows, qp_iterations
+        return chosen, choice.message
+
     def step(
         self,
         x: np.ndarray,
@@ -236,8 +280,14 @@ class IterativeMPC:
         first = self._U_prev is None
         Xbar, Ubar = self.initial_guess(x)
         run = self.scheme.run(self, x, Xbar, Ubar, conv.budget(first), self.record_iterates)
-        status, Ubar = run.status, run.U
         message = run.message
+        if (
+            self.escape is not None
+            and run.status.applied
+            and self.escape.wanted(run.X, run.U, t, params)
+        ):
+            run, message = self._escape(self.escape, x, run)
+        status, Ubar = run.status, run.U
         if status is StepStatus.MAX_ITERATIONS and conv.budget(first) < conv.max_iterations:
             message = message or f"real-time iteration: {conv.qps_per_step} QP(s) per step"
         applied = status.applied

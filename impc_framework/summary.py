@@ -17,22 +17,8 @@ from impc_framework.controller import StepStatus
 from impc_framework.model.spec import Spec
 from impc_framework.simulate import Trajectory
 
-
-@dataclass(frozen=True)
-class StallTest:
-    """When a run counts as *stalled*: far from the target while its inputs are ≈ the reference.
-
-    Over the last ``window`` applied steps (fewer if the run is shorter), every input satisfies
-    ``|u − u_r| ≤ input_tol · scale`` (``scale`` is the largest magnitude of that input's box,
-    1 where the input is unbounded), and the final distance to the target (over
-    ``mpc.distance_states``) is at least ``far`` times the initial distance, and at least
-    ``far_abs``.
-    """
-
-    window: int = 10
-    input_tol: float = 0.02
-    far: float = 0.05
-    far_abs: float = 1e-2
+# Re-exported: the rule lives below the controllers, which evaluate it on their plans.
+from impc_framework.stall import StallTest, input_scale, stalled
 
 
 @dataclass(frozen=True)
@@ -116,13 +102,9 @@ class RunSummary:
 
 
 def _stalled(spec: Spec, traj: Trajectory, test: StallTest, initial: float, final: float) -> bool:
-    if final < max(test.far * initial, test.far_abs) or len(traj.inputs) == 0:
-        return False
     system = spec.model.system
-    bound = np.maximum(np.abs(system.u_lower), np.abs(system.u_upper))
-    scale = np.where(np.isfinite(bound) & (bound > 0), bound, 1.0)
-    recent = traj.inputs[-test.window :] - spec.mpc.input_ref
-    return bool(np.all(np.abs(recent) <= test.input_tol * scale))
+    scale = input_scale(system.u_lower, system.u_upper)
+    return stalled(traj.inputs, spec.mpc.input_ref, scale, initial, final, test)
 
 
 def summarize_run(spec: Spec, traj: Trajectory, stall: StallTest | None = None) -> RunSummary:

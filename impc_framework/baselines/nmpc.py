@@ -65,6 +65,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Mapping
+from dataclasses import dataclass
 from typing import Any
 
 import casadi as ca
@@ -81,6 +82,7 @@ from impc_framework.baselines.fatrop import (
 from impc_framework.baselines.stagewise import StagewiseNLP, build_stagewise, lifted_states
 from impc_framework.controller import StepResult, StepStatus, Timings, shift_guess
 from impc_framework.errors import SpecError
+from impc_framework.escape import Escape
 from impc_framework.model.spec import Spec
 from impc_framework.model.world import check_time
 
@@ -116,6 +118,20 @@ _IPOPT_STATUS = {
     "Restoration_Failed": StepStatus.INFEASIBLE,
     "Maximum_Iterations_Exceeded": StepStatus.MAX_ITERATIONS,
 }
+
+
+@dataclass(frozen=True)
+class _Solve:
+    """One NLP solve: decision ``w``, mapped status, the solver's word, times (s)."""
+
+    w: np.ndarray
+    status: StepStatus
+    raw: str
+    message: str
+    iterations: int
+    update_s: float
+    solve_s: float
+    solver_s: float
 
 
 def cbf_steps(variant: str, horizon: int, order: int) -> range:
@@ -214,6 +230,7 @@ class NMPC:
         self._build()
         self.compile_time_s = time.perf_counter() - start
         self._prev: tuple[np.ndarray, np.ndarray] | None = None
+        self.escape = Escape(spec) if self.config.escape is not None else None
 
     # ------------------------------------------------------------------ build (once)
     def _build(self) -> None:
@@ -326,6 +343,8 @@ class NMPC:
     def reset(self) -> None:
         """Forget the previous solution (the next guess is the ``Ū = 0`` rollout)."""
         self._prev = None
+        if self.escape is not None:
+            self.escape.reset()
 
     def _pack(self, X: np.ndarray, U: np.ndarray, omega: np.ndarray) -> np.ndarray:
         return np.concatenate([X[1:].ravel(), U.ravel(), omega])
@@ -375,8 +394,66 @@ class NMPC:
         t = check_time(t)
         world_params = self.model.world.resolve(parameters)
         t0 = time.perf_counter()
-        guess = self.initial_guess(x)
         params = np.concatenate([x, [t], world_params])
+        solve = self._solve(x, t, world_params, params, self.initial_guess(x))
+        w, status, message = solve.w, solve.status, solve.message
+        spent = [solve]
+        X, U, omega = self._unpack(x, w)
+        if self.escape is not None and status.applied and self.escape.wanted(X, U, t, world_params):
+            # Every candidate is a feasible point of the same NLP, so its cost is the merit.
+            omega_ref = np.full(self._n_w, self.config.omega_ref)
+
+            def from_seed(U_seed: np.ndarray) -> tuple[_Solve, float]:
+                guess = self._pack(system.rollout(x, U_seed), U_seed, omega_ref)
+                cand = self._solve(x, t, world_params, params, guess)
+                spent.append(cand)
+                cost = float(self._cost(cand.w, params)) if cand.status.applied else np.inf
+                return cand, cost
+
+            choice = self.escape.choose(solve, float(self._cost(w, params)), from_seed)
+            w, status, message = choice.plan.w, choice.plan.status, choice.message
+            X, U, omega = self._unpack(x, w)
+        applied = status.applied
+        self._prev = (U, w[self._n_x + self._n_u :]) if applied else None
+        u = U[0].copy() if applied else np.full(system.q, np.nan)
+        iterations = sum(c.iterations for c in spent)
+        t_end = time.perf_counter()
+        timings = Timings(
+            linearize=np.zeros(len(spent)),
+            update=np.array([c.update_s for c in spent]),
+            solve=np.array([c.solve_s for c in spent]),
+            solver=np.array([c.solver_s for c in spent]),
+            total=np.array([c.update_s + c.solve_s for c in spent]),
+        )
+        return StepResult(
+            u=u,
+            X=X,
+            U=U,
+            omega=omega,
+            iterations=iterations,
+            status=status,
+            qp_status=spent[0].raw,
+            solver=self.solver_name,
+            timings=timings,
+            time_s=t_end - t0,
+            qp_iterations=np.array([c.iterations for c in spent]),
+            errors=np.zeros(0),
+            message=message,
+            settings=dict(self.settings),
+        )
+
+    def _solve(
+        self,
+        x: np.ndarray,
+        t: float,
+        world_params: np.ndarray,
+        params: np.ndarray,
+        guess: np.ndarray,
+    ) -> _Solve:
+        """One NLP solve from ``guess`` (``[x_1..x_N, u, ω]``), its point checked on the
+        original constraints."""
+        system = self.model.system
+        t0 = time.perf_counter()
         stage = self.stagewise
         if stage is None:
             bounds = (self._lbx, self._ubx, self._lbg, self._ubg)
@@ -419,35 +496,8 @@ class NMPC:
                     f"{name} reported {raw} but its point violates the constraints by "
                     f"{worst:.3g} > constr_viol_tol {tol:g}"
                 )
-        X, U, omega = self._unpack(x, w)
-        applied = status.applied
-        self._prev = (U, w[self._n_x + self._n_u :]) if applied else None
-        u = U[0].copy() if applied else np.full(system.q, np.nan)
         iterations = int(stats.get("iter_count", 0)) if sol is not None else 0
-        t_end = time.perf_counter()
-        timings = Timings(
-            linearize=np.zeros(1),
-            update=np.array([t1 - t0]),
-            solve=np.array([t2 - t1]),
-            solver=np.array([solver_time]),
-            total=np.array([t_end - t0]),
-        )
-        return StepResult(
-            u=u,
-            X=X,
-            U=U,
-            omega=omega,
-            iterations=iterations,
-            status=status,
-            qp_status=raw,
-            solver=self.solver_name,
-            timings=timings,
-            time_s=t_end - t0,
-            qp_iterations=np.array([iterations]),
-            errors=np.zeros(0),
-            message=message,
-            settings=dict(self.settings),
-        )
+        return _Solve(w, status, raw, message, iterations, t1 - t0, t2 - t1, solver_time)
 
     def _outcome(self, stats: Mapping[str, Any]) -> tuple[str, StepStatus, float]:
         """The solver's own status word, its mapped status and its own wall time (s)."""

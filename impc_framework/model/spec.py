@@ -20,6 +20,7 @@ from impc_framework.config import (
     DEFAULT_SOLVER,
     ConvergenceConfig,
     ElasticConfig,
+    EscapeConfig,
     GlobalizationConfig,
     MPCConfig,
     gamma_tuple,
@@ -62,6 +63,7 @@ _MPC_KEYS = {
     "distance_states",
     "accuracy",
     "path",
+    "escape",
 }
 _BARRIER_KEYS = {
     "circle": {"center", "radius", "position"},
@@ -150,6 +152,7 @@ class Spec:
             "accuracy": cfg.accuracy,
             "path": cfg.path,
             "distance_states": [self.model.system.states[i] for i in cfg.distance_states],
+            "escape": None if cfg.escape is None else vars(cfg.escape),
             "initial_state": self.initial_state.tolist(),
             "steps": self.steps,
             "solver": self.solver,
@@ -454,6 +457,7 @@ def _mpc(
         distance_states=tuple(system.states.index(s) for s in distance),
         accuracy=d.get("accuracy", MPCConfig.default("accuracy")),
         path=d.get("path", MPCConfig.default("path")),
+        escape=_escape(d.get("escape")),
     )
     return config, reference
 
@@ -491,6 +495,19 @@ def _elastic(value: Any) -> ElasticConfig | str | None:
     if value == "auto" or isinstance(value, ElasticConfig):
         return value
     return ElasticConfig(**_check_keys(value, {"weight"}, "mpc.elastic"))
+
+
+def _escape(value: Any) -> EscapeConfig | None:
+    """``mpc.escape``: ``true`` (the defaults), ``false``/``null`` (off) or a mapping of
+    :class:`EscapeConfig` keys."""
+    if value is None or value is False:
+        return None
+    if value is True:
+        return EscapeConfig()
+    if isinstance(value, EscapeConfig):
+        return value
+    allowed = set(EscapeConfig.__dataclass_fields__)
+    return EscapeConfig(**_check_keys(value, allowed, "mpc.escape"))
 
 
 def load_spec(

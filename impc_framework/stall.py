@@ -1,0 +1,63 @@
+"""The stall rule: far from the target while the inputs are ≈ the reference.
+
+One rule for two readers: :mod:`impc_framework.summary` applies it to the inputs a closed loop
+applied, and the escape (:mod:`impc_framework.escape`) to the inputs a step *plans*, so that a
+controller recognises the deadlock the summary would report. It sits below the controllers
+and imports nothing of the framework.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class StallTest:
+    """When a run counts as *stalled*: far from the target while its inputs are ≈ the reference.
+
+    Over the last ``window`` applied steps (fewer if the run is shorter), every input satisfies
+    ``|u − u_r| ≤ input_tol · scale`` (``scale`` is the largest magnitude of that input's box,
+    1 where the input is unbounded), and the final distance to the target (over
+    ``mpc.distance_states``) is at least ``far`` times the initial distance, and at least
+    ``far_abs``.
+    """
+
+    window: int = 10
+    input_tol: float = 0.02
+    far: float = 0.05
+    far_abs: float = 1e-2
+
+
+def input_scale(u_lower: np.ndarray, u_upper: np.ndarray) -> np.ndarray:
+    """``(q,)``: the largest magnitude of each input's box, 1 where it is unbounded or zero."""
+    bound = np.maximum(np.abs(u_lower), np.abs(u_upper))
+    return np.where(np.isfinite(bound) & (bound > 0), bound, 1.0)
+
+
+def at_rest(inputs: np.ndarray, input_ref: np.ndarray, scale: np.ndarray, test: StallTest) -> bool:
+    """Whether the last ``window`` rows of ``inputs: (T, q)`` are within ``input_tol · scale`` of
+    ``input_ref`` (False for no inputs)."""
+    if len(inputs) == 0:
+        return False
+    recent = inputs[-test.window :] - input_ref
+    return bool(np.all(np.abs(recent) <= test.input_tol * scale))
+
+
+def far_from_target(initial: float, final: float, test: StallTest) -> bool:
+    """Whether the ``final`` distance is at least ``far · initial`` and ``far_abs``."""
+    return final >= max(test.far * initial, test.far_abs)
+
+
+def stalled(
+    inputs: np.ndarray,
+    input_ref: np.ndarray,
+    scale: np.ndarray,
+    initial: float,
+    final: float,
+    test: StallTest,
+) -> bool:
+    """The rule of :class:`StallTest` for ``inputs: (T, q)`` (their last ``window`` rows), the
+    ``initial`` and the ``final`` distance to the target."""
+    return far_from_target(initial, final, test) and at_rest(inputs, input_ref, scale, test)
