@@ -42,6 +42,7 @@ nav:
   - Spec reference: spec-reference.md
   - Gallery: gallery.md
   - A changing world: changing-world.md
+  - Deadlocks and the escape: deadlocks.md
   - Choices to know about: choices.md
   - Command line: cli.md
   - Python API: api.md

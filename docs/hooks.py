@@ -4,6 +4,7 @@
 - ``gallery.md`` and ``gallery/*.png``: every spec in ``examples/`` run in closed loop, with
   its summary, its plot and its source. The examples are globbed, so a new file there appears
   here without an edit.
+- ``deadlocks/escape.png``: ``examples/deadlock_escape.yaml`` run with the escape off and on.
 """
 
 from __future__ import annotations
@@ -82,7 +83,7 @@ def cli_page() -> str:
         " `|upper|`) of `mpc.input_ref`, while the final distance to the target (over"
         f" `mpc.distance_states`) is at least {100 * stall.far:g} % of the initial one and at"
         f" least {stall.far_abs:g}: the robot stopped short, e.g. in front of an obstacle"
-        " ([`StallTest`][impc_framework.summary.StallTest]).",
+        " ([`StallTest`][impc_framework.stall.StallTest]).",
     ]
     for args in CLI_COMMANDS:
         heading = " ".join(("impc", *args))
@@ -188,6 +189,34 @@ def gallery_page(config) -> tuple[str, list[File]]:
     return "\n".join(parts), images
 
 
+def deadlock_figure(config) -> File:
+    """The deadlock example without and with ``mpc.escape`` (docs/deadlocks.md)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from impc_framework import load_spec, simulate
+    from impc_framework.methods import make_controller
+    from impc_framework.plotting import plot_trajectories
+    from impc_framework.summary import summarize_run
+
+    runs = []
+    for escape in (False, True):
+        spec = load_spec(EXAMPLES / "deadlock_escape.yaml", escape=escape)
+        traj = simulate(make_controller(spec, "impc", spec.solver))
+        summary = summarize_run(spec, traj)
+        verdict = "STALLED" if summary.stalled else f"{summary.final_distance:.2f} m"
+        runs.append(
+            (f"escape {'on' if escape else 'off'}: {verdict}, min h {traj.min_h:.3g}", traj)
+        )
+    fig = plot_trajectories(spec, runs, title="a face square to the path, N = 24", predictions=())
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    return File.generated(config, "deadlocks/escape.png", content=buffer.getvalue())
+
+
 def on_files(files: Files, config) -> Files:
     """Add the generated pages and images to the site."""
     gallery, images = gallery_page(config)
@@ -195,4 +224,5 @@ def on_files(files: Files, config) -> Files:
     files.append(File.generated(config, "cli.md", content=cli_page()))
     for image in images:
         files.append(image)
+    files.append(deadlock_figure(config))
     return files

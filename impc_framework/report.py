@@ -90,6 +90,15 @@ STUDIES: tuple[Study, ...] = (
         ("speed_cold", "speed_loop", "speed_targets"),
         ("out_dir", "quick", "seed"),
     ),
+    # Reads the record of benchmarks/deadlock.py (benchmarks/results/deadlock.json) in either
+    # mode: the suite takes half an hour, and the study never re-runs it.
+    Study(
+        "deadlock",
+        "Deadlocks — stopping in front of an obstacle, and the escape",
+        ("deadlock_gallery", "deadlock_reach"),
+        ("deadlock_summary", "deadlock_scenes"),
+        ("out_dir", "quick", "seed"),
+    ),
 )
 
 # The report's opening text and its explanations belong to the studies, not to this runner:

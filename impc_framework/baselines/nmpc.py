@@ -59,6 +59,10 @@ call a point feasible); otherwise the step is a solver_error whose message says 
 failed. So max_iterations here means "feasible but not proven optimal", the counterpart of iMPC
 reaching ``j_max``. The paper counted every non-solved status as infeasible; ``qp_status``
 keeps the solver's own word for anyone who wants that count.
+
+Escape (``mpc.escape``, :mod:`impc_framework.escape`): on a step whose plan is stalled the NLP
+is solved again from each seed (its rollout, slacks at ``ω_r``) and the feasible point of least
+cost is applied; every solve counts in the step's times and iterations.
 """
 
 from __future__ import annotations
@@ -411,7 +415,8 @@ class NMPC:
                 return cand, cost
 
             choice = self.escape.choose(solve, float(self._cost(w, params)), from_seed)
-            w, status, message = choice.plan.w, choice.plan.status, choice.message
+            solve, message = choice.plan, choice.message
+            w, status = solve.w, solve.status
             X, U, omega = self._unpack(x, w)
         applied = status.applied
         self._prev = (U, w[self._n_x + self._n_u :]) if applied else None
@@ -432,7 +437,7 @@ class NMPC:
             omega=omega,
             iterations=iterations,
             status=status,
-            qp_status=spent[0].raw,
+            qp_status=solve.raw,
             solver=self.solver_name,
             timings=timings,
             time_s=t_end - t0,
