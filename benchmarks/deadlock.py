@@ -18,12 +18,14 @@ true ``h < −1e-9``.
 
 Time when not stalled: on the steps before the escape first triggers the two controllers see
 the same states, so they are stepped interleaved (off, on, off, on …) from the same state and
-their per-step times compared (median of the ratios, per method).
+their per-step CPU times compared (median of the ratios, per method), and likewise on the
+paper's case, which never stalls (``--repeats`` runs). ``--timing-only`` repeats just this
+measurement and writes its ratios into the ``--json`` record, keeping its closed loops.
 
 Usage::
 
     python benchmarks/deadlock.py [--quick] [--methods impc nmpc] [--json out.json]
-        [--table out.txt]
+        [--table out.txt] [--timing-only]
 """
 
 from __future__ import annotations
@@ -52,6 +54,8 @@ RECORD_COMMAND = (
     "python benchmarks/deadlock.py --json benchmarks/results/deadlock.json "
     "--table benchmarks/results/deadlock.txt"
 )
+TIMING_COMMAND = f"{RECORD_COMMAND} --timing-only"
+TEST_REPEATS = 100
 
 
 @dataclass(frozen=True)
@@ -177,12 +181,15 @@ def _controller(spec: Spec, method: str):
 
 
 def overhead(off_spec: Spec, on_spec: Spec, method: str, repeats: int = 1) -> dict[str, Any]:
-    """Per-step times of the controller without and with escape, stepped interleaved (the
+    """Per-step CPU times of the controller without and with escape, stepped interleaved (the
     order alternating) from the same states until the escape first triggers, ``repeats``
-    times: the median of the per-step ratios and the ratio of the total times."""
+    times: the median of the per-step ratios and the ratio of the total times. CPU time
+    (``time.process_time``), not wall time: on a shared machine a step's wall time is mostly
+    the other processes' (medians of wall-time ratios over a scene's few steps before the
+    escape ranged 0.8–5 at a load of 12 on 2 cores)."""
     off, on = _controller(off_spec, method), _controller(on_spec, method)
     system = off_spec.model.system
-    ratios, total = [], {"off": 0.0, "on": 0.0}
+    ratios, total, plans = [], {"off": 0.0, "on": 0.0}, []
     for _ in range(repeats):
         off.reset()
         on.reset()
@@ -190,20 +197,29 @@ def overhead(off_spec: Spec, on_spec: Spec, method: str, repeats: int = 1) -> di
         for k in range(off_spec.steps):
             timed = {}
             for name in ("off", "on") if k % 2 == 0 else ("on", "off"):
-                start = time.perf_counter()
+                start = time.process_time()
                 result = (off if name == "off" else on).step(x, t=k * system.dt)
-                timed[name] = (result, time.perf_counter() - start)
+                timed[name] = (result, time.process_time() - start)
             (plain, a), (escaping, b) = timed["off"], timed["on"]
             if escaping.message.startswith("escape") or not plain.status.applied:
                 break
             ratios.append(b / a)
             total["off"] += a
             total["on"] += b
+            plans.append((escaping.X, escaping.U, k * system.dt))
             x = system.step(x, plain.u)
+    # What the escape adds to a step that is not stalled, timed alone: its stall test.
+    params = off_spec.model.world.resolve(None)
+    start = time.process_time()
+    for X, U, t in plans * TEST_REPEATS:
+        on.escape.wanted(X, U, t, params)
+    test_s = (time.process_time() - start) / max(1, len(plans) * TEST_REPEATS)
     return {
         "steps": len(ratios),
         "median_ratio": float(np.median(ratios)) if ratios else float("nan"),
         "total_ratio": total["on"] / total["off"] if ratios else float("nan"),
+        "test_us": 1e6 * test_s,
+        "test_share": test_s / (total["off"] / len(ratios)) if ratios else float("nan"),
     }
 
 
@@ -265,15 +281,21 @@ def table(
             )
     lines += [
         "",
-        "time per step when not stalled, escape on / off, interleaved from the same states:",
-        f"{'method':<12}{'scenes before 1st escape':>26}{'paper case (steps)':>26}",
+        "CPU time per step when not stalled, escape on / off, interleaved from the same states:",
+        f"{'method':<12}{'scenes before 1st escape':>26}{'paper case (steps)':>26}"
+        f"{'stall test alone':>26}",
     ]
     for method, values in ratios.items():
         case = paper[method]
         lines.append(
-            f"{method:<12}{np.median(values):>26.3f}{case['median_ratio']:>17.3f} ({case['steps']})"
+            f"{method:<12}{np.median(values):>26.3f}"
+            f"{case['median_ratio']:>17.3f} ({case['steps']})"
+            f"{case['test_us']:>12.1f} µs = {100 * case['test_share']:.2f} %"
         )
-    lines.append("(median of the per-step ratios; per scene, then the median over scenes)")
+    lines += [
+        "(median of the per-step ratios; per scene, then the median over scenes. Stall test",
+        "alone: its CPU time per call on the paper case's plans, and its share of a step.)",
+    ]
     return "\n".join(lines)
 
 
@@ -284,6 +306,11 @@ def main() -> None:
     parser.add_argument("--methods", nargs="+", default=["impc", "nmpc"])
     parser.add_argument("--quick", action="store_true", help="4 scenes, iMPC only (for CI)")
     parser.add_argument("--repeats", type=int, default=3, help="runs of the paper's case")
+    parser.add_argument(
+        "--timing-only",
+        action="store_true",
+        help="only the interleaved timing; its ratios replace those of the --json record",
+    )
     parser.add_argument("--json", type=Path, default=None)
     parser.add_argument("--table", type=Path, default=None)
     args = parser.parse_args()
@@ -292,6 +319,7 @@ def main() -> None:
     if args.quick:
         suite = [suite[0], suite[7], suite[13], suite[17]]
         methods = ["impc"]
+    previous = json.loads(args.json.read_text(encoding="utf-8")) if args.timing_only else None
     rows, ratios, routes = [], {m: [] for m in methods}, {}
     for scene in suite:
         clearance = route_clearance(scene, scene.spec(args.steps, False))
@@ -299,7 +327,7 @@ def main() -> None:
             raise SystemExit(f"{scene.name}: its route clears the obstacles by {clearance:.3g}")
         routes[scene.name] = clearance
         for method in methods:
-            for escape in (False, True):
+            for escape in (False, True) if previous is None else ():
                 row = run_scene(scene, method, escape, args.steps)
                 rows.append(row)
                 print(
@@ -310,6 +338,8 @@ def main() -> None:
                 )
             pair = (scene.spec(args.steps, False), scene.spec(args.steps, True))
             ratios[method].append(overhead(*pair, method)["median_ratio"])
+    if previous is not None:
+        rows = [r for r in previous["runs"] if r["method"] in methods]
     # A scene that never stalls: the paper's case (its target 1 cm off the line), whole runs.
     paper = {
         m: overhead(load_spec("unicycle"), load_spec("unicycle", escape=True), m, args.repeats)
@@ -322,6 +352,7 @@ def main() -> None:
     if args.json:
         record = {
             "command": "python benchmarks/deadlock.py --quick" if args.quick else RECORD_COMMAND,
+            **({"timing_command": TIMING_COMMAND} if args.timing_only else {}),
             "seed": args.seed,
             "steps": args.steps,
             "reach_m": REACH,
@@ -344,7 +375,8 @@ def main() -> None:
             "table": text,
             "versions": versions(),
             "machine": machine(),
-            "created_at": now(),
+            "created_at": previous["created_at"] if previous else now(),
+            **({"timing_created_at": now()} if previous else {}),
         }
         args.json.write_text(json.dumps(record, indent=1) + "\n", encoding="utf-8")
 
