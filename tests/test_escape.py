@@ -159,3 +159,48 @@ def test_nmpc_escapes_the_face_on_square_safely(square):
     assert reached and not summary.stalled, summary.final_distance
     assert float(traj.h.min()) >= -UNSAFE_TOL
     assert any("lowered the merit" in r.message for r in traj.results)
+
+
+def _benchmark():
+    """benchmarks/deadlock.py as a module (benchmarks/ is not a package)."""
+    import importlib.util
+    import sys
+
+    name = "deadlock_benchmark"
+    if name not in sys.modules:
+        path = Path(__file__).resolve().parent.parent / "benchmarks" / "deadlock.py"
+        module_spec = importlib.util.spec_from_file_location(name, path)
+        module = importlib.util.module_from_spec(module_spec)
+        sys.modules[name] = module  # its dataclasses resolve their annotations there
+        module_spec.loader.exec_module(module)
+    return sys.modules[name]
+
+
+def test_the_suite_has_twenty_seeded_scenes_each_with_a_collision_free_route():
+    bench = _benchmark()
+    suite, again = bench.scenes(0), bench.scenes(0)
+    assert len(suite) >= 20
+    assert {s.kind for s in suite} >= {"square", "wall", "circle", "gap"}
+    assert [s.barriers for s in suite] == [s.barriers for s in again]
+    assert [s.angle for s in bench.scenes(1)] != [s.angle for s in suite]
+    for scene in suite:
+        spec = scene.spec(10, escape=False)  # load_spec refuses an unsafe start
+        assert bench.route_clearance(scene, spec) >= bench.ROUTE_CLEARANCE, scene.name
+
+
+def test_the_committed_record_meets_the_issue_targets():
+    import json
+
+    record = Path(__file__).resolve().parent.parent / "benchmarks" / "results" / "deadlock.json"
+    data = json.loads(record.read_text(encoding="utf-8"))
+    runs = data["runs"]
+    assert len(data["scenes"]) >= 20 and data["seed"] == 0
+
+    def reached(method, escape):
+        return sum(r["reached"] for r in runs if r["method"] == method and r["escape"] is escape)
+
+    assert reached("impc", True) >= 0.9 * len(data["scenes"])
+    for method in {r["method"] for r in runs}:
+        assert reached(method, True) >= reached(method, False), method
+    assert all(r["unsafe_steps"] == 0 and r["min_h"] >= -UNSAFE_TOL for r in runs)
+    assert data["versions"] and data["machine"]
