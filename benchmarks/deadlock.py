@@ -33,6 +33,8 @@ from __future__ import annotations
 import argparse
 import copy
 import json
+import shlex
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -50,11 +52,6 @@ REACH = 0.3
 UNSAFE_TOL = 1e-9
 ROUTE_CLEARANCE = 0.1
 LENGTH = 3.0  # start and target at ∓LENGTH along the path
-RECORD_COMMAND = (
-    "python benchmarks/deadlock.py --json benchmarks/results/deadlock.json "
-    "--table benchmarks/results/deadlock.txt"
-)
-TIMING_COMMAND = f"{RECORD_COMMAND} --timing-only"
 TEST_REPEATS = 100
 
 
@@ -350,9 +347,10 @@ def main() -> None:
     if args.table:
         args.table.write_text(text + "\n", encoding="utf-8")
     if args.json:
+        command = shlex.join(["python", "benchmarks/deadlock.py", *sys.argv[1:]])
         record = {
-            "command": "python benchmarks/deadlock.py --quick" if args.quick else RECORD_COMMAND,
-            **({"timing_command": TIMING_COMMAND} if args.timing_only else {}),
+            "command": previous["command"] if previous else command,
+            **({"timing_command": command} if previous else {}),
             "seed": args.seed,
             "steps": args.steps,
             "reach_m": REACH,

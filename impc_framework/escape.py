@@ -53,10 +53,10 @@ class EscapeChoice(Generic[Plan]):
         """One line for :attr:`StepResult.message`."""
         tried = len(self.seed_merits)
         if self.seed is None:
-            return f"escape: stalled; none of {tried} seeds lowered the merit {self.own_merit:.6g}"
+            return f"escape: none of {tried} seeds lowered the merit {self.own_merit:.8g}"
         return (
-            f"escape: stalled; seed {self.seed} of {tried} lowered the merit "
-            f"{self.own_merit:.6g} → {self.merit:.6g}"
+            f"escape: seed {self.seed} of {tried} lowered the merit "
+            f"{self.own_merit:.8g} → {self.merit:.8g}"
         )
 
 
