@@ -5,7 +5,7 @@ Flow: model → cftoc → controller → simulate → bench/report.
 
 from impc_framework.baselines import NMPC
 from impc_framework.cftoc import CFTOC, shift_coefficients, z_coefficients
-from impc_framework.config import ConvergenceConfig, MPCConfig
+from impc_framework.config import ConvergenceConfig, EscapeConfig, MPCConfig
 from impc_framework.controller import IterativeMPC, StepResult, StepStatus, Timings
 from impc_framework.errors import SolverNotFound, SpecError
 from impc_framework.model import (
@@ -33,6 +33,7 @@ __all__ = [
     "Circle",
     "ConvergenceConfig",
     "Ellipse",
+    "EscapeConfig",
     "Halfspace",
     "IterativeMPC",
     "MPCConfig",
