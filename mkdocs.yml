@@ -43,6 +43,7 @@ nav:
   - Gallery: gallery.md
   - A changing world: changing-world.md
   - Many agents: agents.md
+  - Deadlocks and the escape: deadlocks.md
   - Choices to know about: choices.md
   - Study your own system: study.md
   - Plugin matrix: plugin-matrix.md

@@ -59,13 +59,17 @@ call a point feasible); otherwise the step is a solver_error whose message says 
 failed. So max_iterations here means "feasible but not proven optimal", the counterpart of iMPC
 reaching ``j_max``. The paper counted every non-solved status as infeasible; ``qp_status``
 keeps the solver's own word for anyone who wants that count.
+
+Escape (``mpc.escape``, :mod:`impc_framework.escape`): on a step whose plan is stalled the NLP
+is solved again from each seed (its rollout, slacks at ``ω_r``) and the feasible point of least
+cost is applied; every solve counts in the step's times and iterations.
 """
 
 from __future__ import annotations
 
 import time
 from collections.abc import Mapping
-from dataclasses import fields, replace
+from dataclasses import dataclass, fields, replace
 from typing import Any
 
 import casadi as ca
@@ -83,6 +87,7 @@ from impc_framework.baselines.fatrop import (
 from impc_framework.baselines.stagewise import StagewiseNLP, build_stagewise, lifted_states
 from impc_framework.controller import StepResult, StepStatus, Timings, shift_guess
 from impc_framework.errors import SpecError
+from impc_framework.escape import Escape
 from impc_framework.model.finite import check_numbers
 from impc_framework.model.spec import Spec
 from impc_framework.model.world import check_time
@@ -120,6 +125,20 @@ _IPOPT_STATUS = {
     "Restoration_Failed": StepStatus.INFEASIBLE,
     "Maximum_Iterations_Exceeded": StepStatus.MAX_ITERATIONS,
 }
+
+
+@dataclass(frozen=True)
+class _Solve:
+    """One NLP solve: decision ``w``, mapped status, the solver's word, times (s)."""
+
+    w: np.ndarray
+    status: StepStatus
+    raw: str
+    message: str
+    iterations: int
+    update_s: float
+    solve_s: float
+    solver_s: float
 
 
 def cbf_steps(variant: str, horizon: int, order: int) -> range:
@@ -220,6 +239,7 @@ class NMPC:
         self._prev: tuple[np.ndarray, np.ndarray] | None = None
         # IPOPT on the same NLP, for FATROP's steps that stop without an answer (see step).
         self._fallback: NMPC | None = None
+        self.escape = Escape(spec) if self.config.escape is not None else None
 
     # ------------------------------------------------------------------ build (once)
     def _build(self) -> None:
@@ -332,6 +352,8 @@ class NMPC:
     def reset(self) -> None:
         """Forget the previous solution (the next guess is the ``Ū = 0`` rollout)."""
         self._prev = None
+        if self.escape is not None:
+            self.escape.reset()
 
     def _pack(self, X: np.ndarray, U: np.ndarray, omega: np.ndarray) -> np.ndarray:
         return np.concatenate([X[1:].ravel(), U.ravel(), omega])
@@ -426,8 +448,72 @@ class NMPC:
             varying_only=True,
         )
         t0 = time.perf_counter()
-        guess = self.initial_guess(x)
         params = np.concatenate([x, [t], world_params])
+        solve = self._solve(x, t, world_params, params, self.initial_guess(x))
+        w, status, message = solve.w, solve.status, solve.message
+        spent = [solve]
+        X, U, omega = self._unpack(x, w)
+        if self.escape is not None and status.applied and self.escape.wanted(X, U, t, world_params):
+            # Every candidate is a feasible point of the same NLP, so its cost is the merit.
+            omega_ref = np.full(self._n_w, self.config.omega_ref)
+
+            def from_seed(U_seed: np.ndarray) -> tuple[_Solve, float]:
+                guess = self._pack(system.rollout(x, U_seed), U_seed, omega_ref)
+                cand = self._solve(x, t, world_params, params, guess)
+                spent.append(cand)
+                cost = float(self._cost(cand.w, params)) if cand.status.applied else np.inf
+                return cand, cost
+
+            choice = self.escape.choose(solve, float(self._cost(w, params)), from_seed)
+            solve, message = choice.plan, choice.message
+            w, status = solve.w, solve.status
+            X, U, omega = self._unpack(x, w)
+        applied = status.applied
+        self._prev = (U, w[self._n_x + self._n_u :]) if applied else None
+        u, projection = (
+            project_input(U[0], system.u_lower, system.u_upper)
+            if applied
+            else (np.full(system.q, np.nan), 0.0)
+        )
+        iterations = sum(c.iterations for c in spent)
+        t_end = time.perf_counter()
+        timings = Timings(
+            linearize=np.zeros(len(spent)),
+            update=np.array([c.update_s for c in spent]),
+            solve=np.array([c.solve_s for c in spent]),
+            solver=np.array([c.solver_s for c in spent]),
+            total=np.array([c.update_s + c.solve_s for c in spent]),
+        )
+        return StepResult(
+            u=u,
+            X=X,
+            U=U,
+            omega=omega,
+            iterations=iterations,
+            status=status,
+            qp_status=solve.raw,
+            solver=self.solver_name,
+            timings=timings,
+            time_s=t_end - t0,
+            qp_iterations=np.array([c.iterations for c in spent]),
+            errors=np.zeros(0),
+            message=message,
+            settings=dict(self.settings),
+            input_projection=projection,
+        )
+
+    def _solve(
+        self,
+        x: np.ndarray,
+        t: float,
+        world_params: np.ndarray,
+        params: np.ndarray,
+        guess: np.ndarray,
+    ) -> _Solve:
+        """One NLP solve from ``guess`` (``[x_1..x_N, u, ω]``), its point checked on the
+        original constraints."""
+        system = self.model.system
+        t0 = time.perf_counter()
         stage = self.stagewise
         if stage is None:
             bounds = (self._lbx, self._ubx, self._lbg, self._ubg)
@@ -470,40 +556,8 @@ class NMPC:
                     f"{name} reported {raw} but its point violates the constraints by "
                     f"{worst:.3g} > constr_viol_tol {tol:g}"
                 )
-        X, U, omega = self._unpack(x, w)
-        applied = status.applied
-        self._prev = (U, w[self._n_x + self._n_u :]) if applied else None
-        u, projection = (
-            project_input(U[0], system.u_lower, system.u_upper)
-            if applied
-            else (np.full(system.q, np.nan), 0.0)
-        )
         iterations = int(stats.get("iter_count", 0)) if sol is not None else 0
-        t_end = time.perf_counter()
-        timings = Timings(
-            linearize=np.zeros(1),
-            update=np.array([t1 - t0]),
-            solve=np.array([t2 - t1]),
-            solver=np.array([solver_time]),
-            total=np.array([t_end - t0]),
-        )
-        return StepResult(
-            u=u,
-            X=X,
-            U=U,
-            omega=omega,
-            iterations=iterations,
-            status=status,
-            qp_status=raw,
-            solver=self.solver_name,
-            timings=timings,
-            time_s=t_end - t0,
-            qp_iterations=np.array([iterations]),
-            errors=np.zeros(0),
-            message=message,
-            settings=dict(self.settings),
-            input_projection=projection,
-        )
+        return _Solve(w, status, raw, message, iterations, t1 - t0, t2 - t1, solver_time)
 
     def _outcome(self, stats: Mapping[str, Any]) -> tuple[str, StepStatus, float]:
         """The solver's own status word, its mapped status and its own wall time (s)."""
