@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import re
 import tomllib
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -150,3 +150,17 @@ def load_document(path: Path) -> Any:
         ) from None
     _measure(data, str(path))
     return data
+
+
+def check_keys(data: Any, allowed: set[str], field: str, required: Sequence[str] = ()) -> dict:
+    """``data`` as a dict, refused (naming ``field``) unless it is a mapping with only
+    ``allowed`` keys and every ``required`` one."""
+    if not isinstance(data, Mapping):
+        raise SpecError(field, data, "must be a mapping")
+    unknown = sorted(set(data) - allowed, key=repr)
+    if unknown:
+        raise SpecError(field, unknown, f"unknown keys; allowed: {', '.join(sorted(allowed))}")
+    missing = [k for k in required if k not in data]
+    if missing:
+        raise SpecError(field, sorted(data), f"missing required keys {missing}")
+    return dict(data)

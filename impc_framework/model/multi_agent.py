@@ -31,6 +31,7 @@ import numpy as np
 from impc_framework import validate
 from impc_framework.config import weight_matrix
 from impc_framework.errors import SpecError
+from impc_framework.model.documents import check_keys
 from impc_framework.model.expressions import parse_expression, rename_names
 
 _AGENTS_KEYS = {"model", "separation", "members", "antipodal"}
@@ -121,18 +122,6 @@ def agent_name(name: str, agent: int) -> str:
     return f"{name}_{agent}"
 
 
-def _mapping(data: Any, allowed: set[str], field: str, required: Sequence[str] = ()) -> dict:
-    if not isinstance(data, Mapping):
-        raise SpecError(field, data, "must be a mapping")
-    unknown = sorted(set(data) - allowed, key=repr)
-    if unknown:
-        raise SpecError(field, unknown, f"unknown keys; allowed: {', '.join(sorted(allowed))}")
-    missing = [k for k in required if k not in data]
-    if missing:
-        raise SpecError(field, sorted(data), f"missing required keys {missing}")
-    return dict(data)
-
-
 def _robot(
     document: dict[str, Any], block: Mapping[str, Any], origin: str, read: Callable
 ) -> dict[str, Any]:
@@ -178,14 +167,14 @@ def _members(
         starts, ends = [], []
         for a, member in enumerate(members):
             field = f"agents.members[{a}]"
-            m = _mapping(member, _MEMBER_KEYS, field, sorted(_MEMBER_KEYS))
+            m = check_keys(member, _MEMBER_KEYS, field, sorted(_MEMBER_KEYS))
             for key, v in (("initial_state", m["initial_state"]), ("target", m["target"])):
                 if not isinstance(v, list):
                     raise SpecError(f"{field}.{key}", v, f"must be a list of {n} numbers")
             starts.append(validate.vector(m["initial_state"], n, f"{field}.initial_state"))
             ends.append(validate.vector(m["target"], n, f"{field}.target"))
         return starts, ends, lambda b, key: f"agents.members[{b}].{key}"
-    g = _mapping(block["antipodal"], _ANTIPODAL_KEYS, "agents.antipodal", ["count", "radius"])
+    g = check_keys(block["antipodal"], _ANTIPODAL_KEYS, "agents.antipodal", ["count", "radius"])
     count = validate.integer(g["count"], "agents.antipodal.count", minimum=1)
     radius = validate.number(g["radius"], "agents.antipodal.radius", positive=True)
     center = validate.vector(g.get("center", [0.0, 0.0]), 2, "agents.antipodal.center")
@@ -274,7 +263,7 @@ def expand_agents(
         states closer than the separation, an unknown ``agents.model``, a stacked name that
         clashes with a constant or parameter.
     """
-    block = _mapping(document["agents"], _AGENTS_KEYS, "agents", ["separation"])
+    block = check_keys(document["agents"], _AGENTS_KEYS, "agents", ["separation"])
     doc = _robot({k: v for k, v in document.items() if k != "agents"}, block, origin, read)
     system = doc["system"]
     if not isinstance(system, Mapping):
@@ -295,7 +284,7 @@ def expand_agents(
     for key, text in dynamics.items():
         parse_expression(text, names, field=f"system.dynamics.{key}")
 
-    sep = _mapping(block["separation"], _SEPARATION_KEYS, "agents.separation", ["radius"])
+    sep = check_keys(block["separation"], _SEPARATION_KEYS, "agents.separation", ["radius"])
     radius = validate.number(sep["radius"], "agents.separation.radius", positive=True)
     position = _names(sep.get("position", states[:2]), "agents.separation.position")
     unknown = [p for p in position if p not in states]

@@ -29,7 +29,7 @@ from impc_framework.config import (
 from impc_framework.errors import SpecError
 from impc_framework.fileio import file_kind
 from impc_framework.model.barriers import Barrier, Circle, Ellipse, Halfspace, Model, Polygon
-from impc_framework.model.documents import load_document
+from impc_framework.model.documents import check_keys, load_document
 from impc_framework.model.expressions import parse_expression
 from impc_framework.model.finite import check_spec_numbers
 from impc_framework.model.multi_agent import AgentLayout, expand_agents
@@ -214,18 +214,6 @@ def read_spec(source: str | Path | Mapping[str, Any]) -> tuple[dict[str, Any], s
     return data, str(path)
 
 
-def _check_keys(data: Any, allowed: set[str], field: str, required: Sequence[str] = ()) -> dict:
-    if not isinstance(data, Mapping):
-        raise SpecError(field, data, "must be a mapping")
-    unknown = sorted(set(data) - allowed, key=repr)
-    if unknown:
-        raise SpecError(field, unknown, f"unknown keys; allowed: {', '.join(sorted(allowed))}")
-    missing = [k for k in required if k not in data]
-    if missing:
-        raise SpecError(field, sorted(data), f"missing required keys {missing}")
-    return dict(data)
-
-
 def _names(values: Any, field: str) -> list[str]:
     if not isinstance(values, list) or not values or not all(isinstance(v, str) for v in values):
         raise SpecError(field, values, "must be a non-empty list of names")
@@ -258,7 +246,7 @@ def _time_step(value: Any) -> float:
 
 
 def _system(data: Any) -> tuple[System, dict[str, Any]]:
-    d = _check_keys(data, _SYSTEM_KEYS, "system", ["states", "inputs", "dynamics"])
+    d = check_keys(data, _SYSTEM_KEYS, "system", ["states", "inputs", "dynamics"])
     states = _names(d["states"], "system.states")
     inputs = _names(d["inputs"], "system.inputs")
     constants = d.get("constants") or {}
@@ -282,7 +270,7 @@ def _system(data: Any) -> tuple[System, dict[str, Any]]:
     }
     bounds = []
     for key, size in (("state_bounds", len(states)), ("input_bounds", len(inputs))):
-        b = _check_keys(d.get(key) or {}, {"lower", "upper"}, f"system.{key}")
+        b = check_keys(d.get(key) or {}, {"lower", "upper"}, f"system.{key}")
         bounds.append(
             validate.bounds(
                 *(
@@ -328,7 +316,7 @@ def _barrier(
     name = data.get("name", f"{kind}{index}")
     field = f"barriers[{index}]"
     validate.names([name], f"{field}.name", ascii_only=True)
-    d = _check_keys(
+    d = check_keys(
         data,
         _BARRIER_KEYS[kind] | _COMMON_BARRIER_KEYS,
         field,
@@ -409,7 +397,7 @@ def _reference_vector(
 def _mpc(
     data: Any, system: System, model: Model, overrides: Mapping[str, Any], names: Mapping[str, Any]
 ) -> tuple[MPCConfig, Reference]:
-    d = _check_keys(data or {}, _MPC_KEYS, "mpc")
+    d = check_keys(data or {}, _MPC_KEYS, "mpc")
     for key, value in overrides.items():
         if value is None:
             continue
@@ -457,7 +445,7 @@ def _mpc(
     for key, values in (("mpc.target", target), ("mpc.input_ref", input_ref)):
         if not np.all(np.isfinite(values)):
             raise SpecError(key, values.tolist(), "must be finite at t = 0")
-    conv = _check_keys(
+    conv = check_keys(
         d.get("convergence") or {},
         {"policy", "abs", "rel", "max_iterations", "qps_per_step"},
         "mpc.convergence",
@@ -514,7 +502,7 @@ def _globalization(value: Any) -> GlobalizationConfig:
     if isinstance(value, str):
         return GlobalizationConfig(method=value)
     allowed = set(GlobalizationConfig.__dataclass_fields__)
-    return GlobalizationConfig(**_check_keys(value, allowed, "mpc.globalization"))
+    return GlobalizationConfig(**check_keys(value, allowed, "mpc.globalization"))
 
 
 def _elastic(value: Any) -> ElasticConfig | str | None:
@@ -525,7 +513,7 @@ def _elastic(value: Any) -> ElasticConfig | str | None:
         return ElasticConfig()
     if value == "auto" or isinstance(value, ElasticConfig):
         return value
-    return ElasticConfig(**_check_keys(value, {"weight"}, "mpc.elastic"))
+    return ElasticConfig(**check_keys(value, {"weight"}, "mpc.elastic"))
 
 
 def _escape(value: Any) -> EscapeConfig | None:
@@ -538,7 +526,7 @@ def _escape(value: Any) -> EscapeConfig | None:
     if isinstance(value, EscapeConfig):
         return value
     allowed = set(EscapeConfig.__dataclass_fields__)
-    return EscapeConfig(**_check_keys(value, allowed, "mpc.escape"))
+    return EscapeConfig(**check_keys(value, allowed, "mpc.escape"))
 
 
 def load_spec(
@@ -571,7 +559,7 @@ def load_spec(
     agents = None
     if "agents" in data:
         data, agents = expand_agents(data, origin, read_spec)
-    d = _check_keys(data, _TOP_KEYS, "spec", ["system"])
+    d = check_keys(data, _TOP_KEYS, "spec", ["system"])
     system, names = _system(d["system"])
     parameters = d.get("parameters") or {}
     if not isinstance(parameters, Mapping):
@@ -594,7 +582,7 @@ def load_spec(
     )
     overrides = {"horizon": horizon, "mcbf": mcbf, "gamma": gamma, **mpc_overrides}
     mpc, reference = _mpc(d.get("mpc"), system, model, overrides, names)
-    sim = _check_keys(d.get("simulation") or {}, {"initial_state", "steps"}, "simulation")
+    sim = check_keys(d.get("simulation") or {}, {"initial_state", "steps"}, "simulation")
     x0 = _vector(sim.get("initial_state", [0.0] * system.n), system.n, "simulation.initial_state")
     check_spec_numbers(model, reference, x0, mpc.horizon)
     h0 = model.barrier_values(x0)[0]
@@ -623,7 +611,7 @@ def _solver(value: Any) -> tuple[str, dict[str, Any]]:
     """``solver``: a plugin name, or ``{name: …, options: {…}}`` (the options are checked by
     the plugin, which alone knows them)."""
     if isinstance(value, Mapping):
-        d = _check_keys(value, {"name", "options"}, "solver", ["name"])
+        d = check_keys(value, {"name", "options"}, "solver", ["name"])
         name, options = d["name"], d.get("options") or {}
         if not isinstance(options, Mapping) or not all(isinstance(k, str) for k in options):
             raise SpecError("solver.options", options, "must be a mapping of option: value")
