@@ -513,7 +513,7 @@ def _without_findings(text: str) -> str:
     return "\n\n".join(p for p in text.split("\n\n") if not p.strip().startswith(FINDING))
 
 
-_INLINE_ROWS = 12
+_INLINE_ROWS = 10
 """Longest Markdown table of a note the README shows inline; longer ones are linked."""
 
 

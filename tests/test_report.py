@@ -18,6 +18,7 @@ import papermill as pm
 import pytest
 from typer.testing import CliRunner
 
+from impc_framework import report
 from impc_framework.bench.speed import RECORD_COMMAND
 from impc_framework.cli import app
 from impc_framework.errors import SpecError
@@ -129,7 +130,7 @@ def _readme(tmp_path, study, note):
 
 def test_readme_links_long_tables_to_their_note_and_stays_under_20_kb(tmp_path):
     """From the committed report's notes and tables (the full run's): the README the
-    generator writes is at most 20 KB, a table longer than 12 rows only linked."""
+    generator writes is at most 20 KB, a table longer than the inline limit only linked."""
     import shutil
 
     from tests.docsite import ROOT
@@ -152,7 +153,7 @@ def test_readme_links_long_tables_to_their_note_and_stays_under_20_kb(tmp_path):
     ).read_text()
     assert len(readme.encode()) <= 20_000
     blocks = re.findall(r"(?:^\|.*\n)+", readme, re.M)
-    assert blocks and max(len(b.splitlines()) - 2 for b in blocks) <= 12
+    assert blocks and max(len(b.splitlines()) - 2 for b in blocks) <= report._INLINE_ROWS
     assert "see [notes/tables_benchmark.md](notes/tables_benchmark.md)" in readme
 
 
