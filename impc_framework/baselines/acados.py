@@ -55,6 +55,7 @@ from impc_framework.controller import StepResult, StepStatus, Timings
 from impc_framework.errors import SpecError
 from impc_framework.model.spec import Spec
 from impc_framework.model.world import check_time
+from impc_framework.results import project_input
 
 # acados 0.2 has no infinity: the DHOCBF rows' upper bound and the padded rows' lower bound.
 # HPIPM's interior point needs it moderate: at 1e9 its QPs end at 50 iterations unconverged
@@ -466,7 +467,11 @@ class AcadosNMPC:
                 )
         X, U, omega = self.nmpc._unpack(x, w)
         applied = status.applied
-        u = U[0].copy() if applied else np.full(system.q, np.nan)
+        u, projection = (
+            project_input(U[0], system.u_lower, system.u_upper)
+            if applied
+            else (np.full(system.q, np.nan), 0.0)
+        )
         qps = int(reply["qps"])
         return StepResult(
             u=u,
@@ -489,4 +494,5 @@ class AcadosNMPC:
             errors=np.zeros(0),
             message=message,
             settings=dict(self.settings),
+            input_projection=projection,
         )
