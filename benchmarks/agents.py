@@ -19,13 +19,15 @@ success is not judged. The growth exponent in the number of agents is a least-sq
 
 Usage::
 
-    python benchmarks/agents.py [--quick] [--counts 2 4 8 16] [--json out.json]
+    python benchmarks/agents.py [--quick] [--counts 2 4 8 16] [--contenders impc nmpc-ipopt]
+                                [--json out.json]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -100,13 +102,23 @@ def _stats(times: list[float]) -> dict[str, float]:
     }
 
 
-def run_case(family: str, count: int, steps: int, nmpc_steps: int, cap: float, jit_max: int):
-    """Every contender's closed loop on one swap, stepped interleaved; one record."""
+def run_case(
+    family: str,
+    count: int,
+    steps: int,
+    nmpc_steps: int,
+    cap: float,
+    jit_max: int,
+    contenders: list[str],
+):
+    """The closed loops of ``contenders`` (the iMPC first) on one swap, stepped interleaved;
+    one record."""
     spec = swap(family, count, steps)
     team, system = spec.agents, spec.model.system
     obstacles = [k for k, b in enumerate(spec.model.barriers) if b.name not in team.pair_barriers]
     loops = {}
-    for name, (method, options) in CONTENDERS.items():
+    for name in contenders:
+        method, options = CONTENDERS[name]
         options = dict(options)
         label = name
         if options.get("jit") and count > jit_max:
@@ -224,6 +236,7 @@ def _write(args: argparse.Namespace, caps: list[int], rows: list[dict], argv) ->
             "nmpc_steps": caps,
             "time_cap_s": args.time_cap,
             "jit_max_agents": args.jit_max_agents,
+            "contenders": args.contenders,
             "separation_radius": SEPARATION,
             "success_radius": SUCCESS_RADIUS,
             "horizon": 24,
@@ -233,6 +246,9 @@ def _write(args: argparse.Namespace, caps: list[int], rows: list[dict], argv) ->
         "fits": growth(rows),
         "versions": versions(),
         "machine": machine(),
+        # The 1/5/15-minute load when the record was written: a loaded 2-core machine slowed
+        # the contenders unequally (IPOPT 1.7× at 8 unicycles beside one busy core, iMPC 1.1×).
+        "load_average": list(os.getloadavg()),
         "created_at": now(),
     }
     args.json.parent.mkdir(parents=True, exist_ok=True)
@@ -256,8 +272,16 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--time-cap", type=float, default=120.0, help="s of NMPC steps per case")
     parser.add_argument("--jit-max-agents", type=int, default=2)
+    parser.add_argument(
+        "--contenders",
+        nargs="+",
+        default=list(CONTENDERS),
+        choices=list(CONTENDERS),
+        help="closed loops to run (the iMPC always runs: speed-ups are over it)",
+    )
     parser.add_argument("--json", type=Path, help="write the record here")
     args = parser.parse_args(argv)
+    args.contenders = ["impc", *(c for c in args.contenders if c != "impc")]
     if args.quick:
         args.counts, args.steps, args.nmpc_steps, args.jit_max_agents = [2, 4], 15, [15], 0
     caps = args.nmpc_steps * len(args.counts) if len(args.nmpc_steps) == 1 else args.nmpc_steps
@@ -267,7 +291,13 @@ def main(argv: list[str] | None = None) -> int:
     for family in args.families:
         for count, nmpc_steps in zip(args.counts, caps, strict=True):
             for row in run_case(
-                family, count, args.steps, nmpc_steps, args.time_cap, args.jit_max_agents
+                family,
+                count,
+                args.steps,
+                nmpc_steps,
+                args.time_cap,
+                args.jit_max_agents,
+                args.contenders,
             ):
                 rows.append(row)
                 speed = row.get("speedup_of_impc")

@@ -242,3 +242,38 @@ def test_bad_robot_under_agents_is_one_line_naming_the_field(change, field):
     with pytest.raises(SpecError) as err:
         load_spec(doc)
     assert err.value.field == field and "\n" not in str(err.value)
+
+
+def _agents_benchmark():
+    """benchmarks/agents.py as a module (benchmarks/ is not a package)."""
+    import importlib.util
+    import sys
+    from pathlib import Path
+
+    name = "agents_benchmark"
+    if name not in sys.modules:
+        path = Path(__file__).resolve().parent.parent / "benchmarks" / "agents.py"
+        module_spec = importlib.util.spec_from_file_location(name, path)
+        module = importlib.util.module_from_spec(module_spec)
+        sys.modules[name] = module
+        module_spec.loader.exec_module(module)
+    return sys.modules[name]
+
+
+def test_the_agents_benchmark_runs_the_chosen_contenders_on_the_same_steps(tmp_path):
+    import json
+
+    bench = _agents_benchmark()
+    out = tmp_path / "agents.json"
+    argv = ["--counts", "2", "--steps", "4", "--nmpc-steps", "3", "--contenders", "nmpc-ipopt"]
+    assert bench.main([*argv, "--families", "double_integrator", "--json", str(out)]) == 0
+    record = json.loads(out.read_text())
+    rows = {r["contender"]: r for r in record["rows"]}
+    assert record["settings"]["contenders"] == ["impc", "nmpc-ipopt"]
+    assert set(rows) == {"impc", "nmpc-ipopt"}
+    assert rows["impc"]["steps_run"] == 4 and rows["nmpc-ipopt"]["steps_run"] == 3
+    # Speed-ups compare the steps both loops ran, and safety is recomputed from the states.
+    assert rows["nmpc-ipopt"]["speedup_of_impc"]["steps"] == 3
+    assert rows["impc"]["safe"] and rows["impc"]["min_pairwise_distance"] >= 0.6
+    # A loop cut short by its step limit is not judged a success or a failure.
+    assert rows["nmpc-ipopt"]["success"] is None and rows["nmpc-ipopt"]["stopped"] == "step limit"
