@@ -9,8 +9,6 @@ compile per variant, ~3 min on a loaded machine), so those tests skip there.
 
 from __future__ import annotations
 
-import importlib.util
-
 import casadi as ca
 import numpy as np
 import pytest
@@ -22,7 +20,6 @@ from impc_framework.baselines.acados import (
     acados_problem,
     from_acados,
     missing_reason,
-    repository_root,
     to_acados,
 )
 from impc_framework.baselines.nmpc import NMPC
@@ -31,14 +28,11 @@ from impc_framework.bench import speed
 from impc_framework.data import data_path
 from impc_framework.errors import SpecError
 from impc_framework.model.spec import load_spec
+from tests.scripts import load_script
 from tests.test_nmpc_fatrop import JERK
 
 # The worker's own code (it imports nothing of ours), here on the project's CasADi.
-_SPEC = importlib.util.spec_from_file_location(
-    "acados_worker", repository_root() / "benchmarks" / "acados" / "worker.py"
-)
-WORKER = importlib.util.module_from_spec(_SPEC)
-_SPEC.loader.exec_module(WORKER)
+WORKER = load_script("benchmarks/acados/worker.py", "acados_worker")
 PAPER_STATES = np.loadtxt(data_path("initial_states_1000.csv"), delimiter=",", skiprows=1)
 NO_ACADOS = missing_reason()
 

@@ -12,6 +12,7 @@ from impc_framework import SpecError, agents, load_spec, simulate
 from impc_framework.controller import IterativeMPC
 from impc_framework.model.multi_agent import ANTIPODAL_PERTURBATION
 from impc_framework.summary import summarize_run
+from tests.scripts import load_script
 
 ROBOT = {
     "name": "swap",
@@ -244,26 +245,10 @@ def test_bad_robot_under_agents_is_one_line_naming_the_field(change, field):
     assert err.value.field == field and "\n" not in str(err.value)
 
 
-def _agents_benchmark():
-    """benchmarks/agents.py as a module (benchmarks/ is not a package)."""
-    import importlib.util
-    import sys
-    from pathlib import Path
-
-    name = "agents_benchmark"
-    if name not in sys.modules:
-        path = Path(__file__).resolve().parent.parent / "benchmarks" / "agents.py"
-        module_spec = importlib.util.spec_from_file_location(name, path)
-        module = importlib.util.module_from_spec(module_spec)
-        sys.modules[name] = module
-        module_spec.loader.exec_module(module)
-    return sys.modules[name]
-
-
 def test_the_agents_benchmark_runs_the_chosen_contenders_on_the_same_steps(tmp_path):
     import json
 
-    bench = _agents_benchmark()
+    bench = load_script("benchmarks/agents.py", "agents_benchmark")
     out = tmp_path / "agents.json"
     argv = ["--counts", "2", "--steps", "4", "--nmpc-steps", "3", "--contenders", "nmpc-ipopt"]
     assert bench.main([*argv, "--families", "double_integrator", "--json", str(out)]) == 0

@@ -9,6 +9,7 @@ import pytest
 from impc_framework import load_spec
 from impc_framework.model import spec as spec_module
 from tests.docsite import ROOT
+from tests.scripts import load_script
 
 REFERENCE = ROOT / "docs" / "spec-reference.md"
 EXAMPLES = sorted(
@@ -83,14 +84,9 @@ def _typer_names(app, prefix: str = "") -> list[str]:
 
 
 def test_cli_reference_lists_every_command():
-    import importlib.util
-
     from impc_framework.cli import app
 
-    spec = importlib.util.spec_from_file_location("hooks", ROOT / "docs" / "hooks.py")
-    hooks = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(hooks)
-    page = hooks.cli_page()
+    page = load_script("docs/hooks.py", "docs_hooks").cli_page()
     names = _typer_names(app)
     assert "bench-speed" in names and "bench summary" in names
     for name in names:

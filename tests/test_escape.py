@@ -17,6 +17,7 @@ from impc_framework.config import EscapeConfig
 from impc_framework.escape import Escape, seed_inputs
 from impc_framework.stall import StallTest, stalled
 from impc_framework.summary import summarize_run
+from tests.scripts import load_script
 
 EXAMPLE = Path(__file__).resolve().parent.parent / "examples" / "deadlock_escape.yaml"
 # "Reached" as the benchmark counts it (benchmarks/deadlock.py), and the plant's tolerance.
@@ -162,18 +163,8 @@ def test_nmpc_escapes_the_face_on_square_safely(square):
 
 
 def _benchmark():
-    """benchmarks/deadlock.py as a module (benchmarks/ is not a package)."""
-    import importlib.util
-    import sys
-
-    name = "deadlock_benchmark"
-    if name not in sys.modules:
-        path = Path(__file__).resolve().parent.parent / "benchmarks" / "deadlock.py"
-        module_spec = importlib.util.spec_from_file_location(name, path)
-        module = importlib.util.module_from_spec(module_spec)
-        sys.modules[name] = module  # its dataclasses resolve their annotations there
-        module_spec.loader.exec_module(module)
-    return sys.modules[name]
+    """benchmarks/deadlock.py as a module."""
+    return load_script("benchmarks/deadlock.py", "deadlock_benchmark")
 
 
 def test_the_suite_has_twenty_seeded_scenes_each_with_a_collision_free_route():

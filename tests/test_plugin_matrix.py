@@ -4,21 +4,19 @@ finals within 1e-3, the NMPC on IPOPT and on FATROP (with its named fallback) to
 
 from __future__ import annotations
 
-import importlib.util
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 
+from tests.scripts import load_script
+
 SCRIPT = Path(__file__).resolve().parent.parent / "benchmarks" / "plugin_matrix.py"
 
 
 def _matrix():
-    spec = importlib.util.spec_from_file_location("plugin_matrix", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script("benchmarks/plugin_matrix.py", "plugin_matrix")
 
 
 def test_failures_reads_a_bad_cell_and_a_wide_spread():
