@@ -26,6 +26,7 @@ from impc_framework.bench import (
     load_compiles,
     load_runs,
     load_trials,
+    one_config_per_cell,
     run_sweep,
     sample_states,
     summarize,
@@ -244,6 +245,24 @@ def test_summary_leaves_infeasible_trials_out_of_the_times():
     assert row["max_iterations_rate"] == pytest.approx(1 / 6)
     assert row["errors"] == 1
     assert row["mean_iterations"] == pytest.approx(1006 / 3)
+
+
+def test_one_config_per_cell_keeps_the_largest_then_the_newest():
+    def trials(config_id, states, created_at, horizon=4):
+        return [
+            {"config_id": config_id, "horizon": horizon, "state_index": i, "created_at": created_at}
+            for i in range(states)
+        ]
+
+    df = pd.DataFrame(
+        trials("old", 250, "2026-12-15")  # the cell before the spec changed, fewer states
+        + trials("new", 1000, "2026-12-21")
+        + trials("a", 10, "2026-12-15", horizon=8)  # equal sizes: the newest stands
+        + trials("b", 10, "2026-12-21", horizon=8)
+    )
+    kept = one_config_per_cell(df, ["horizon"])
+    assert sorted(kept.config_id.unique()) == ["b", "new"]
+    assert len(kept) == 1010
 
 
 # --- sweeps -------------------------------------------------------------------------------

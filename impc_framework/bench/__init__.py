@@ -18,7 +18,7 @@ from impc_framework.bench.store import (
     load_runs,
     load_trials,
 )
-from impc_framework.bench.summary import summarize
+from impc_framework.bench.summary import one_config_per_cell, summarize
 from impc_framework.bench.sweep import SweepResult, run_sweep
 
 __all__ = [
@@ -35,6 +35,7 @@ __all__ = [
     "load_compiles",
     "load_runs",
     "load_trials",
+    "one_config_per_cell",
     "run_sweep",
     "sample_states",
     "summarize",

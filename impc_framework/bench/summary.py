@@ -126,3 +126,20 @@ def summarize(
         "mean_solver_s",
     ]
     return out[columns].reset_index()
+
+
+def one_config_per_cell(trials: pd.DataFrame, cell: Sequence[str]) -> pd.DataFrame:
+    """The trials of one configuration per ``cell``: the one with the most states, then the
+    newest trial.
+
+    A store resumed after its spec changed holds a cell under two config ids (their spec
+    hashes differ); a summary over ``cell`` would count both. ``trials`` needs ``config_id``,
+    ``state_index`` and ``created_at`` beside the ``cell`` columns.
+    """
+    sizes = (
+        trials.groupby([*cell, "config_id"])
+        .agg(states=("state_index", "nunique"), newest=("created_at", "max"))
+        .reset_index()
+    )
+    chosen = sizes.sort_values(["states", "newest"]).groupby(list(cell)).tail(1).config_id
+    return trials[trials.config_id.isin(chosen)]
