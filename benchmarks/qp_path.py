@@ -1,6 +1,8 @@
 """The QP solver and the per-iteration path per horizon: PIQP and DAQP, each on the ``fast``
 path (Python writes theta, one sparse product, the plugin converts the rows) and on the
-``compiled`` path (one CasADi call from (x(t), X̄, Ū) to the data; PIQP's own arrays).
+``compiled`` path (one CasADi call from (x(t), X̄, Ū) to the data; PIQP's own arrays), and
+DAQP with its ω slacks kept as variables (``soft_slacks: false``) beside its default, which
+makes them soft rows.
 
 Each variant runs the paper's closed loop (unicycle, m_cbf = 2, γ = 0.4, default trust region,
 ``mid``) for ``--steps`` steps, the variants interleaved, ``--repeats`` times. Per variant and
@@ -25,7 +27,11 @@ from impc_framework.model.spec import load_spec
 from impc_framework.provenance import machine, now, versions
 from impc_framework.simulate import simulate
 
-VARIANTS = [(solver, path) for solver in ("piqp", "daqp") for path in ("fast", "compiled")]
+# (label, solver, path, solver options)
+VARIANTS = [
+    *((solver, solver, path, {}) for solver in ("piqp", "daqp") for path in ("fast", "compiled")),
+    ("daqp-hard", "daqp", "fast", {"soft_slacks": False}),
+]
 
 
 def main() -> None:
@@ -36,11 +42,13 @@ def main() -> None:
     args = parser.parse_args()
     print(f"{machine()['cpu']}, {machine()['cores']} cores; {now()}")
     print(", ".join(f"{k} {v}" for k, v in versions().items()))
-    print(f"{'N':>3} {'solver':<6} {'path':<9} {'ms/QP':>7} {'ms/step':>8} {'QPs':>4}  final state")
+    print(f"{'N':>3} {'solver':<9} {'path':<9} {'ms/QP':>7} {'ms/step':>8} {'QPs':>4}  final state")
     for N in (int(h) for h in args.horizons.split(",")):
         ctrls = {
-            key: IterativeMPC(load_spec("unicycle", horizon=N, solver=key[0], path=key[1]))
-            for key in VARIANTS
+            (label, path): IterativeMPC(
+                load_spec("unicycle", horizon=N, solver=solver, path=path), solver_options=options
+            )
+            for label, solver, path, options in VARIANTS
         }
         best: dict[tuple[str, str], tuple] = {}
         for _ in range(args.repeats):
@@ -55,7 +63,7 @@ def main() -> None:
                     best[key] = row
         for (solver, path), (per_qp, per_step, qps, final) in best.items():
             print(
-                f"{N:>3} {solver:<6} {path:<9} {per_qp:7.3f} {per_step:8.3f} {qps:4d}  "
+                f"{N:>3} {solver:<9} {path:<9} {per_qp:7.3f} {per_step:8.3f} {qps:4d}  "
                 f"{np.array2string(final, precision=4)}"
             )
 

@@ -378,3 +378,78 @@ def test_a_solver_that_raises_is_a_solver_error_and_set_up_again(name, unicycle)
 def test_nonfinite_names_the_first_bad_entry(values, allowed, expected):
     message = nonfinite("v", np.array(values), infinite_ok=allowed)
     assert message is None if expected is None else expected in message
+
+
+EXAMPLES = sorted((Path(__file__).parents[1] / "examples").glob("*.y*ml"))
+
+
+def _closed_loop_qps(spec, steps: int) -> tuple[CFTOC, list[QPData]]:
+    """The hard-box QPs of a closed loop's first ``steps`` steps (DAQP, the default scheme)."""
+    controller = IterativeMPC(spec.with_solver("daqp"))
+    qps, solve_qp = [], controller.solve_qp
+
+    def recording(x, Xbar, Ubar, lower=None, upper=None, elastic=False):
+        out = solve_qp(x, Xbar, Ubar, lower, upper, elastic)
+        if not elastic:
+            qps.append(controller.cftoc.qp_data())
+        return out
+
+    controller.solve_qp = recording
+    simulate(controller, steps=steps)
+    return controller.cftoc, qps
+
+
+@pytest.mark.skipif("daqp" not in PLUGINS, reason="daqp is not installed")
+@pytest.mark.parametrize("spec", [*SHIPPED, *EXAMPLES], ids=lambda s: Path(str(s)).stem)
+def test_soft_slacks_solve_the_qp_with_slack_variables(spec):
+    """DAQP with the ω slacks as soft rows (the default) against the same QPs with them as
+    variables, QP by QP over a closed loop: the same point and objective, and multipliers
+    that make it stationary."""
+    spec = load_spec(spec)
+    cftoc, qps = _closed_loop_qps(spec, steps=4)
+    plugin = get_solver("daqp")
+    soft_settings = plugin.settings("high")
+    full_settings = plugin.settings("high", {"soft_slacks": False})
+    for qp in qps:
+        soft_solver = plugin.setup(qp, soft_settings)
+        assert soft_solver._inner._slacks.size == cftoc.layout.n_slack  # all eliminated
+        soft, full = soft_solver.solve(), plugin.setup(qp, full_settings).solve()
+        assert soft.status is full.status is QPStatus.SOLVED
+        scale = max(1.0, np.abs(full.x).max())
+        np.testing.assert_allclose(soft.x, full.x, rtol=0, atol=1e-8 * scale)
+        assert soft.objective == pytest.approx(full.objective, rel=1e-10, abs=1e-8)
+        # Multipliers need not be unique (the agents' rows are degenerate): stationarity.
+        stationarity = _full_p(qp.P) @ soft.x + qp.q + qp.A.T @ soft.y
+        assert np.abs(stationarity).max() <= 1e-6 * max(1.0, np.abs(qp.q).max())
+
+
+@pytest.mark.skipif("daqp" not in PLUGINS, reason="daqp is not installed")
+def test_soft_rows_with_vanishing_weight_are_solved_hard(unicycle):
+    """At N = 48 the slacks' coefficients carry (1 − γ)^k down to ρ ~ 1e-24, where DAQP's
+    soft rows gave a wrong optimum (5.5e6 against −9.0e4); such rows are solved hard, with
+    the same objective as the QP with slack variables."""
+    spec = unicycle.with_mpc(horizon=48, elastic=None)
+    cftoc, qp = _first_qp(spec)
+    plugin = get_solver("daqp")
+    solver = plugin.setup(qp, plugin.settings("high"))
+    soft = solver.solve()
+    full = plugin.setup(qp, plugin.settings("high", {"soft_slacks": False})).solve()
+    assert solver._inner._hard.any() and not solver._inner._hard.all()
+    assert soft.objective == pytest.approx(full.objective, rel=1e-9)
+    stationarity = _full_p(qp.P) @ soft.x + qp.q + qp.A.T @ soft.y
+    assert np.abs(stationarity).max() <= 1e-6 * max(1.0, np.abs(qp.q).max())
+
+
+@pytest.mark.skipif("daqp" not in PLUGINS, reason="daqp is not installed")
+def test_elastic_qp_keeps_its_slacks_as_variables(unicycle):
+    """The elastic box's L1 slacks have no curvature; with them the ω stay variables."""
+    assert unicycle.mpc.elastic_box is not None
+    cftoc, qp = _first_qp(unicycle)
+    plugin = get_solver("daqp")
+    solver = plugin.setup(qp, plugin.settings("high"))
+    assert qp.n_var > cftoc.layout.size and solver._inner._slacks.size == 0
+    assert solver.solve().status is QPStatus.SOLVED
+
+
+def _full_p(P):
+    return P + sp.triu(P, 1).T

@@ -1,24 +1,36 @@
 """DAQP (dual active set, dense) on the condensed QP: the states eliminated through the
-equality rows, with a persistent, hot-started DAQP workspace.
+equality rows, the slacks of single rows made soft constraints, with a persistent, hot-started
+DAQP workspace.
 
 Generic from :class:`QPData`, checked at set-up: the equality rows come first and their
 block on the first ``n_eq`` variables (the states ``x``) is unit lower-triangular, ``E_x``.
-Then ``x = x̂ + S w`` for the other variables ``w`` (inputs, slacks), with
-``[S | x̂] = E_x⁻¹ [−E_w | b]`` by one triangular solve, and with ``z = T w + t``,
-``T = [S; I]``, ``t = [x̂; 0]`` the QP becomes (Eq. (16) in the inputs alone)
+Then ``x = x̂ + S v`` for the kept variables ``v`` (the inputs, and any other variable that is
+not a soft slack), with ``[S | x̂] = E_x⁻¹ [−E_v | b]`` by one triangular solve, and with
+``z = T v + t``, ``T = [S; I]``, ``t = [x̂; 0]`` the QP becomes (Eq. (16) in the inputs alone)
 
-    minimize ½ wᵀ H w + fᵀ w   s.t.   lo ≤ w ≤ hi,   l_I − A_I t ≤ A_I T w ≤ u_I − A_I t
+    minimize ½ vᵀ H v + fᵀ v   s.t.   lo ≤ v ≤ hi,   l_I − A_I t ≤ A_I T v ≤ u_I − A_I t
 
-``H = Tᵀ P T``, ``f = Tᵀ (P t + q)``; single-entry rows on ``w`` become DAQP's simple
-bounds (:class:`BoundRows`), the other inequality rows ``I`` stay rows. The slacks ω stay
-variables with their weight S: turning them into DAQP's soft constraints would change the
-cost of a violation from the paper's ``S (ω − ω_r)²``.
+``H = Tᵀ P T``, ``f = Tᵀ (P t + q)``; single-entry rows on ``v`` become DAQP's simple
+bounds (:class:`BoundRows`), the other inequality rows ``I`` stay rows.
+
+**Soft slacks** (the plugin's option ``soft_slacks``, on by default). A variable that appears
+in one inequality row alone, with a cost ``½ p ω² + q_ω ω`` of its own (no other entry of
+``P`` in its column) and no bound, is a slack of that row: the ω of the relaxed DHOCBF rows
+(Eq. (14)). For the row ``l ≤ t(v) + κ ω ≤ u`` its optimal value given ``v`` is
+``ω_r = −q_ω/p`` moved just as far as the row needs, so ω leaves the QP and the row becomes
+the soft row ``l − κ ω_r ≤ t(v) ≤ u − κ ω_r`` whose violation ``d`` costs ``½ p d²/κ²``:
+DAQP's soft constraint with reciprocal weight ``ρ = κ²/p``. That is the same QP, not an
+approximation: the solution's ω is recovered from the row's multiplier, and the objective is
+the full QP's at the full ``z``. A row whose ``ρ`` is (nearly) 0 at an update
+(``ψ_0(x_0) = 0``, or ``κ`` carrying ``(1 − γ)^k`` far along a long horizon) is a hard row
+for that QP. A QP with variables that have no curvature (the elastic box's L1 slacks) keeps
+its slacks as variables. On the paper's unicycle the soft rows halve the dense problem
+(95 → 48 variables at N = 24) and cut DAQP's time per QP 1.6× at N = 24 and 2.9× at N = 48
+(``benchmarks/qp_path.py``).
 
 Every iteration rebuilds ``H``, ``f`` and the rows (dense; ``A_k``, ``B_k`` change ``S``):
-O(N³) work. Measured (``benchmarks/lean_qp.py``, the paper's closed-loop QPs, mid tier):
-DAQP's own time is 5 µs at N = 12 and 16 µs at N = 24, but update + solve take 1.6× and
-2.6× PIQP's, the condensing and DAQP's refactorization of the new dense ``H`` dominating;
-what it buys is an exact active-set answer (cost within 1e-12 of a tight solve, at any tier).
+O(N³) work, the condensing and DAQP's refactorization of the new dense ``H`` dominating. What
+it buys is an exact active-set answer (cost within 1e-12 of a tight solve, at any tier).
 DAQP's answer is mapped back to ``z`` and, like every plugin's, tested against the original
 rows by :class:`CheckedSolver`: an updated DAQP workspace reports success on an infeasible QP
 (measured: exit flag 1 on ``5 ≤ z₁ + z₂ ≤ 1``), so a failed check here first asks a fresh
@@ -42,11 +54,17 @@ from impc_framework.solvers import QPData, QPSolution, QPStatus, SolverSettings,
 from impc_framework.solvers.checks import primal_violation
 from impc_solvers._base import BoundRows, PluginBase, RowPattern, finish
 
-_BLAS = ThreadpoolController()
+# The loaded BLAS libraries (NumPy's and SciPy's OpenBLAS), to run the condensing on one thread.
+_BLAS = [lib for lib in ThreadpoolController().lib_controllers if lib.user_api == "blas"]
+_SOFT = 8  # DAQP's sense flag of a soft constraint
+# A soft row whose weight ρ = κ²/p is below this is a hard row: DAQP's answer went wrong at
+# ρ ~ 1e-24 (N = 48, where κ carries (1 − γ)^k), and hard instead of soft moves the row's
+# value by at most ρ λ (λ its multiplier, ≲ 1e4 on the shipped specs).
+_HARD_RHO = 1e-12
 
 _STATUS = {
     1: QPStatus.SOLVED,
-    2: QPStatus.SOLVED,  # soft optimal: never reached, no soft constraints are set
+    2: QPStatus.SOLVED,  # optimal with a soft row violated: a slack away from ω_r
     -1: QPStatus.INFEASIBLE,
     -2: QPStatus.SOLVER_ERROR,  # cycling
     -3: QPStatus.DUAL_INFEASIBLE,
@@ -64,13 +82,16 @@ class DAQPPlugin(PluginBase):
     ``max_iter`` is the plugin's name for DAQP's ``iter_limit`` (one name across plugins).
     Warm start: DAQP's workspace keeps the last active set between solves. Reported time:
     DAQP's ``solve_time``; condensing (triangular solve, ``H``, the rows) is the framework's.
+
+    ``soft_slacks`` (the plugin's own option, not DAQP's): the slacks of single rows as soft
+    constraints (see the module); ``False`` keeps them as variables of the dense problem.
     """
 
     name = "daqp"
     module = "daqp"
     distribution = "daqp"
     cvxpy_name = "DAQP"
-    defaults: ClassVar[dict[str, Any]] = {"max_iter": 1000}
+    defaults: ClassVar[dict[str, Any]] = {"max_iter": 1000, "soft_slacks": True}
 
     def tier_options(self, tolerance: float) -> dict[str, Any]:
         return {"primal_tol": tolerance}
@@ -87,7 +108,7 @@ class DAQPPlugin(PluginBase):
         return options
 
     def cvxpy_options(self, settings: SolverSettings) -> dict[str, Any]:
-        options = dict(settings.options)
+        options = {k: v for k, v in settings.options.items() if k != "soft_slacks"}
         options["iter_limit"] = options.pop("max_iter")
         return options
 
@@ -119,18 +140,43 @@ def _condensable(qp: QPData, pattern: RowPattern) -> int:
 
 
 def _scatter_plan(
-    A: sp.csc_matrix, rows: np.ndarray, columns: slice, stride: int
+    A: sp.csc_matrix, rows: np.ndarray, columns: np.ndarray, stride: int
 ) -> tuple[np.ndarray, np.ndarray]:
     """Where the nonzeros of ``A[rows, columns]`` go in a dense C-order block of row length
     ``stride``: ``(positions in A.data, flat positions in the block)``."""
     position = np.full(A.shape[0], -1)
     position[rows] = np.arange(rows.size)
-    col = np.repeat(np.arange(A.shape[1]), np.diff(A.indptr))
-    entries = np.flatnonzero(
-        (position[A.indices] >= 0) & (col >= columns.start) & (col < columns.stop)
-    )
-    flat = position[A.indices[entries]] * stride + col[entries] - columns.start
+    column = np.full(A.shape[1], -1)
+    column[columns] = np.arange(columns.size)
+    col = column[np.repeat(np.arange(A.shape[1]), np.diff(A.indptr))]
+    entries = np.flatnonzero((position[A.indices] >= 0) & (col >= 0))
+    flat = position[A.indices[entries]] * stride + col[entries]
     return entries, flat
+
+
+def _soft_slacks(
+    A: sp.csc_matrix, P: sp.csc_matrix, rows: np.ndarray, first: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The slacks of single rows among the variables from ``first`` on: ``(columns, their
+    rows' positions in rows, their entries in A.data)``.
+
+    A slack has one structural entry in ``A``, in one of ``rows``, shared with no other
+    slack, and one in the full symmetric ``P``, on the diagonal and positive.
+    """
+    n = A.shape[1]
+    candidates = np.arange(first, n)
+    one_entry = np.diff(A.indptr)[candidates] == 1
+    diagonal = np.diff(P.indptr)[candidates] == 1
+    candidates = candidates[one_entry & diagonal]
+    p_first = P.indptr[candidates]
+    candidates = candidates[(P.indices[p_first] == candidates) & (P.data[p_first] > 0)]
+    entries = A.indptr[candidates]
+    position = np.full(A.shape[0], -1)
+    position[rows] = np.arange(rows.size)
+    where = position[A.indices[entries]]
+    shared = np.bincount(where[where >= 0], minlength=rows.size)
+    ok = (where >= 0) & (shared[np.maximum(where, 0)] == 1)
+    return candidates[ok], where[ok], entries[ok]
 
 
 class _DAQPSolver:
@@ -141,54 +187,79 @@ class _DAQPSolver:
         self.n, self.m = qp.n_var, qp.n_con
         self._pattern = RowPattern(qp.l, qp.u)
         n_x = _condensable(qp, self._pattern)
-        self._n_x, n_w = n_x, qp.n_var - n_x
+        self._n_x = n_x
         options = dict(settings.options)
         options["iter_limit"] = options.pop("max_iter")
+        soft = options.pop("soft_slacks", True)
         self._options = options
         A = qp.A
         eq = self._pattern.eq
-        states, others = slice(0, n_x), slice(n_x, self.n)
+        states = np.arange(n_x)
         self._bounds = BoundRows(A, self._pattern, columns=np.arange(self.n) >= n_x)
         kept = self._bounds.kept
+        P = (qp.P + sp.triu(qp.P, 1).T).tocsc()
+        slacks, rows, entries = _soft_slacks(A, P, kept, n_x) if soft else (np.zeros(0, int),) * 3
+        rest = np.setdiff1d(np.arange(n_x, self.n), slacks)
+        if slacks.size and not np.all(np.diff(P.indptr)[rest] > 0):
+            # Variables without curvature (the elastic box's L1 slacks): DAQP's regularization
+            # of the singular H with soft rows left their bounds 1.2e-7 short at the high
+            # tier (1e-9) on the double integrator; as variables they are exact.
+            slacks, rows, entries = (np.zeros(0, int),) * 3
+        self._slacks, self._soft_rows, self._kappa_entries = slacks, rows, entries
+        self._p = P.diagonal()[slacks]
+        self._v = np.setdiff1d(np.arange(n_x, self.n), slacks)
+        n_v = self._v.size
         # Dense blocks filled by one gather and one scatter each from the nonzeros of A.
         self._E_plan = _scatter_plan(A, eq, states, n_x)
-        self._Ew_plan = _scatter_plan(A, eq, others, n_w + 1)
-        self._Iw_plan = _scatter_plan(A, kept, others, n_w)
+        self._Ev_plan = _scatter_plan(A, eq, self._v, n_v + 1)
+        self._Iv_plan = _scatter_plan(A, kept, self._v, n_v)
         # The rows' state part stays sparse (CSR, values gathered in place): a product with S.
         tags = np.arange(1, A.nnz + 1, dtype=float)  # 1-based positions in A.data
-        I_x = sp.csc_matrix((tags, A.indices, A.indptr), A.shape).tocsr()[kept][:, states]
+        I_x = sp.csc_matrix((tags, A.indices, A.indptr), A.shape).tocsr()[kept][:, :n_x]
         I_x.sort_indices()
         self._Ix_index = I_x.data.astype(np.intp) - 1
         self._I_x = I_x
-        P = (qp.P + sp.triu(qp.P, 1).T).tocsc()
         self._P, self._A_indices, self._A_indptr = P, A.indices.copy(), A.indptr.copy()
-        P_xx = P[states, states]
+        P_xx = P[:n_x, :n_x]
         # The CFTOC's state weights are diagonal: a scaling instead of a product.
         self._p_xx = P_xx.diagonal() if (P_xx - sp.diags(P_xx.diagonal())).nnz == 0 else None
         self._P_xx = P_xx.toarray()
-        P_xw = P[states, others]
-        self._P_xw = P_xw.toarray() if P_xw.nnz else None
-        self._P_ww = P[others, others].toarray()
+        P_xv = P[:n_x][:, self._v]
+        self._P_xv = P_xv.toarray() if P_xv.nnz else None
+        self._P_vv = P[self._v][:, self._v].toarray()
         self._q = qp.q.copy()
         self._Ax, self._l, self._u = A.data.copy(), qp.l.copy(), qp.u.copy()
         self._E = np.zeros((n_x, n_x))
-        self._rhs = np.zeros((n_x, n_w + 1))
-        self._C = np.zeros((kept.size, n_w))
+        self._rhs = np.zeros((n_x, n_v + 1))
+        self._C = np.zeros((kept.size, n_v))
         self._offset = np.zeros(kept.size)
-        self._upper, self._lower = np.empty(n_w + kept.size), np.empty(n_w + kept.size)
-        self._sense = np.zeros(n_w + kept.size, dtype=np.int32)
+        self._upper, self._lower = np.empty(n_v + kept.size), np.empty(n_v + kept.size)
+        self._sense = np.zeros(n_v + kept.size, dtype=np.int32)
+        self._rho = np.ones(n_v + kept.size)
+        self._kappa, self._omega_ref = np.zeros(slacks.size), np.zeros(slacks.size)
+        self._hard = np.zeros(slacks.size, dtype=bool)  # soft rows that are hard now (ρ tiny)
         self._model = daqp.Model()
         self._ready = False
         self._condense()
 
     def _condense(self) -> None:
-        """``H, f``, the condensed rows and their bounds for the current data.
+        """``H, f``, the condensed rows, their bounds and the soft rows' weights for the
+        current data.
 
         BLAS runs on one thread: these matrices are ~100 × 100, and threaded OpenBLAS spent
         78 ms instead of 1.5 ms on one triangular solve at N = 24 on a loaded 2-core machine.
+        The libraries' own setters, not ``ThreadpoolController.limit``: that context took 60 µs
+        of the 260 µs of a condensing at N = 24.
         """
-        with _BLAS.limit(limits=1, user_api="blas"):
+        threads = [lib.get_num_threads() for lib in _BLAS]
+        for lib in _BLAS:
+            lib.set_num_threads(1)
+        try:
             self._condense_single_threaded()
+        finally:
+            for lib, count in zip(_BLAS, threads, strict=True):
+                lib.set_num_threads(count)
+        self._soften()
 
     def _condense_single_threaded(self) -> None:
         n_x, Ax = self._n_x, self._Ax
@@ -197,7 +268,7 @@ class _DAQPSolver:
         E.flat[flat] = Ax[entries]
         if not np.all(np.diagonal(E) == 1.0):
             raise ValueError("daqp: the states' equality block must keep a unit diagonal")
-        entries, flat = self._Ew_plan
+        entries, flat = self._Ev_plan
         rhs.flat[flat] = -Ax[entries]
         rhs[:, -1] = self._l[:n_x]
         solved, _ = dtrtrs(E, rhs, lower=1, unitdiag=1)
@@ -207,28 +278,45 @@ class _DAQPSolver:
             PS, Px_hat = self._p_xx[:, None] * S, self._p_xx * x_hat
         else:
             PS, Px_hat = self._P_xx @ S, self._P_xx @ x_hat
-        self._H = S.T @ PS + self._P_ww
-        self._f = S.T @ (Px_hat + self._q[:n_x]) + self._q[n_x:]
-        if self._P_xw is not None:
-            cross = S.T @ self._P_xw
+        self._H = S.T @ PS + self._P_vv
+        self._f = S.T @ (Px_hat + self._q[:n_x]) + self._q[self._v]
+        if self._P_xv is not None:
+            cross = S.T @ self._P_xv
             self._H += cross + cross.T
-            self._f += self._P_xw.T @ x_hat
-        entries, flat = self._Iw_plan
+            self._f += self._P_xv.T @ x_hat
+        entries, flat = self._Iv_plan
         C.fill(0.0)
         C.flat[flat] = Ax[entries]
         I_x = self._I_x
         np.take(Ax, self._Ix_index, out=I_x.data, mode="clip")
-        n_rows, n_w = C.shape
-        csr_matvecs(n_rows, n_x, n_w, I_x.indptr, I_x.indices, I_x.data, S.ravel(), C.ravel())
+        n_rows, n_v = C.shape
+        csr_matvecs(n_rows, n_x, n_v, I_x.indptr, I_x.indices, I_x.data, S.ravel(), C.ravel())
         self._offset.fill(0.0)
         csr_matvec(n_rows, n_x, I_x.indptr, I_x.indices, I_x.data, x_hat, self._offset)
         kept = self._bounds.kept
         self._bounds.update(Ax, self._l, self._u)
-        self._upper[:n_w] = self._bounds.upper[n_x:]
-        self._lower[:n_w] = self._bounds.lower[n_x:]
-        np.subtract(self._u[kept], self._offset, out=self._upper[n_w:])
-        np.subtract(self._l[kept], self._offset, out=self._lower[n_w:])
+        self._upper[:n_v] = self._bounds.upper[self._v]
+        self._lower[:n_v] = self._bounds.lower[self._v]
+        np.subtract(self._u[kept], self._offset, out=self._upper[n_v:])
+        np.subtract(self._l[kept], self._offset, out=self._lower[n_v:])
         self._S, self._x_hat = S, x_hat
+
+    def _soften(self) -> None:
+        """The soft rows' bounds shifted by ``κ ω_r``, their weights ``κ²/p`` and senses
+        (soft, or hard where ``ρ`` is below :data:`_HARD_RHO`)."""
+        if not self._slacks.size:
+            return
+        kappa, omega_ref = self._kappa, self._omega_ref
+        np.take(self._Ax, self._kappa_entries, out=kappa, mode="clip")
+        np.divide(self._q[self._slacks], -self._p, out=omega_ref)
+        at = self._H.shape[0] + self._soft_rows
+        shift = kappa * omega_ref
+        self._upper[at] -= shift
+        self._lower[at] -= shift
+        rho = kappa**2 / self._p
+        np.less(rho, _HARD_RHO, out=self._hard)
+        self._rho[at] = np.where(self._hard, 1.0, rho)
+        self._sense[at] = np.where(self._hard, 0, _SOFT)
 
     def update(self, *, q=None, l=None, u=None, Px=None, Ax=None) -> None:
         if Px is not None:
@@ -238,38 +326,48 @@ class _DAQPSolver:
         for target, values in ((self._q, q), (self._l, l), (self._u, u), (self._Ax, Ax)):
             if values is not None:
                 target[:] = values
+        hard = self._hard.copy()
         self._condense()
         if self._ready:
+            # A new sense resets DAQP's working set: only when a soft row turned hard or back.
+            sense = None if np.array_equal(hard, self._hard) else self._sense.copy()
             self._model.update(
-                H=self._H, f=self._f, A=self._C, bupper=self._upper, blower=self._lower
+                H=self._H,
+                f=self._f,
+                A=self._C,
+                bupper=self._upper,
+                blower=self._lower,
+                sense=sense,
             )
+            if self._slacks.size:
+                self._model.soft_weights(rho_l=self._rho, rho_u=self._rho)
 
-    def _fresh(self) -> tuple[Any, ...]:
-        return self._daqp.solve(
-            self._H, self._f, self._C, self._upper, self._lower, self._sense, **self._options
+    def _new_model(self) -> tuple[int, Any]:
+        """A DAQP workspace set up from the current data: ``(setup flag, model)``."""
+        model = self._daqp.Model()
+        flag, _ = model.setup(
+            self._H, self._f, self._C, self._upper, self._lower, self._sense.copy()
         )
+        model.settings = self._options
+        if self._slacks.size:
+            model.soft_weights(rho_l=self._rho, rho_u=self._rho)
+        return flag, model
 
     def solve(self) -> QPSolution:
         start = time.perf_counter()
         if not self._ready:
-            flag, _ = self._model.setup(
-                self._H, self._f, self._C, self._upper, self._lower, self._sense
-            )
-            self._model.settings = self._options
+            flag, self._model = self._new_model()
             self._ready = flag >= 0
-        if self._ready:
-            w, fval, flag, info = self._model.solve()
-            if flag > 0 and self._violates(w):
-                w, fval, flag, info = self._fresh()
-        else:
-            w, fval, flag, info = self._fresh()
+        w, fval, flag, info = self._model.solve() if self._ready else self._failed(flag)
+        if flag > 0 and self._violates(w):
+            flag, model = self._new_model()
+            w, fval, flag, info = model.solve() if flag >= 0 else self._failed(flag)
         wall = time.perf_counter() - start
         status = status_from_table(_STATUS, int(flag))
         if status is not QPStatus.SOLVED:
             self._ready = False  # a workspace that failed is set up again
-        w = np.array(w, dtype=float)
-        z = np.concatenate([self._S @ w + self._x_hat, w])
         lam = np.array(info["lam"], dtype=float)
+        z = self._full(np.array(w, dtype=float), lam)
         state = (self._bounds.snapshot(), self._Ax.copy(), self._q.copy(), z)
         return finish(
             self.n,
@@ -284,26 +382,50 @@ class _DAQPSolver:
             {"wall_time_s": wall},
         )
 
+    def _failed(self, flag: int) -> tuple[Any, ...]:
+        """``solve()``'s result for a set-up that DAQP refused with ``flag`` (its bounds cross,
+        its ``H`` is not positive definite): no point."""
+        n = self._upper.size
+        info = {"lam": np.full(n, np.nan), "iterations": 0, "solve_time": 0.0}
+        return np.full(self._H.shape[0], np.nan), np.nan, flag, info
+
+    def _full(self, v: np.ndarray, lam: np.ndarray) -> np.ndarray:
+        """``z: (n,)`` from the kept variables ``v`` and DAQP's multipliers ``lam``: the
+        states from the condensing, and each slack of a soft row from the row's multiplier,
+        ``p (ω − ω_r) + κ λ = 0`` (ω's own stationarity; ``ω_r`` where the row holds)."""
+        z = np.empty(self.n)
+        z[: self._n_x] = self._S @ v + self._x_hat
+        z[self._v] = v
+        if self._slacks.size:
+            # From λ, not from the row's violation d = ρ |λ|: with ρ ~ 1e-12 DAQP's d is
+            # right to 1e-3 of itself, and d/ρ would be λ only that well (measured on the
+            # agents' QPs), while its λ keeps the inputs' stationarity to 1e-13.
+            kappa_lam = self._kappa * lam[self._H.shape[0] + self._soft_rows]
+            z[self._slacks] = self._omega_ref - kappa_lam / self._p
+        return z
+
     def _violates(self, w: np.ndarray) -> bool:
+        """Whether DAQP's ``w`` misses a hard row or bound by more than ten times the tier."""
         tolerance = 10.0 * self._options["primal_tol"]
-        n_w = self._H.shape[0]
-        rows = primal_violation(self._C @ w, self._lower[n_w:], self._upper[n_w:])
-        box = primal_violation(w, self._lower[:n_w], self._upper[:n_w])
+        n_v = self._H.shape[0]
+        rows = primal_violation(self._C @ w, self._lower[n_v:], self._upper[n_v:])
+        rows[self._soft_rows[~self._hard]] = 0.0
+        box = primal_violation(w, self._lower[:n_v], self._upper[:n_v])
         return bool(max(rows.max(initial=0.0), box.max(initial=0.0)) > tolerance)
 
     def _duals(
         self, lam: np.ndarray, bounds: tuple, Ax: np.ndarray, q: np.ndarray, z: np.ndarray
     ) -> np.ndarray:
-        """OSQP-form ``y``: DAQP's multipliers on the rows and bounds (same sign convention),
-        and the equality rows' from the stationarity of the states,
-        ``E_xᵀ y_E = −(P z + q + A_Iᵀ y_I)_x`` (the bounds act on ``w`` only)."""
-        n_x, n_w = self._n_x, self._H.shape[0]
+        """OSQP-form ``y``: DAQP's multipliers on the rows (soft ones included) and bounds
+        (same sign convention), and the equality rows' from the stationarity of the states,
+        ``E_xᵀ y_E = −(P z + q + A_Iᵀ y_I)_x`` (the bounds act on ``v`` only)."""
+        n_x, n_v = self._n_x, self._H.shape[0]
         A = sp.csc_matrix((Ax, self._A_indices, self._A_indptr), (self.m, self.n))
         y = np.zeros(self.m)
-        y[self._bounds.kept] = lam[n_w:]
-        w_bounds = np.zeros(self.n)
-        w_bounds[n_x:] = lam[:n_w]
-        y += self._bounds.duals(w_bounds, self.m, bounds)
+        y[self._bounds.kept] = lam[n_v:]
+        v_bounds = np.zeros(self.n)
+        v_bounds[self._v] = lam[:n_v]
+        y += self._bounds.duals(v_bounds, self.m, bounds)
         gradient = self._P @ z + q + A.T @ y
         E_x = A[:n_x, :n_x].toarray()
         y[:n_x] = dtrtrs(E_x, -gradient[:n_x], lower=1, trans=1, unitdiag=1)[0]
