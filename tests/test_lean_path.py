@@ -406,7 +406,7 @@ def test_soft_slacks_solve_the_qp_with_slack_variables(spec):
     variables, QP by QP over a closed loop: the same point and objective, and multipliers
     that make it stationary."""
     spec = load_spec(spec)
-    cftoc, qps = _closed_loop_qps(spec, steps=4)
+    cftoc, qps = _closed_loop_qps(spec, steps=15)
     plugin = get_solver("daqp")
     soft_settings = plugin.settings("high")
     full_settings = plugin.settings("high", {"soft_slacks": False})
@@ -415,8 +415,9 @@ def test_soft_slacks_solve_the_qp_with_slack_variables(spec):
         assert soft_solver._inner._slacks.size == cftoc.layout.n_slack  # all eliminated
         soft, full = soft_solver.solve(), plugin.setup(qp, full_settings).solve()
         assert soft.status is full.status is QPStatus.SOLVED
+        # 1e-7: on reference_tracking the two exact answers are 2.3e-8 apart (a flat minimum).
         scale = max(1.0, np.abs(full.x).max())
-        np.testing.assert_allclose(soft.x, full.x, rtol=0, atol=1e-8 * scale)
+        np.testing.assert_allclose(soft.x, full.x, rtol=0, atol=1e-7 * scale)
         assert soft.objective == pytest.approx(full.objective, rel=1e-10, abs=1e-8)
         # Multipliers need not be unique (the agents' rows are degenerate): stationarity.
         stationarity = _full_p(qp.P) @ soft.x + qp.q + qp.A.T @ soft.y

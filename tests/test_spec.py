@@ -141,6 +141,13 @@ def test_a_spec_carries_solver_options_checked_by_the_plugin(tmp_path):
         {**base, "solver": {"name": "osqp", "options": {"max_iter": 9}}}, solver="piqp"
     )
     assert other.solver == "piqp" and other.solver_options == {}
+    # The keyword takes what the section takes; a malformed one names the field.
+    asked = load_spec(base, solver={"name": "osqp", "options": {"max_iter": 9}})
+    assert asked.solver == "osqp" and asked.solver_options == {"max_iter": 9}
+    with pytest.raises(SpecError, match=r"solver: must be a solver name"):
+        load_spec(base, solver=3)
+    with pytest.raises(SpecError, match=r"solver: unknown keys"):
+        load_spec(base, solver={"nam": "osqp"})
     for options, field in (
         ({"eps_abz": 1e-3}, "solver.options.eps_abz"),
         ({"max_iter": 2.5}, "solver.options.max_iter"),

@@ -535,13 +535,14 @@ def load_spec(
     horizon: int | None = None,
     mcbf: int | None = None,
     gamma: float | Sequence[float] | None = None,
-    solver: str | None = None,
+    solver: str | Mapping[str, Any] | None = None,
     **mpc_overrides: Any,
 ) -> Spec:
     """Load a spec from a .yaml/.yml/.toml path, a built-in name (``unicycle``) or a mapping.
 
     Keyword arguments override the ``mpc`` section (``horizon``, ``mcbf``, ``gamma``, and any
-    other ``mpc`` key such as ``convergence``) and the solver.
+    other ``mpc`` key such as ``convergence``) and the solver, written as in a spec's
+    ``solver`` section: a plugin name, or ``{"name": …, "options": {…}}``.
 
     Raises
     ------
@@ -601,9 +602,10 @@ def load_spec(
     if isinstance(steps, bool) or not isinstance(steps, int) or steps < 1:
         raise SpecError("simulation.steps", steps, "must be an integer ≥ 1")
     named, options = _solver(d.get("solver", DEFAULT_SOLVER))
-    chosen = _profile_solver(mpc.accuracy, solver or named, explicit=solver is not None)
+    asked, asked_options = (named, {}) if solver is None else _solver(solver)
+    chosen = _profile_solver(mpc.accuracy, asked, explicit=solver is not None)
     # The spec's options are its own solver's: another solver asked for runs at its defaults.
-    options = options if chosen == named else {}
+    options = asked_options or (options if chosen == named else {})
     return Spec(model.name, model, mpc, x0, steps, chosen, origin, reference, options, agents)
 
 

@@ -20,8 +20,8 @@ in one inequality row alone, with a cost ``½ p ω² + q_ω ω`` of its own (no 
 ``ω_r = −q_ω/p`` moved just as far as the row needs, so ω leaves the QP and the row becomes
 the soft row ``l − κ ω_r ≤ t(v) ≤ u − κ ω_r`` whose violation ``d`` costs ``½ p d²/κ²``:
 DAQP's soft constraint with reciprocal weight ``ρ = κ²/p``. That is the same QP, not an
-approximation: the solution's ω is recovered from the row's multiplier, and the objective is
-the full QP's at the full ``z``. A row whose ``ρ`` is (nearly) 0 at an update
+approximation: the solution's ω is recovered from its row, and the objective is the full
+QP's at the full ``z``. A row whose ``ρ`` is (nearly) 0 at an update
 (``ψ_0(x_0) = 0``, or ``κ`` carrying ``(1 − γ)^k`` far along a long horizon) is a hard row
 for that QP. A QP with variables that have no curvature (the elastic box's L1 slacks) keeps
 its slacks as variables. On the paper's unicycle the soft rows halve the dense problem
@@ -367,8 +367,8 @@ class _DAQPSolver:
         if status is not QPStatus.SOLVED:
             self._ready = False  # a workspace that failed is set up again
         lam = np.array(info["lam"], dtype=float)
-        z = self._full(np.array(w, dtype=float), lam)
-        state = (self._bounds.snapshot(), self._Ax.copy(), self._q.copy(), z)
+        z, y_soft = self._full(np.array(w, dtype=float), lam)
+        state = (self._bounds.snapshot(), self._Ax.copy(), self._q.copy(), z, y_soft)
         return finish(
             self.n,
             self.m,
@@ -389,20 +389,38 @@ class _DAQPSolver:
         info = {"lam": np.full(n, np.nan), "iterations": 0, "solve_time": 0.0}
         return np.full(self._H.shape[0], np.nan), np.nan, flag, info
 
-    def _full(self, v: np.ndarray, lam: np.ndarray) -> np.ndarray:
-        """``z: (n,)`` from the kept variables ``v`` and DAQP's multipliers ``lam``: the
-        states from the condensing, and each slack of a soft row from the row's multiplier,
-        ``p (ω − ω_r) + κ λ = 0`` (ω's own stationarity; ``ω_r`` where the row holds)."""
+    def _full(self, v: np.ndarray, lam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``z: (n,)`` from the kept variables ``v`` and DAQP's multipliers ``lam``, and the
+        soft rows' multipliers in OSQP's form.
+
+        A soft row's ω is the one its row needs (``ω_r`` where the row holds), computed as a
+        move from ``ω_r``, so that the row is met exactly and a row that holds gives
+        ``ω_r`` itself. Its multiplier, ``−p (ω − ω_r)/κ``, is DAQP's λ where that accounts
+        for the row's violation ``d = ρ |λ|`` to the tier's tolerance: with ρ ~ 1e-12, ``d/ρ``
+        is λ only to 1e-3 of itself (the agents' QPs), while on a row that DAQP left violated
+        it reported λ = 0 (a violation of 2.3e-3 at ρ = 1.4e-5, the deadlock example). A
+        hard row (ρ tiny) has DAQP's λ, and its ω from ω's own stationarity,
+        ``p (ω − ω_r) + κ λ = 0``, which moves the row by ρ |λ| into its feasible side.
+        """
         z = np.empty(self.n)
         z[: self._n_x] = self._S @ v + self._x_hat
         z[self._v] = v
-        if self._slacks.size:
-            # From λ, not from the row's violation d = ρ |λ|: with ρ ~ 1e-12 DAQP's d is
-            # right to 1e-3 of itself, and d/ρ would be λ only that well (measured on the
-            # agents' QPs), while its λ keeps the inputs' stationarity to 1e-13.
-            kappa_lam = self._kappa * lam[self._H.shape[0] + self._soft_rows]
-            z[self._slacks] = self._omega_ref - kappa_lam / self._p
-        return z
+        if not self._slacks.size:
+            return z, np.zeros(0)
+        at, n_v, hard = self._soft_rows, self._H.shape[0], self._hard
+        kept = self._bounds.kept[at]
+        kappa, omega_ref, rho = self._kappa, self._omega_ref, self._rho[n_v + at]
+        t = self._C[at] @ v + self._offset[at]  # the row without its slack
+        at_ref = t + kappa * omega_ref
+        move = np.clip(at_ref, self._l[kept], self._u[kept]) - at_ref  # κ (ω − ω_r)
+        lam_soft = lam[n_v + at]
+        accounted = np.abs(rho * lam_soft + move) <= self._options["primal_tol"]
+        y_soft = np.where(accounted | hard, lam_soft, -move / rho)
+        omega = np.where(hard, omega_ref - kappa * lam_soft / self._p, omega_ref)
+        np.divide(move, kappa, out=move, where=~hard)
+        omega[~hard] += move[~hard]
+        z[self._slacks] = omega
+        return z, y_soft
 
     def _violates(self, w: np.ndarray) -> bool:
         """Whether DAQP's ``w`` misses a hard row or bound by more than ten times the tier."""
@@ -414,15 +432,22 @@ class _DAQPSolver:
         return bool(max(rows.max(initial=0.0), box.max(initial=0.0)) > tolerance)
 
     def _duals(
-        self, lam: np.ndarray, bounds: tuple, Ax: np.ndarray, q: np.ndarray, z: np.ndarray
+        self,
+        lam: np.ndarray,
+        bounds: tuple,
+        Ax: np.ndarray,
+        q: np.ndarray,
+        z: np.ndarray,
+        y_soft: np.ndarray,
     ) -> np.ndarray:
-        """OSQP-form ``y``: DAQP's multipliers on the rows (soft ones included) and bounds
-        (same sign convention), and the equality rows' from the stationarity of the states,
-        ``E_xᵀ y_E = −(P z + q + A_Iᵀ y_I)_x`` (the bounds act on ``v`` only)."""
+        """OSQP-form ``y``: DAQP's multipliers on the rows and bounds (same sign convention),
+        the soft rows' of :meth:`_full`, and the equality rows' from the stationarity of the
+        states, ``E_xᵀ y_E = −(P z + q + A_Iᵀ y_I)_x`` (the bounds act on ``v`` only)."""
         n_x, n_v = self._n_x, self._H.shape[0]
         A = sp.csc_matrix((Ax, self._A_indices, self._A_indptr), (self.m, self.n))
         y = np.zeros(self.m)
         y[self._bounds.kept] = lam[n_v:]
+        y[self._bounds.kept[self._soft_rows]] = y_soft
         v_bounds = np.zeros(self.n)
         v_bounds[self._v] = lam[:n_v]
         y += self._bounds.duals(v_bounds, self.m, bounds)
