@@ -100,8 +100,9 @@ CONTENDERS: tuple[Contender, ...] = (
     Contender("impc tr osqp", "impc", "osqp", TRUST_REGION),
     Contender("impc tr piqp", "impc", "piqp", TRUST_REGION),
     Contender("impc tr-rti piqp", "impc", "piqp", RTI, protocols=("loop",)),
-    # The compiled per-iteration path (impc_framework/compiled_cftoc.py); DAQP on it loses to
-    # PIQP 2-20x from N = 24 on (benchmarks/qp_path.py), so it is measured there, not here.
+    # The compiled per-iteration path (impc_framework/compiled_cftoc.py); DAQP (its ω slacks
+    # soft rows) loses to PIQP 1.1-1.4x at N = 24, 2x at 48 and 6x at 96
+    # (benchmarks/qp_path.py), so it is measured there, not here.
     Contender("impc tr piqp compiled", "impc", "piqp", {**TRUST_REGION, "path": "compiled"}),
     Contender(
         "impc tr-rti piqp compiled",
