@@ -198,16 +198,17 @@ class _DAQPSolver:
         self._bounds = BoundRows(A, self._pattern, columns=np.arange(self.n) >= n_x)
         kept = self._bounds.kept
         P = (qp.P + sp.triu(qp.P, 1).T).tocsc()
-        slacks, rows, entries = _soft_slacks(A, P, kept, n_x) if soft else (np.zeros(0, int),) * 3
-        rest = np.setdiff1d(np.arange(n_x, self.n), slacks)
-        if slacks.size and not np.all(np.diff(P.indptr)[rest] > 0):
+        none = (np.zeros(0, dtype=int),) * 3
+        slacks, rows, entries = _soft_slacks(A, P, kept, n_x) if soft else none
+        self._v = np.setdiff1d(np.arange(n_x, self.n), slacks)
+        if slacks.size and not np.all(np.diff(P.indptr)[self._v] > 0):
             # Variables without curvature (the elastic box's L1 slacks): DAQP's regularization
             # of the singular H with soft rows left their bounds 1.2e-7 short at the high
             # tier (1e-9) on the double integrator; as variables they are exact.
-            slacks, rows, entries = (np.zeros(0, int),) * 3
+            slacks, rows, entries = none
+            self._v = np.arange(n_x, self.n)
         self._slacks, self._soft_rows, self._kappa_entries = slacks, rows, entries
         self._p = P.diagonal()[slacks]
-        self._v = np.setdiff1d(np.arange(n_x, self.n), slacks)
         n_v = self._v.size
         # Dense blocks filled by one gather and one scatter each from the nonzeros of A.
         self._E_plan = _scatter_plan(A, eq, states, n_x)
