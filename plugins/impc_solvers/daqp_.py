@@ -25,8 +25,8 @@ QP's at the full ``z``. A row whose ``ρ`` is (nearly) 0 at an update
 (``ψ_0(x_0) = 0``, or ``κ`` carrying ``(1 − γ)^k`` far along a long horizon) is a hard row
 for that QP. A QP with variables that have no curvature (the elastic box's L1 slacks) keeps
 its slacks as variables. On the paper's unicycle the soft rows halve the dense problem
-(95 → 48 variables at N = 24) and cut DAQP's time per QP 1.6× at N = 24 and 2.9× at N = 48
-(``benchmarks/qp_path.py``).
+(95 → 48 variables at N = 24) and cut DAQP's time per QP 1.3–1.6× at N = 24 and 3× at
+N = 48 (``benchmarks/qp_path.py``).
 
 Every iteration rebuilds ``H``, ``f`` and the rows (dense; ``A_k``, ``B_k`` change ``S``):
 O(N³) work, the condensing and DAQP's refactorization of the new dense ``H`` dominating. What
@@ -59,7 +59,7 @@ _BLAS = [lib for lib in ThreadpoolController().lib_controllers if lib.user_api =
 _SOFT = 8  # DAQP's sense flag of a soft constraint
 # A soft row whose weight ρ = κ²/p is below this is a hard row: DAQP's answer went wrong at
 # ρ ~ 1e-24 (N = 48, where κ carries (1 − γ)^k), and hard instead of soft moves the row's
-# value by at most ρ λ (λ its multiplier, ≲ 1e4 on the shipped specs).
+# value by at most ρ |λ|, λ its multiplier.
 _HARD_RHO = 1e-12
 
 _STATUS = {
