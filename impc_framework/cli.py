@@ -150,12 +150,12 @@ def simulate(
     ),
 ) -> None:
     """Run a closed loop on the true nonlinear plant and report safety and convergence."""
-    from impc_framework.methods import make_controller
+    from impc_framework.closedloop.factory import make_controller
+    from impc_framework.closedloop.simulate import simulate as run
+    from impc_framework.closedloop.summary import summarize_run, summary_table, trajectory_record
     from impc_framework.model.spec import load_spec
     from impc_framework.model.world import read_parameters
-    from impc_framework.plotting import resolve_plane
-    from impc_framework.simulate import simulate as run
-    from impc_framework.summary import summarize_run, summary_table, trajectory_record
+    from impc_framework.viz.plane import resolve_plane
 
     overrides = {
         k: v
@@ -180,7 +180,7 @@ def simulate(
         # One --gamma value stands for every order, as a scalar in the spec does.
         gammas = (gamma[0] if len(gamma) == 1 else gamma) if gamma else None
         if animate is not None:
-            from impc_framework.animation import animation_writer
+            from impc_framework.viz.animation import animation_writer
 
             animation_writer(animate)  # a wrong suffix fails before the loop runs
         loaded = load_spec(
@@ -222,7 +222,7 @@ def simulate(
         atomic_write(json_path, json.dumps(record, indent=2))
         console.print(f"wrote {json_path}")
     if plot is not None:
-        from impc_framework.plotting import plot_trajectories
+        from impc_framework.viz.figures import plot_trajectories
 
         with atomic_path(plot) as tmp:
             plot_trajectories(
@@ -234,7 +234,7 @@ def simulate(
             )
         console.print(f"wrote {plot}")
     if animate is not None:
-        from impc_framework.animation import animate_closed_loop
+        from impc_framework.viz.animation import animate_closed_loop
 
         with atomic_path(animate) as tmp:
             animate_closed_loop(loaded, traj, tmp, plane=drawn)
@@ -643,7 +643,7 @@ def report(
     study: list[str] = typer.Option(None, help="Run only this study (repeatable)."),
 ) -> None:
     """Run the studies/ notebooks with papermill: figures, tables and README.md into OUT."""
-    from impc_framework.report import run_report
+    from impc_framework.reporting.report import run_report
 
     try:
         result = run_report(
@@ -689,7 +689,7 @@ def study(
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
 ) -> None:
     """The solver comparison study of SPEC: closed loops and a sweep, as a report in OUT."""
-    from impc_framework.study import plan_study, run_study
+    from impc_framework.reporting.study import plan_study, run_study
 
     try:
         plan = plan_study(

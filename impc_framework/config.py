@@ -108,7 +108,7 @@ class ConvergenceConfig:
 
 @dataclass(frozen=True)
 class GlobalizationConfig:
-    """How the iteration accepts a QP's step (see :mod:`impc_framework.iteration`).
+    """How the iteration accepts a QP's step (see :mod:`impc_framework.control.iteration`).
 
     ``method``: ``none`` takes every QP solution (Algorithm 1, optionally damped);
     ``trust-region`` bounds the inputs by ``|u_k − ū_k|∞ ≤ Δ`` and accepts a step when the
@@ -190,10 +190,10 @@ MAX_ESCAPE_SEEDS = 64
 
 @dataclass(frozen=True)
 class EscapeConfig:
-    """The escape from deadlocks (:mod:`impc_framework.escape`), off unless ``mpc.escape``.
+    """The escape from deadlocks (:mod:`impc_framework.control.escape`), off unless ``mpc.escape``.
 
     ``trigger``: ``stalled`` runs the escape on a step whose plan is stalled (the rule of
-    :class:`~impc_framework.stall.StallTest` on the planned inputs and terminal state),
+    :class:`~impc_framework.control.stall.StallTest` on the planned inputs and terminal state),
     ``always`` on every step. ``seeds``: how many initial input sequences are tried besides the
     step's own plan (1 … 64); ``seed`` makes the sampled ones reproducible.
     """

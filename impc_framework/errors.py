@@ -1,12 +1,19 @@
-"""Errors that tell the user which field was wrong, what it held and what would be valid."""
+"""The framework's exceptions: one base, and a type for each kind of thing that went wrong.
+
+Each carries the one-line format ``field: what is wrong (got value)`` where a field is to blame.
+"""
 
 from __future__ import annotations
 
 _MAX_SHOWN = 200
 
 
-class SpecError(ValueError):
-    """Bad user input: names the spec field and the offending value."""
+class ImpcError(Exception):
+    """Base of every exception the framework raises on purpose."""
+
+
+class _FieldError(ImpcError):
+    """An error about one named field or path and the value it held."""
 
     def __init__(self, field: str, value: object, message: str) -> None:
         self.field, self.value = field, value
@@ -17,5 +24,29 @@ class SpecError(ValueError):
         super().__init__(f"{field}: {message} (got {shown})")
 
 
-class SolverNotFound(LookupError):
+class SpecError(_FieldError, ValueError):
+    """Bad user input: names the spec field (or argument) and the offending value.
+
+    Parameters
+    ----------
+    field
+        The spec field or argument, dotted (``mpc.gamma[1]``).
+    value
+        What it held.
+    message
+        What is wrong, and what would be valid.
+    """
+
+
+class LimitError(_FieldError, ValueError):
+    """A resource limit exceeded: names the field, the amount, the limit and the environment
+    variable that raises it (:mod:`impc_framework.limits`)."""
+
+
+class StoreError(_FieldError, ValueError):
+    """A results store or an exported table that cannot be used as one: names the path and
+    what is wrong with it (not SQLite, another schema, corrupt rows, locked)."""
+
+
+class SolverNotFound(ImpcError, LookupError):
     """A solver name that no installed plugin provides, or whose package is missing."""

@@ -19,6 +19,10 @@ import numpy as np
 
 from impc_framework.errors import SpecError
 
+# Beyond this size a number in the QP has no unit-scale digits left (double precision keeps
+# about 16), and the solvers' scaling squares it: 1e15 leaves room for both.
+MAX_MAGNITUDE = 1e15
+
 # CasADi accepts only ASCII identifiers as function names, and barrier names become part of them.
 _ASCII_IDENTIFIER = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
 

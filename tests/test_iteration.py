@@ -11,7 +11,7 @@ import pytest
 
 import impc_framework
 from impc_framework import CFTOC, NMPC, IterativeMPC, SpecError, StepStatus, load_spec, simulate
-from impc_framework.cftoc import _order_rows
+from impc_framework.cftoc import order_rows as _order_rows
 from impc_framework.controller import StepResult as ControllerStepResult
 from impc_framework.data import data_path
 from impc_framework.iteration import FullStep, Merit, TrustRegion, scheme_for

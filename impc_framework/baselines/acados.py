@@ -51,11 +51,10 @@ import numpy as np
 from impc_framework import validate
 from impc_framework.baselines.nmpc import NMPC
 from impc_framework.baselines.stagewise import StagewiseNLP
-from impc_framework.controller import StepResult, StepStatus, Timings
+from impc_framework.control.results import StepResult, StepStatus, Timings, project_input
 from impc_framework.errors import SpecError
 from impc_framework.model.spec import Spec
 from impc_framework.model.world import check_time
-from impc_framework.results import project_input
 
 # acados 0.2 has no infinity: the DHOCBF rows' upper bound and the padded rows' lower bound.
 # HPIPM's interior point needs it moderate: at 1e9 its QPs end at 50 iterations unconverged

@@ -21,7 +21,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from impc_framework.controller import StepStatus
+from impc_framework.control.results import StepStatus
 
 # Tolerances and iteration cap equal to IPOPT_DEFAULTS'; output off, timing recorded.
 FATROP_DEFAULTS: dict[str, Any] = {

@@ -60,9 +60,9 @@ failed. So max_iterations here means "feasible but not proven optimal", the coun
 reaching ``j_max``. The paper counted every non-solved status as infeasible; ``qp_status``
 keeps the solver's own word for anyone who wants that count.
 
-Escape (``mpc.escape``, :mod:`impc_framework.escape`): on a step whose plan is stalled the NLP
-is solved again from each seed (its rollout, slacks at ``ω_r``) and the feasible point of least
-cost is applied; every solve counts in the step's times and iterations.
+Escape (``mpc.escape``, :mod:`impc_framework.control.escape`): on a step whose plan is stalled
+the NLP is solved again from each seed (its rollout, slacks at ``ω_r``) and the feasible point
+of least cost is applied; every solve counts in the step's times and iterations.
 """
 
 from __future__ import annotations
@@ -85,13 +85,18 @@ from impc_framework.baselines.fatrop import (
     jit_build,
 )
 from impc_framework.baselines.stagewise import StagewiseNLP, build_stagewise, lifted_states
-from impc_framework.controller import StepResult, StepStatus, Timings, shift_guess
+from impc_framework.control.escape import Escape
+from impc_framework.control.results import (
+    StepResult,
+    StepStatus,
+    Timings,
+    project_input,
+    shift_guess,
+)
 from impc_framework.errors import SpecError
-from impc_framework.escape import Escape
 from impc_framework.model.finite import check_numbers
 from impc_framework.model.spec import Spec
 from impc_framework.model.world import check_time
-from impc_framework.results import project_input
 
 VARIANTS = ("clean", "paper")
 INITIAL_GUESSES = ("rollout", "zeros")

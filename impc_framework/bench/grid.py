@@ -9,9 +9,9 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
+from impc_framework.closedloop.factory import METHODS, NMPC_METHODS
 from impc_framework.config import CONVERGENCE_POLICIES, DYNAMICS_LINEARIZATIONS
 from impc_framework.errors import SpecError
-from impc_framework.methods import METHODS, NMPC_METHODS
 from impc_framework.model.spec import Spec, load_spec, read_spec
 
 # The NMPC baseline solves its NLP with IPOPT (``nmpc``, ``nmpc-ipopt``) or FATROP

@@ -26,7 +26,8 @@ from typing import Any
 import numpy as np
 
 from impc_framework import validate
-from impc_framework.controller import IterativeMPC, StepResult
+from impc_framework.control.controller import IterativeMPC
+from impc_framework.control.results import StepResult
 from impc_framework.errors import SolverNotFound
 from impc_framework.model.spec import load_spec
 from impc_framework.provenance import machine, now, versions

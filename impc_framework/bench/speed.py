@@ -42,12 +42,12 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from impc_framework.closedloop.factory import make_controller
+from impc_framework.closedloop.simulate import simulate
 from impc_framework.data import data_path
 from impc_framework.errors import SpecError
-from impc_framework.methods import make_controller
 from impc_framework.model.spec import Spec, load_spec
 from impc_framework.provenance import machine, now, versions
-from impc_framework.simulate import simulate
 
 HORIZONS = (12, 24, 48, 96)
 PROTOCOLS = ("cold", "loop")

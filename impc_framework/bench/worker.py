@@ -23,9 +23,9 @@ import numpy as np
 
 from impc_framework.bench.grid import BenchConfig, SpecSource
 from impc_framework.bench.speed import plan_quality
-from impc_framework.methods import make_controller
+from impc_framework.closedloop.factory import make_controller
+from impc_framework.closedloop.simulate import Controller
 from impc_framework.provenance import now
-from impc_framework.simulate import Controller
 
 # A trial whose controller raised (a bug or an unexpected input), not a solver's claim.
 ERROR = "error"

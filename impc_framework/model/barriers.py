@@ -16,9 +16,9 @@ import casadi as ca
 import numpy as np
 
 from impc_framework.errors import SpecError
-from impc_framework.model.finite import MAX_MAGNITUDE
 from impc_framework.model.system import System
 from impc_framework.model.world import World, evaluate_over_time
+from impc_framework.validate import MAX_MAGNITUDE
 
 LINEARIZATIONS = ("tangent", "taylor")
 

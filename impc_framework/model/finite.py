@@ -18,14 +18,11 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from impc_framework.errors import SpecError
+from impc_framework.validate import MAX_MAGNITUDE
 
 if TYPE_CHECKING:
     from impc_framework.model.barriers import Model
     from impc_framework.model.world import Reference
-
-# Beyond this size a number in the QP has no unit-scale digits left (double precision keeps
-# about 16), and the solvers' scaling squares it: 1e15 leaves room for both.
-MAX_MAGNITUDE = 1e15
 
 
 def _bad(values: np.ndarray) -> np.ndarray:

@@ -161,7 +161,7 @@ class SolverPlugin(Protocol):
 @runtime_checkable
 class OwnData(Protocol):
     """A persistent solver that takes its own data from the compiled call
-    (:class:`impc_framework.compiled_cftoc.CompiledCFTOC`), skipping its own conversion.
+    (:class:`impc_framework.cftoc.compiled.CompiledCFTOC`), skipping its own conversion.
 
     ``own_data(Ax, q, l, u)`` gets the OSQP-form data of the QP as CasADi SX columns (``q``
     is ``None`` when no parameter enters it) and returns the solver's own arrays as SX

@@ -1,9 +1,9 @@
 """The stall rule: far from the target while the inputs are ≈ the reference.
 
-One rule for two readers: :mod:`impc_framework.summary` applies it to the inputs a closed loop
-applied, and the escape (:mod:`impc_framework.escape`) to the inputs a step *plans*, so that a
-controller recognises the deadlock the summary would report. It sits below the controllers
-and imports nothing of the framework.
+One rule for two readers: :mod:`impc_framework.closedloop.summary` applies it to the inputs a
+closed loop applied, and the escape (:mod:`impc_framework.control.escape`) to the inputs a step
+*plans*, so that a controller recognises the deadlock the summary would report. It sits below
+the controllers and imports nothing of the framework.
 """
 
 from __future__ import annotations

@@ -4,7 +4,7 @@ A barrier square to the path with the target behind it makes the plan converge t
 the barrier", a local optimum of Eq. (16) (and of the NMPC's NLP) although a detour of lower
 cost exists within the horizon (DESIGN.md §6). The iteration is local; what it converges to
 depends on where it starts. So, on a step whose plan is *stalled* (the summary's rule of
-:mod:`impc_framework.stall`, applied to the planned inputs and the planned terminal state) —
+:mod:`impc_framework.control.stall`, applied to the planned inputs and the planned terminal state) —
 or on every step with ``trigger: always`` — the controller solves the same problem again
 from ``seeds`` other initial input sequences and applies the plan of least merit, its own
 plan included (multi-start local search; docs/choices.md). Every candidate is a solution of
@@ -31,8 +31,8 @@ from typing import Generic, TypeVar
 import numpy as np
 
 from impc_framework.config import EscapeConfig
+from impc_framework.control.stall import StallTest, at_rest, far_from_target, input_scale
 from impc_framework.model.spec import Spec
-from impc_framework.stall import StallTest, at_rest, far_from_target, input_scale
 
 Plan = TypeVar("Plan")
 

@@ -1,7 +1,8 @@
 """Several agents in one plane: each agent's path, prediction and separation disc, its own legend.
 
-:func:`~impc_framework.plotting.draw_closed_loops` and
-:func:`~impc_framework.animation.animate_closed_loop` hand a spec with ``agents`` to this module:
+:func:`~impc_framework.viz.figures.draw_closed_loops` and
+:func:`~impc_framework.viz.animation.animate_closed_loop` hand a spec with ``agents`` to this
+module:
 the stacked state's pairwise barriers have no single curve in any plane of the stacked state,
 so instead of them each agent is drawn with a disc of the separation radius (two discs that
 touch are two agents exactly ``2r`` apart). Obstacles are drawn once (agent 1's copy: every
@@ -15,9 +16,9 @@ from typing import Any
 
 import numpy as np
 
+from impc_framework.closedloop.simulate import Trajectory
 from impc_framework.model.spec import Spec
-from impc_framework.plotting import draw_barrier, view_box
-from impc_framework.simulate import Trajectory
+from impc_framework.viz.plane import draw_barrier, view_box
 
 
 def agent_colors(count: int) -> list[Any]:

@@ -14,7 +14,7 @@ The notebooks use the public API only; this module gives them the few helpers th
 short (figure style, saving, closed-loop plots) and declares what each study must produce, so a
 report with a missing figure or table is an error, not a silent gap. A report is a
 :class:`ReportDefinition` (its studies, title, opening text): the paper's is
-:data:`PAPER_REPORT`; ``impc study`` is another (:mod:`impc_framework.study`).
+:data:`PAPER_REPORT`; ``impc study`` is another (:mod:`impc_framework.reporting.study`).
 """
 
 from __future__ import annotations
@@ -178,7 +178,7 @@ def save_figure(fig, out_dir: str | Path, name: str) -> tuple[Path, Path]:
         When a patch of the figure is drawn outside its axes (an obstacle spilling over a
         zoomed panel's labels): the study fails instead of committing such a figure.
     """
-    from impc_framework.plotting import outside_axes
+    from impc_framework.viz.plane import outside_axes
 
     spilled = outside_axes(fig)
     if spilled:
@@ -258,7 +258,7 @@ def closed_loop_row(label: str, spec, traj) -> dict[str, Any]:
 
 def studies_dir() -> Path:
     """``studies/`` of the source tree this package is installed from (editable install)."""
-    folder = Path(__file__).resolve().parent.parent / "studies"
+    folder = Path(__file__).resolve().parents[2] / "studies"
     if not folder.is_dir():
         raise SpecError(
             "studies",

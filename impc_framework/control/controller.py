@@ -9,12 +9,11 @@ from typing import Any
 import numpy as np
 
 from impc_framework import validate
-from impc_framework.cftoc import CFTOC
-from impc_framework.compiled_cftoc import CompiledCFTOC
+from impc_framework.cftoc.compiled import CompiledCFTOC
+from impc_framework.cftoc.problem import CFTOC
 from impc_framework.config import ACCURACY_TIERS, ElasticConfig
-from impc_framework.errors import SpecError
-from impc_framework.escape import Escape
-from impc_framework.iteration import (
+from impc_framework.control.escape import Escape
+from impc_framework.control.iteration import (
     IterationRun,
     IterationScheme,
     Merit,
@@ -22,15 +21,20 @@ from impc_framework.iteration import (
     TrustRegion,
     scheme_for,
 )
+from impc_framework.control.results import (
+    StepResult,
+    StepStatus,
+    Timings,
+    project_input,
+    shift_guess,
+)
+from impc_framework.errors import SpecError
 from impc_framework.model.finite import check_numbers
 from impc_framework.model.spec import Spec
 from impc_framework.model.world import check_time
-
-# Re-exported: the result types live in results.py, below every controller.
-from impc_framework.results import StepResult, StepStatus, Timings, project_input
 from impc_framework.solvers import QPSolver, QPStatus, SolverPlugin, get_solver
 
-__all__ = ["IterativeMPC", "StepResult", "StepStatus", "Timings", "shift_guess"]
+__all__ = ["IterativeMPC"]
 
 
 _CVXPY_STATUS = {
@@ -42,11 +46,6 @@ _CVXPY_STATUS = {
     "unbounded_inaccurate": QPStatus.DUAL_INFEASIBLE,
     "user_limit": QPStatus.MAX_ITERATIONS,
 }
-
-
-def shift_guess(U: np.ndarray) -> np.ndarray:
-    """Drop the applied input and repeat the last one (warm start of the next time step)."""
-    return np.vstack([U[1:], U[-1:]])
 
 
 class IterativeMPC:
@@ -64,8 +63,8 @@ class IterativeMPC:
     record_iterates
         Keep ``X`` of every iteration in :attr:`StepResult.iterates` (for convergence plots).
     iteration
-        The iteration scheme (:mod:`impc_framework.iteration`); defaults to the one the spec's
-        ``mpc.globalization`` and ``mpc.damping`` ask for.
+        The iteration scheme (:mod:`impc_framework.control.iteration`); defaults to the one
+        the spec's ``mpc.globalization`` and ``mpc.damping`` ask for.
     """
 
     method = "impc"
@@ -254,7 +253,7 @@ class IterativeMPC:
         return sol, status, str(problem.status), float("nan"), int(iters), t_update, float("nan")
 
     def merit(self, x: np.ndarray, U: np.ndarray) -> float:
-        """The trust region's merit :class:`~impc_framework.iteration.Merit` of a plan
+        """The trust region's merit :class:`~impc_framework.control.iteration.Merit` of a plan
         ``U: (N, q)`` from ``x: (n,)`` at the current step (built once, on first use)."""
         if self._merit is None:
             if isinstance(self.scheme, TrustRegion):
@@ -265,8 +264,8 @@ class IterativeMPC:
         return self._merit(x, U)[0]
 
     def _escape(self, escape: Escape, x: np.ndarray, run: IterationRun) -> tuple[IterationRun, str]:
-        """Multi-start from the escape's seeds (:mod:`impc_framework.escape`); every QP of every
-        seed counts in the step's rows."""
+        """Multi-start from the escape's seeds (:mod:`impc_framework.control.escape`); every
+        QP of every seed counts in the step's rows."""
         budget = self.config.convergence.budget(True)
         tried: list[IterationRun] = []
 

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 from typing import Any
 
+from impc_framework.closedloop.simulate import Controller
 from impc_framework.errors import SpecError
 from impc_framework.model.spec import Spec
-from impc_framework.simulate import Controller
 
 METHODS = ("impc", "nmpc")
 # Names of the NMPC baseline with its NLP solver, for sweeps: ``nmpc`` is IPOPT, as it always was.
@@ -21,7 +21,7 @@ def make_controller(
     ``nmpc`` takes ``nlp_solver="fatrop"`` (or the method name ``nmpc-fatrop``) for FATROP.
     """
     if method == "impc":
-        from impc_framework.controller import IterativeMPC
+        from impc_framework.control.controller import IterativeMPC
 
         return IterativeMPC(spec, solver, **options)
     if method in NMPC_METHODS:

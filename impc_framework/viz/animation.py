@@ -10,16 +10,12 @@ from pathlib import Path
 
 import numpy as np
 
-from impc_framework.agent_drawing import agent_frames
+from impc_framework.closedloop.simulate import Trajectory
 from impc_framework.errors import SpecError
 from impc_framework.model.spec import Spec
-from impc_framework.plotting import (
-    changes_along_a_run,
-    draw_closed_loops,
-    draw_section,
-    resolve_plane,
-)
-from impc_framework.simulate import Trajectory
+from impc_framework.viz.agents import agent_frames
+from impc_framework.viz.figures import draw_closed_loops
+from impc_framework.viz.plane import changes_along_a_run, draw_section, resolve_plane
 
 WRITERS = {".gif": "pillow", ".mp4": "ffmpeg"}
 _FRAME_GRID = 120  # raster of a section redrawn in every frame (the static plot's is finer)
@@ -58,7 +54,7 @@ def animate_closed_loop(
     the controller predicted at step ``t`` (its last iterate), and every barrier that moves or
     depends on states off the plane as it is at ``t`` (its section through ``x_t``), over the
     same static barriers, start and target as
-    :func:`~impc_framework.plotting.plot_trajectories`; ``plane`` as there.
+    :func:`~impc_framework.viz.figures.plot_trajectories`; ``plane`` as there.
 
     The static part is drawn once; a GIF's frames redraw only what changes on a copy of it
     (blitting) and go to Pillow directly, an MP4's through matplotlib's ffmpeg writer.

@@ -10,7 +10,6 @@ curve in this plane, so its legend entry says it is not drawn and why.
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -18,7 +17,6 @@ import numpy as np
 from impc_framework.errors import SpecError
 from impc_framework.model.barriers import Barrier, Circle, Ellipse, Polygon, Shape
 from impc_framework.model.spec import Spec
-from impc_framework.simulate import Trajectory
 
 Box = tuple[float, float, float, float]
 """``(x_min, x_max, y_min, y_max)`` of the plotted plane."""
@@ -28,7 +26,7 @@ MARGIN = 0.1
 
 _FACE = "0.8"
 # One edge colour per barrier, so overlapping unsafe regions stay tellable in the legend.
-_EDGES = ("0.15", "tab:brown", "tab:olive", "tab:cyan", "tab:pink", "0.5")
+EDGES = ("0.15", "tab:brown", "tab:olive", "tab:cyan", "tab:pink", "0.5")
 _GRID = 240  # contour resolution per axis: smooth at the figure's size, ~60k h evaluations
 
 
@@ -78,7 +76,7 @@ def view_box(points: np.ndarray, margin: float = MARGIN) -> Box:
     return (lo[0] - pad, hi[0] + pad, lo[1] - pad, hi[1] + pad)
 
 
-def _bounded_extent(barrier: Barrier, plane: tuple[int, int]) -> np.ndarray | None:
+def bounded_extent(barrier: Barrier, plane: tuple[int, int]) -> np.ndarray | None:
     """Corners ``(2, 2)`` of the bounding box of a circle's or ellipse's unsafe set, else None."""
     if not isinstance(barrier, Circle | Ellipse) or tuple(barrier.index) != plane:
         return None
@@ -91,7 +89,7 @@ def _bounded_extent(barrier: Barrier, plane: tuple[int, int]) -> np.ndarray | No
     return np.vstack([barrier.center - half, barrier.center + half])
 
 
-def _overlaps(corners: np.ndarray, box: Box) -> bool:
+def overlaps(corners: np.ndarray, box: Box) -> bool:
     return bool(
         corners[0, 0] <= box[1]
         and corners[1, 0] >= box[0]
@@ -119,7 +117,7 @@ def _clip_halfplane(box: Box, normal: np.ndarray, offset: float) -> np.ndarray:
 
 
 def draw_barrier(
-    ax, barrier: Barrier, plane: tuple[int, int], box: Box, spec: Spec, edge: str = _EDGES[0]
+    ax, barrier: Barrier, plane: tuple[int, int], box: Box, spec: Spec, edge: str = EDGES[0]
 ) -> str:
     """Draw one barrier's unsafe region ``h < 0`` clipped to ``box`` on ``ax``, with a legend
     entry; returns its label, which says when and why the barrier is not drawn (its ``h``
@@ -204,7 +202,7 @@ def draw_section(
         face = {"colors": [style.get("facecolor", _FACE)], "alpha": style.get("alpha")}
         drawn.append(ax.contourf(gx, gy, H, levels=[H.min() - 1.0, 0.0], zorder=zorder, **face))
     if H.min() < 0 < H.max():
-        edge = {"colors": [style.get("edgecolor", _EDGES[0])], "alpha": style.get("alpha")}
+        edge = {"colors": [style.get("edgecolor", EDGES[0])], "alpha": style.get("alpha")}
         drawn.append(ax.contour(gx, gy, H, levels=[0.0], linewidths=1.2, zorder=zorder, **edge))
     for artist in drawn:
         artist.set_clip_path(clip, ax.transData)
@@ -300,137 +298,6 @@ def draw_changing_barrier(
     return True
 
 
-def draw_closed_loops(
-    ax,
-    spec: Spec,
-    runs: Sequence[tuple[str, Trajectory] | tuple[str, Trajectory, Mapping[str, Any]]],
-    *,
-    unit: str | None = None,
-    predictions: Sequence[int] = (),
-    plane: tuple[str, str] | tuple[int, int] | None = None,
-    instants: int = 4,
-) -> Box:
-    """Closed-loop paths in the position plane on ``ax``: every barrier, start, target, a
-    cross with its time index where a run stopped on an infeasible or failed step, and the
-    predicted horizon ``X`` of the first run at the time steps in ``predictions``.
-
-    ``runs``: ``(label, Trajectory)`` or ``(label, Trajectory, matplotlib line style)``;
-    ``unit`` labels the axes (``"m"``); ``plane`` names the two states drawn
-    (:func:`resolve_plane`; default :func:`position_plane`). The axes are limited to
-    :func:`view_box` of the paths, start, target, the predictions drawn and the circles and
-    ellipses the path passes; every barrier is clipped to that box, which is returned. A
-    barrier that moves, or depends on states off the plane, is drawn at ``instants`` times of
-    the first run (its section through the run's other states then; ``0``: not drawn, only
-    its legend entry, as the animation does, which draws it in every frame). A spec of
-    several agents is drawn agent by agent (:func:`~impc_framework.agent_drawing.draw_agents`).
-    """
-    from matplotlib import patches
-
-    if spec.agents is not None:
-        from impc_framework.agent_drawing import draw_agents  # builds on this module
-
-        return draw_agents(ax, spec, runs, unit=unit, predictions=predictions)
-
-    i, j = resolve_plane(spec, plane)
-    first = runs[0][1]
-    shown = [
-        t
-        for t in predictions
-        if 0 <= t < len(first.results) and np.isfinite(first.results[t].X).all()
-    ]
-    points = [run[1].states[:, [i, j]] for run in runs]
-    points += [spec.initial_state[None, [i, j]], spec.mpc.target[None, [i, j]]]
-    points += [first.results[t].X[:, [i, j]] for t in shown]
-    box = view_box(np.vstack(points))
-    # A bounded obstacle the path passes is shown whole; unbounded sets stay clipped to the box.
-    points += [
-        extent
-        for b in spec.model.barriers
-        if (extent := _bounded_extent(b, (i, j))) is not None and _overlaps(extent, box)
-    ]
-    box = view_box(np.vstack(points))
-    times = first.times if first.times.size else np.zeros(1)
-    params = (
-        first.parameters
-        if first.parameters.size
-        else np.tile(spec.model.world.defaults, (times.size, 1))
-    )
-    names = spec.model.system.states
-    marker = f"{runs[0][0]} at the drawn instants"
-    for k, barrier in enumerate(spec.model.barriers):
-        # The instants of a moving obstacle are spread around the first run's closest approach.
-        h = first.h
-        focus = int(np.argmin(h[:, k])) if h.shape[0] == times.size and h.size else None
-        states = first.states[: times.size]
-        if instants == 0 and changes_along_a_run(barrier, (i, j)):
-            drawn = True
-        else:
-            drawn = draw_changing_barrier(
-                ax, barrier, (i, j), box, times, params, states, max(instants, 1), focus, marker
-            )
-        if drawn:
-            off = [names[m] for m in barrier.index if m not in (i, j)]
-            section = f", section at the run's {', '.join(off)}" if off else ""
-            ax.add_patch(
-                patches.Rectangle(
-                    (box[0], box[2]),
-                    0,
-                    0,
-                    facecolor="0.75",
-                    edgecolor="0.25",
-                    label=f"{barrier.name} ({barrier.kind}{section})",
-                )
-            )
-        else:
-            draw_barrier(ax, barrier, (i, j), box, spec, _EDGES[k % len(_EDGES)])
-    stops = 0
-    for label, traj, *style in runs:
-        line_style = {"lw": 1.6, **(style[0] if style else {})}
-        (line,) = ax.plot(traj.states[:, i], traj.states[:, j], label=label, zorder=3, **line_style)
-        if traj.status != "completed":
-            ax.plot(*traj.states[-1, [i, j]], "X", color=line.get_color(), ms=10, mec="k", zorder=5)
-            # Runs often stop a step apart at nearly the same point: stack their labels.
-            ax.annotate(
-                f"t = {len(traj.results) - 1}",
-                traj.states[-1, [i, j]],
-                textcoords="offset points",
-                xytext=(6, 6 + 11 * stops),
-                fontsize=8,
-                color=line.get_color(),
-                bbox={"boxstyle": "round,pad=0.1", "fc": "white", "ec": "none", "alpha": 0.8},
-                zorder=6,
-            )
-            stops += 1
-    for n, t in enumerate(shown):
-        X = first.results[t].X
-        ax.plot(
-            X[:, i],
-            X[:, j],
-            ls="--",
-            lw=1.0,
-            color="tab:purple",
-            marker=".",
-            ms=3,
-            zorder=4,
-            gid="prediction",
-            label=f"predicted horizon at t = {', '.join(map(str, shown))}" if n == 0 else None,
-        )
-    ax.plot(*spec.initial_state[[i, j]], "D", color="tab:blue", ms=7, zorder=4, label="start")
-    target = spec.target_at(times[-1], params[-1])
-    if spec.reference is not None and spec.reference.varies:
-        path = spec.reference.evaluate(times, params)[0]
-        ax.plot(path[:, i], path[:, j], ":", color="tab:red", lw=1.2, zorder=2, label="reference")
-    ax.plot(*target[[i, j]], "*", color="tab:red", ms=12, zorder=4, label="target")
-    suffix = f" ({unit})" if unit else ""
-    ax.set_xlabel(f"{names[i]}{suffix}")
-    ax.set_ylabel(f"{names[j]}{suffix}")
-    ax.set_xlim(box[0], box[1])
-    ax.set_ylim(box[2], box[3])
-    # "box" keeps the limits just set (``datalim`` would widen them past the margin).
-    ax.set_aspect("equal", adjustable="box")
-    return box
-
-
 def outside_axes(fig, *, texts: bool = False) -> list[str]:
     """What ``fig`` draws outside its axes: each patch of an axes whose drawn extent, after
     its clip box and clip path, leaves that axes by more than a pixel, and with ``texts``
@@ -466,41 +333,3 @@ def outside_axes(fig, *, texts: bool = False) -> list[str]:
                 title = ax.get_title() or f"axes {fig.axes.index(ax)}"
                 found.append(f"{type(artist).__name__} {artist.get_label()!r} leaves {title!r}")
     return found
-
-
-def plot_trajectories(
-    spec: Spec,
-    trajectories: Sequence[tuple[str, Trajectory]],
-    path: str | Path | None = None,
-    *,
-    title: str | None = None,
-    predictions: Sequence[int] | None = None,
-    plane: tuple[str, str] | tuple[int, int] | None = None,
-):
-    """A figure of :func:`draw_closed_loops`; written to ``path`` (PNG, SVG, … by suffix).
-
-    ``predictions``: time steps whose predicted horizon is drawn (default: four, evenly
-    spaced over the first run); ``plane``: the two states drawn (:func:`resolve_plane`).
-    Returns the matplotlib figure.
-    """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    if predictions is None:
-        T = len(trajectories[0][1].results)
-        predictions = sorted({int(t) for t in np.linspace(0, max(T - 1, 0), 4)}) if T else ()
-    fig, ax = plt.subplots(figsize=(8.0, 4.6))
-    box = draw_closed_loops(ax, spec, trajectories, predictions=predictions, plane=plane)
-    # Equal aspect: size the figure to the box so the plot is not a strip in white space.
-    ratio = (box[3] - box[2]) / (box[1] - box[0])
-    fig.set_size_inches(8.0, float(np.clip(4.6 * ratio + 1.2, 3.0, 7.0)))
-    ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0)
-    if title:
-        ax.set_title(title)
-    fig.tight_layout()
-    if path is not None:
-        fig.savefig(path, dpi=150, bbox_inches="tight")
-    return fig

@@ -23,7 +23,7 @@ from collections.abc import Callable, Hashable
 import casadi as ca
 import numpy as np
 
-from impc_framework.cftoc import CFTOC
+from impc_framework.cftoc.problem import CFTOC
 from impc_framework.config import MPCConfig
 from impc_framework.model.barriers import Model
 from impc_framework.model.world import Reference

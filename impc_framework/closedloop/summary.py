@@ -13,13 +13,13 @@ from typing import Any
 
 import numpy as np
 
+from impc_framework.closedloop.simulate import Trajectory
 from impc_framework.config import ACCURACY_TIERS
-from impc_framework.controller import StepStatus
-from impc_framework.model.spec import Spec
-from impc_framework.simulate import Trajectory
+from impc_framework.control.results import StepStatus
 
 # Re-exported: the rule lives below the controllers, which evaluate it on their plans.
-from impc_framework.stall import StallTest, input_scale, stalled
+from impc_framework.control.stall import StallTest, input_scale, stalled
+from impc_framework.model.spec import Spec
 
 
 @dataclass(frozen=True)

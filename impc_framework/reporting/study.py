@@ -4,7 +4,7 @@ One :class:`StudyPlan` (made and checked by :func:`plan_study` before any work) 
 compared: QP solver plugins × accuracy tiers × horizons × methods on a seeded sample of safe
 initial states. :func:`run_study` sweeps those one-time-step trials into the resumable store
 (:func:`~impc_framework.bench.run_sweep`) and runs the notebooks of :data:`SPEC_REPORT` with
-:func:`~impc_framework.report.run_report`, the machinery of the paper's report: the spec's
+:func:`~impc_framework.reporting.report.run_report`, the machinery of the paper's report: the spec's
 closed loop per plugin and method (``studies/spec_closed_loops.ipynb``) and the sweep's cells
 (``studies/spec_solver_sweep.ipynb``). The notebooks rebuild the plan from their parameters
 (:func:`StudyPlan.from_parameters`) and read every number they print from the store or from
@@ -27,9 +27,9 @@ from impc_framework.bench.grid import BENCH_METHODS, Grid, SpecSource
 from impc_framework.bench.sampling import StateSet
 from impc_framework.config import ACCURACY_PROFILES, ACCURACY_TIERS
 from impc_framework.errors import SpecError
-from impc_framework.plotting import resolve_plane
-from impc_framework.report import ReportDefinition, ReportResult, Study, run_report
+from impc_framework.reporting.report import ReportDefinition, ReportResult, Study, run_report
 from impc_framework.solvers import get_solver, solver_names
+from impc_framework.viz.plane import resolve_plane
 
 DEFAULT_METHODS = ("impc", "nmpc")
 FULL_HORIZONS = (4, 8, 12, 16, 20, 24)

@@ -9,7 +9,7 @@ from typing import Protocol
 import numpy as np
 
 from impc_framework import validate
-from impc_framework.controller import StepResult
+from impc_framework.control.results import StepResult
 from impc_framework.errors import SpecError
 from impc_framework.model.spec import Spec
 

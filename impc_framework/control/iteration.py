@@ -27,9 +27,9 @@ from typing import Protocol
 import casadi as ca
 import numpy as np
 
-from impc_framework.cftoc import CFTOC, _order_rows
+from impc_framework.cftoc.problem import CFTOC, order_rows
 from impc_framework.config import ElasticConfig, GlobalizationConfig, MPCConfig
-from impc_framework.results import StepStatus
+from impc_framework.control.results import StepStatus
 from impc_framework.solvers import QPStatus
 
 
@@ -268,7 +268,7 @@ def _merit_function(cftoc: CFTOC, penalty: float) -> ca.Function:
             if np.isfinite(system.x_upper[i]):
                 violation += ca.fmax(X[i, k] - system.x_upper[i], 0.0)
     # Every order's rows of one barrier stacked, in the layout's order of its slacks.
-    rows = [_order_rows(cfg.gamma, i, N) for i in range(1, cfg.mcbf + 1)]
+    rows = [order_rows(cfg.gamma, i, N) for i in range(1, cfg.mcbf + 1)]
     T = ca.DM(np.vstack([T for T, _ in rows])) if rows else None
     w = np.concatenate([w for _, w in rows]) if rows else np.zeros(0)
     slacks = []

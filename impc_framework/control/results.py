@@ -1,7 +1,7 @@
 """What every controller returns: the outcome of one time step, its status and its timings.
 
-Below both the iterative MPC (:mod:`impc_framework.controller`) and the NMPC baseline, so that
-neither imports the other to share a result type.
+Below both the iterative MPC (:mod:`impc_framework.control.controller`) and the NMPC
+baseline, so that neither imports the other to share a result type.
 """
 
 from __future__ import annotations
@@ -86,3 +86,8 @@ def project_input(u: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> tuple[
     projected = np.minimum(np.maximum(u, lower), upper)
     moved = np.abs(projected - u)
     return projected, float(np.max(moved, initial=0.0, where=np.isfinite(moved)))
+
+
+def shift_guess(U: np.ndarray) -> np.ndarray:
+    """Drop the applied input and repeat the last one (warm start of the next time step)."""
+    return np.vstack([U[1:], U[-1:]])
