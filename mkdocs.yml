@@ -46,6 +46,7 @@ nav:
   - Deadlocks and the escape: deadlocks.md
   - Choices to know about: choices.md
   - Study your own system: study.md
+  - Writing a solver plugin: plugins.md
   - Plugin matrix: plugin-matrix.md
   - Command line: cli.md
   - Python API: api.md

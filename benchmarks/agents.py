@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from impc_framework.methods import make_controller
+from impc_framework.closedloop.factory import make_controller
 from impc_framework.model.team import agents
 from impc_framework.provenance import machine, now, versions
 

@@ -22,7 +22,7 @@ import copy
 
 import numpy as np
 
-from impc_framework.controller import IterativeMPC
+from impc_framework.control.controller import IterativeMPC
 from impc_framework.model.spec import load_spec, read_spec
 
 

@@ -42,11 +42,11 @@ from typing import Any
 
 import numpy as np
 
-from impc_framework.methods import make_controller
+from impc_framework.closedloop.factory import make_controller
+from impc_framework.closedloop.simulate import simulate
+from impc_framework.closedloop.summary import summarize_run
 from impc_framework.model.spec import Spec, load_spec, read_spec
 from impc_framework.provenance import machine, now, versions
-from impc_framework.simulate import simulate
-from impc_framework.summary import summarize_run
 
 REACH = 0.3
 UNSAFE_TOL = 1e-9

@@ -22,9 +22,9 @@ import time
 
 import numpy as np
 
-from impc_framework.controller import IterativeMPC
+from impc_framework.closedloop.simulate import simulate
+from impc_framework.control.controller import IterativeMPC
 from impc_framework.model.spec import load_spec
-from impc_framework.simulate import simulate
 from impc_framework.solvers import get_solver
 
 VARIANTS = {

@@ -30,10 +30,10 @@ from pathlib import Path
 import numpy as np
 
 from impc_framework.baselines import NMPC
+from impc_framework.closedloop.simulate import simulate
 from impc_framework.data import data_path
 from impc_framework.model.spec import load_spec
 from impc_framework.provenance import machine, now, versions
-from impc_framework.simulate import simulate
 
 STATES = data_path("initial_states_1000.csv")
 REFERENCE = "ipopt"

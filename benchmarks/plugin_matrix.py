@@ -32,9 +32,9 @@ from pathlib import Path
 import numpy as np
 
 from impc_framework import load_spec, simulate
-from impc_framework.methods import make_controller
+from impc_framework.closedloop.factory import make_controller
+from impc_framework.closedloop.summary import summarize_run
 from impc_framework.solvers import get_solver, solver_names
-from impc_framework.summary import summarize_run
 
 ROOT = Path(__file__).resolve().parent.parent
 DOC = ROOT / "docs" / "plugin-matrix.md"

@@ -22,10 +22,10 @@ import time
 
 import numpy as np
 
-from impc_framework.controller import IterativeMPC
+from impc_framework.closedloop.simulate import simulate
+from impc_framework.control.controller import IterativeMPC
 from impc_framework.model.spec import load_spec
 from impc_framework.provenance import machine, now, versions
-from impc_framework.simulate import simulate
 
 # (label, solver, path, solver options)
 VARIANTS = [

@@ -56,7 +56,7 @@ def _cli_help(args: tuple[str, ...]) -> str:
 
 def cli_page() -> str:
     """Markdown of every command's ``--help``, as the CLI prints it, and the exit codes."""
-    from impc_framework.summary import StallTest
+    from impc_framework.closedloop.summary import StallTest
 
     stall = StallTest()
     parts = [
@@ -88,7 +88,7 @@ def cli_page() -> str:
         " `|upper|`) of `mpc.input_ref`, while the final distance to the target (over"
         f" `mpc.distance_states`) is at least {100 * stall.far:g} % of the initial one and at"
         f" least {stall.far_abs:g}: the robot stopped short, e.g. in front of an obstacle"
-        " ([`StallTest`][impc_framework.stall.StallTest]).",
+        " ([`StallTest`][impc_framework.StallTest]).",
     ]
     for args in cli_commands():
         heading = " ".join(("impc", *args))
@@ -115,7 +115,7 @@ def _animation(spec, traj) -> bytes:
     """The closed loop as a GIF, one frame per step."""
     import tempfile
 
-    from impc_framework.animation import animate_closed_loop
+    from impc_framework.viz.animation import animate_closed_loop
 
     with tempfile.TemporaryDirectory() as folder:
         return animate_closed_loop(spec, traj, Path(folder) / "run.gif", dpi=60).read_bytes()
@@ -128,9 +128,9 @@ def _gallery_entry(path: Path) -> tuple[str, bytes, bytes | None]:
     import matplotlib.pyplot as plt
 
     from impc_framework import load_spec, simulate
-    from impc_framework.methods import make_controller
-    from impc_framework.plotting import plot_trajectories
-    from impc_framework.summary import summarize_run
+    from impc_framework.closedloop.factory import make_controller
+    from impc_framework.closedloop.summary import summarize_run
+    from impc_framework.viz.figures import plot_trajectories
 
     spec = load_spec(path)
     traj = simulate(make_controller(spec, "impc", spec.solver))
@@ -235,9 +235,9 @@ def deadlock_figure(config) -> File:
     import matplotlib.pyplot as plt
 
     from impc_framework import load_spec, simulate
-    from impc_framework.methods import make_controller
-    from impc_framework.plotting import plot_trajectories
-    from impc_framework.summary import summarize_run
+    from impc_framework.closedloop.factory import make_controller
+    from impc_framework.closedloop.summary import summarize_run
+    from impc_framework.viz.figures import plot_trajectories
 
     runs = []
     for escape in (False, True):

@@ -27,7 +27,7 @@ from impc_framework.closedloop import (
     summarize_run,
 )
 from impc_framework.config import ConvergenceConfig, EscapeConfig, MPCConfig
-from impc_framework.control import IterativeMPC, StepResult, StepStatus
+from impc_framework.control import IterativeMPC, StallTest, StepResult, StepStatus
 from impc_framework.errors import ImpcError, LimitError, SolverNotFound, SpecError, StoreError
 from impc_framework.model import (
     Barrier,
@@ -67,6 +67,7 @@ __all__ = [
     "SolverNotFound",
     "Spec",
     "SpecError",
+    "StallTest",
     "StepResult",
     "StepStatus",
     "StoreError",

@@ -13,7 +13,7 @@ from __future__ import annotations
 import sqlite3
 
 from impc_framework import limits
-from impc_framework.errors import SolverNotFound, SpecError
+from impc_framework.errors import ImpcError
 
 # Exit code of bad input (a usage error, as click's own): 1 stays "ran, but not completed".
 BAD_INPUT = 2
@@ -27,7 +27,7 @@ def _os_error(exc: OSError) -> str:
 
 def error_line(exc: BaseException) -> str | None:
     """The one-line message for an exception of bad input or environment; ``None`` for a bug."""
-    if isinstance(exc, SpecError | SolverNotFound):
+    if isinstance(exc, ImpcError):
         return str(exc)
     if isinstance(exc, UnicodeDecodeError):
         return (

@@ -14,7 +14,7 @@ from rich.table import Table
 from typer.core import TyperCommand, TyperGroup
 
 from impc_framework.boundary import BAD_INPUT, error_line
-from impc_framework.errors import SolverNotFound, SpecError
+from impc_framework.errors import ImpcError, SpecError
 from impc_framework.fileio import atomic_path, atomic_write, guard_outputs
 
 app = typer.Typer(
@@ -201,7 +201,7 @@ def simulate(
         world.resolve(given)  # names and values checked before the loop runs
         controller = make_controller(loaded, method, solver, **nmpc_options)
         traj = run(controller, steps=steps, parameters=given or None)
-    except (SpecError, SolverNotFound) as exc:
+    except ImpcError as exc:
         _fail(str(exc))
     summary = summarize_run(loaded, traj)
     # The verdict goes to stderr first: a failing stdout (a full disk) must not swallow it.
@@ -448,7 +448,7 @@ def bench_run(
             resume=resume,
             progress=progress,
         )
-    except (SpecError, SolverNotFound) as exc:
+    except ImpcError as exc:
         _fail(str(exc))
     except KeyboardInterrupt:
         err_console.print(
@@ -478,7 +478,7 @@ def bench_summary(store: Path = typer.Argument(..., help="A store written by `im
 
     try:
         summary = summarize(store)
-    except SpecError as exc:
+    except ImpcError as exc:
         _fail(str(exc))
     # One table per iMPC stopping test and accuracy tier (NMPC cells have neither: "-").
     for (name, policy, accuracy), part in summary.groupby(["spec", "policy", "accuracy"]):
@@ -500,7 +500,7 @@ def bench_export(
 
     try:
         path = export_trials(store, fmt, out, force=force)
-    except SpecError as exc:
+    except ImpcError as exc:
         _fail(str(exc))
     console.print(f"wrote {path}")
 
@@ -518,7 +518,7 @@ def bench_import(
 
     try:
         result = import_trials(file, store or DEFAULT_STORE)
-    except SpecError as exc:
+    except ImpcError as exc:
         _fail(str(exc))
     console.print(
         f"imported {file} into {result.store} (run {result.run_id}) in "
@@ -566,7 +566,7 @@ def bench_overhead(
             repeats=repeats,
             accuracy=accuracy,
         )
-    except (SpecError, SolverNotFound) as exc:
+    except ImpcError as exc:
         _fail(str(exc))
     console.print("\n".join(report.lines()), markup=False, highlight=False, soft_wrap=True)
     if json_path is not None:
@@ -623,7 +623,7 @@ def bench_speed(
             accuracy=accuracy,
             log=lambda line: console.print(line, markup=False, highlight=False, soft_wrap=True),
         )
-    except (SpecError, SolverNotFound) as exc:
+    except ImpcError as exc:
         _fail(str(exc))
     if json_path is not None:
         atomic_write(json_path, json.dumps(record, indent=1, default=float))
@@ -654,7 +654,7 @@ def report(
             only=study or None,
             log=lambda line: console.print(line, highlight=False),
         )
-    except (SpecError, SolverNotFound) as exc:
+    except ImpcError as exc:
         _fail(str(exc))
     console.print(f"wrote {result.readme}")
     if not result.ok:
@@ -711,7 +711,7 @@ def study(
             log=lambda line: console.print(line, highlight=False),
             progress=progress,
         )
-    except (SpecError, SolverNotFound) as exc:
+    except ImpcError as exc:
         _fail(str(exc))
     except KeyboardInterrupt:
         err_console.print("interrupted: the stored trials stay; run the same command to resume")

@@ -44,8 +44,9 @@ class LimitError(_FieldError, ValueError):
 
 
 class StoreError(_FieldError, ValueError):
-    """A results store or an exported table that cannot be used as one: names the path and
-    what is wrong with it (not SQLite, another schema, corrupt rows, locked)."""
+    """Stored results that cannot be used: a store, an exported table or a benchmark record;
+    names the path (or column) and what is wrong (not SQLite, another schema, corrupt rows,
+    locked, another state set)."""
 
 
 class SolverNotFound(ImpcError, LookupError):

@@ -12,7 +12,7 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass
 
-from impc_framework.errors import SpecError
+from impc_framework.errors import LimitError
 
 
 @dataclass(frozen=True)
@@ -32,16 +32,17 @@ class Limit:
         try:
             value = int(raw)
         except ValueError:
-            raise SpecError(self.variable, raw, "must be a positive integer") from None
+            raise LimitError(self.variable, raw, "must be a positive integer") from None
         if value < 1:
-            raise SpecError(self.variable, raw, "must be a positive integer")
+            raise LimitError(self.variable, raw, "must be a positive integer")
         return value
 
     def check(self, amount: int, field: str, value: object = None) -> None:
-        """Raise :class:`SpecError` naming the limit and its variable when ``amount`` exceeds it."""
+        """Raise :class:`LimitError`, naming the limit and its variable, when ``amount`` exceeds
+        it."""
         limit = self.value
         if amount > limit:
-            raise SpecError(
+            raise LimitError(
                 field,
                 amount if value is None else value,
                 f"{self.what} {amount} exceeds the limit of {limit} "

@@ -39,8 +39,8 @@ STUDY_EXAMPLE = Path(__file__).resolve().parent.parent / "examples" / "moving_ob
 @pytest.fixture(scope="session")
 def quick_study(tmp_path_factory):
     """``impc study examples/moving_obstacle.yaml --quick`` run once per session: the plan,
-    the report folder and the :class:`~impc_framework.study.StudyResult`."""
-    from impc_framework.study import plan_study, run_study
+    the report folder and the :class:`~impc_framework.reporting.study.StudyResult`."""
+    from impc_framework.reporting.study import plan_study, run_study
 
     # Two plugins keep it short; the defaults (every plugin) are checked by the plan's tests.
     plan = plan_study(STUDY_EXAMPLE, quick=True, solvers=["osqp", "piqp"])

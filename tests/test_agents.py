@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from impc_framework import SpecError, agents, load_spec, simulate
-from impc_framework.controller import IterativeMPC
+from impc_framework.closedloop.summary import summarize_run
+from impc_framework.control.controller import IterativeMPC
 from impc_framework.model.multi_agent import ANTIPODAL_PERTURBATION
-from impc_framework.summary import summarize_run
 from tests.scripts import load_script
 
 ROBOT = {
@@ -200,8 +200,8 @@ def test_plot_and_animation_draw_every_agent(two_agents, tmp_path):
     from matplotlib.patches import Circle
     from PIL import Image
 
-    from impc_framework.animation import animate_closed_loop
-    from impc_framework.plotting import plot_trajectories
+    from impc_framework.viz.animation import animate_closed_loop
+    from impc_framework.viz.figures import plot_trajectories
 
     spec, traj = two_agents
     fig = plot_trajectories(spec, [("impc", traj)], predictions=[0, 2])

@@ -31,7 +31,7 @@ from impc_framework.bench import StateSet, TrialStore, export_trials, run_sweep,
 from impc_framework.bench.grid import Grid, SpecSource
 from impc_framework.boundary import error_line
 from impc_framework.cli import main
-from impc_framework.errors import SpecError
+from impc_framework.errors import LimitError, SpecError, StoreError
 from impc_framework.fileio import atomic_path, atomic_write
 from impc_framework.model.spec import load_spec, read_spec
 from tests.benchrows import block_result, config_row
@@ -806,7 +806,7 @@ def test_two_outputs_through_a_hard_link_are_one_file(scratch, capsys):
 @pytest.fixture(scope="module")
 def controllers():
     from impc_framework.baselines.nmpc import NMPC
-    from impc_framework.controller import IterativeMPC
+    from impc_framework.control.controller import IterativeMPC
 
     spec = load_spec("unicycle", horizon=4)
     moving = load_spec(EXAMPLES / "moving_obstacle.yaml", horizon=4)
@@ -888,14 +888,14 @@ API_ROWS: list[tuple[str, Callable, str, str]] = [
 
 
 def _simulate(ctrl, steps, x0=None, parameters=None):
-    from impc_framework.simulate import simulate
+    from impc_framework.closedloop.simulate import simulate
 
     return simulate(ctrl, x0, steps=steps, parameters=parameters)
 
 
 @pytest.mark.parametrize(("row", "call", "field", "value"), API_ROWS, ids=[r[0] for r in API_ROWS])
 def test_api_rows(controllers, scratch, row, call, field, value):
-    with pytest.raises(SpecError) as info:
+    with pytest.raises((SpecError, LimitError)) as info:
         call(controllers)
     message = str(info.value)
     assert "\n" not in message
@@ -984,7 +984,7 @@ def test_summary_and_export_open_the_store_read_only(scratch, capsys):
 def test_the_store_lock_is_keyed_on_the_file_not_its_path(tmp_path, link):
     store = _make_store(tmp_path / "store.sqlite")
     link(tmp_path / "link.sqlite", store)
-    with TrialStore(store), pytest.raises(SpecError, match="another sweep"):
+    with TrialStore(store), pytest.raises(StoreError, match="another sweep"):
         TrialStore(tmp_path / "link.sqlite")
     with TrialStore(tmp_path / "link.sqlite"):  # released on close
         pass
@@ -1022,14 +1022,14 @@ def test_a_read_only_store_is_named_as_such():
         code = (
             "import os\n"
             "from impc_framework.bench import TrialStore, summarize\n"
-            "from impc_framework.errors import SpecError\n"
+            "from impc_framework.errors import StoreError\n"
             "if os.getuid() == 0:\n"
             "    os.setgid(65534)\n"
             "    os.setuid(65534)\n"
             "for use in (TrialStore, summarize):\n"
             "    try:\n"
             f"        use({str(store)!r})\n"
-            "    except SpecError as exc:\n"
+            "    except StoreError as exc:\n"
             "        print(exc)\n"
         )
         proc = subprocess.run(
@@ -1099,7 +1099,7 @@ def test_a_writer_refuses_a_foreign_or_corrupt_file_before_writing_anything(tmp_
     conn.commit()
     conn.close()
     before = foreign.read_bytes()
-    with pytest.raises(SpecError, match="another schema"):
+    with pytest.raises(StoreError, match="another schema"):
         TrialStore(foreign)
     assert foreign.read_bytes() == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["notes.sqlite"]
@@ -1137,17 +1137,17 @@ def test_the_recorded_worker_count_is_the_number_of_processes_run(tmp_path):
 def test_limits_are_raised_by_their_environment_variables(tmp_path, monkeypatch):
     path = tmp_path / "s.yaml"
     path.write_text(_edit("mpc.horizon", 1500))
-    with pytest.raises(SpecError, match="IMPC_MAX_HORIZON"):
+    with pytest.raises(LimitError, match="IMPC_MAX_HORIZON"):
         load_spec(path)
     monkeypatch.setenv("IMPC_MAX_HORIZON", "2000")
     assert load_spec(path).mpc.horizon == 1500
     monkeypatch.setenv("IMPC_MAX_HORIZON", "lots")
-    with pytest.raises(SpecError, match="IMPC_MAX_HORIZON"):
+    with pytest.raises(LimitError, match="IMPC_MAX_HORIZON"):
         load_spec(path)
     monkeypatch.delenv("IMPC_MAX_HORIZON")
     path.write_text("a: &a [x, x, x, x, x, x, x, x]\nb: &b [*a, *a, *a, *a, *a, *a, *a]\n")
     monkeypatch.setenv("IMPC_MAX_SPEC_NODES", "50")
-    with pytest.raises(SpecError, match="IMPC_MAX_SPEC_NODES"):
+    with pytest.raises(LimitError, match="IMPC_MAX_SPEC_NODES"):
         load_spec(path)
 
 
@@ -1213,7 +1213,7 @@ def test_a_report_moves_a_notebook_into_its_folder_only_when_executed(
     a run stopped halfway leaves a notebook with a cell still running wherever it writes."""
     import papermill as pm
 
-    import impc_framework.report as report
+    import impc_framework.reporting.report as report
 
     def execute(source, output, **_):
         Path(output).write_text('{"cells": [{"metadata": {"execution": "running"}}]}')

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import pytest
 
-from impc_framework.study import SPEC_REPORT
+from impc_framework.reporting.study import SPEC_REPORT
 
 ROOT = Path(__file__).resolve().parent.parent
 SCREENSHOTS = ROOT / "out" / "browser"

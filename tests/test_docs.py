@@ -8,6 +8,7 @@ import pytest
 
 from impc_framework import load_spec
 from impc_framework.model import spec as spec_module
+from impc_framework.model.barriers import SHAPES
 from tests.docsite import ROOT
 from tests.scripts import load_script
 
@@ -49,8 +50,9 @@ def test_spec_reference_names_every_key():
         | spec_module._SYSTEM_KEYS
         | spec_module._MPC_KEYS
         | spec_module._COMMON_BARRIER_KEYS
-        | {k for keys in spec_module._BARRIER_KEYS.values() for k in keys}
-        | set(spec_module._BARRIER_KEYS)
+        | {k for shape in SHAPES.values() for k in shape.spec_keys}
+        | set(SHAPES)
+        | {"expression", "h", "position"}
         | {"initial_state", "steps", "policy", "abs", "rel", "max_iterations"}
     )
     missing = sorted(k for k in keys if f"`{k}" not in text and f".{k}`" not in text)

@@ -11,8 +11,8 @@ from pathlib import Path
 import pytest
 
 from impc_framework import load_spec, simulate
-from impc_framework.methods import make_controller
-from impc_framework.summary import summarize_run
+from impc_framework.closedloop.factory import make_controller
+from impc_framework.closedloop.summary import summarize_run
 
 EXAMPLES_DIR = Path(__file__).resolve().parent.parent / "examples"
 SPEC_SUFFIXES = (".yaml", ".yml", ".toml")

@@ -12,8 +12,9 @@ import cvxpy as cp
 import numpy as np
 import pytest
 
-from impc_framework import CFTOC, IterativeMPC, SpecError, load_spec, simulate
+from impc_framework import IterativeMPC, SpecError, load_spec, simulate
 from impc_framework.baselines import NMPC
+from impc_framework.cftoc import CFTOC
 
 EXAMPLES = Path(__file__).parent.parent / "examples"
 DT = 0.1
@@ -325,7 +326,7 @@ def test_reference_trajectory_is_tracked_around_the_obstacle(tmp_path):
 
 @pytest.mark.slow
 def test_polygon_room_is_crossed_safely(tmp_path):
-    from tests.test_polygon import _brute_signed_distance
+    from tests.model.test_polygon import _brute_signed_distance
 
     run = _simulate_json(tmp_path, EXAMPLES / "polygon_room.yaml")
     X, _ = _states_and_times(run)
@@ -360,7 +361,7 @@ def test_the_cvxpy_path_solves_the_same_time_varying_problem(spec):
 def test_plot_draws_a_moving_obstacle_at_instants_and_polygons(tmp_path):
     from matplotlib import patches
 
-    from impc_framework.plotting import plot_trajectories
+    from impc_framework.viz.figures import plot_trajectories
 
     spec = load_spec(EXAMPLES / "moving_obstacle.yaml")
     traj = simulate(IterativeMPC(spec, "piqp"), steps=30)

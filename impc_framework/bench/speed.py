@@ -45,7 +45,7 @@ import pandas as pd
 from impc_framework.closedloop.factory import make_controller
 from impc_framework.closedloop.simulate import simulate
 from impc_framework.data import data_path
-from impc_framework.errors import SpecError
+from impc_framework.errors import SpecError, StoreError
 from impc_framework.model.spec import Spec, load_spec
 from impc_framework.provenance import machine, now, versions
 
@@ -480,33 +480,33 @@ def load_record(path: str | Path, protocols: Sequence[str] = PROTOCOLS) -> dict[
     path = Path(path)
     remake = f"make it with `{RECORD_COMMAND}` (from the repository root)"
     if not path.is_file():
-        raise SpecError("record", str(path), f"does not exist: {remake}")
+        raise StoreError("record", str(path), f"does not exist: {remake}")
     try:
         record = json.loads(path.read_text(encoding="utf-8"))
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise SpecError("record", str(path), f"is not JSON ({exc}): {remake}") from None
+        raise StoreError("record", str(path), f"is not JSON ({exc}): {remake}") from None
     missing = [k for k in RECORD_KEYS if k not in record] if isinstance(record, dict) else []
     if not isinstance(record, dict) or missing:
-        raise SpecError(
+        raise StoreError(
             "record",
             str(path),
             f"is not a record of `impc bench-speed --json` (misses {missing or RECORD_KEYS}): "
             + remake,
         )
     if not record["horizons"]:
-        raise SpecError("record", str(path), f"holds no horizon: {remake}")
+        raise StoreError("record", str(path), f"holds no horizon: {remake}")
     listed = {c["label"]: c["method"] for c in record["contenders"]}
     if "nmpc" not in listed.values():
-        raise SpecError("record", str(path), "lists no NMPC contender, the reference of ratios")
+        raise StoreError("record", str(path), "lists no NMPC contender, the reference of ratios")
     for N, measured in record["horizons"].items():
         absent = [p for p in protocols if p not in measured]
         if absent:
-            raise SpecError(
+            raise StoreError(
                 "record", str(path), f"has no {'/'.join(absent)} protocol at N = {N}: {remake}"
             )
         unknown = sorted({c for p in PROTOCOLS for c in measured.get(p, {})} - set(listed))
         if unknown:
-            raise SpecError(
+            raise StoreError(
                 "record", str(path), f"measures contenders it does not list ({unknown}) at N = {N}"
             )
     return record

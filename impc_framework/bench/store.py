@@ -37,7 +37,7 @@ import pandas as pd
 from impc_framework import limits
 from impc_framework.bench.sampling import StateSet
 from impc_framework.bench.worker import BlockResult
-from impc_framework.errors import SpecError
+from impc_framework.errors import SpecError, StoreError
 from impc_framework.fileio import SQLITE_MAGIC, atomic_path, file_kind, guard_output, is_sqlite
 from impc_framework.provenance import machine, now, versions
 
@@ -162,8 +162,8 @@ def _busy(exc: sqlite3.Error) -> bool:
     return isinstance(exc, sqlite3.OperationalError) and "locked" in str(exc)
 
 
-def _busy_error(path: Path) -> SpecError:
-    return SpecError(
+def _busy_error(path: Path) -> StoreError:
+    return StoreError(
         "store",
         str(path),
         f"is busy: another connection has held a lock on it for {_BUSY_WAIT_S:g} s; "
@@ -191,23 +191,23 @@ def _check_store(conn: sqlite3.Connection, path: Path, *, empty_ok: bool) -> Non
         if _busy(exc):
             raise _busy_error(path) from None
         if "readonly" in str(exc):
-            raise SpecError(
+            raise StoreError(
                 "store",
                 str(path),
                 "is read-only, and SQLite writes the -shm file beside a WAL store even to read "
                 "it; make the store (and its folder) writable",
             ) from None
-        raise SpecError("store", str(path), f"is not a readable SQLite store ({exc})") from None
+        raise StoreError("store", str(path), f"is not a readable SQLite store ({exc})") from None
     if problems != ["ok"]:
         # quick_check's findings span lines; the error is one.
         found = "; ".join(" ".join(str(p).split()) for p in problems)
-        raise SpecError("store", str(path), f"is corrupt (quick_check: {found})")
+        raise StoreError("store", str(path), f"is corrupt (quick_check: {found})")
     tables = {t for t in tables if not t.startswith("sqlite_")}
     if empty_ok and not tables:
         return
     missing = sorted(_STORE_TABLES - tables)
     if missing:
-        raise SpecError(
+        raise StoreError(
             "store",
             str(path),
             f"is a SQLite file of another schema (no table {', '.join(missing)}); "
@@ -225,10 +225,10 @@ def open_readonly(path: str | Path, *, empty_ok: bool = False) -> sqlite3.Connec
     path = Path(path)
     kind = file_kind(path)
     if kind is not None or not path.is_file():
-        raise SpecError("store", str(path), f"is {kind}" if kind else "no such file")
+        raise StoreError("store", str(path), f"is {kind}" if kind else "no such file")
     with path.open("rb") as fh:
         if fh.read(len(SQLITE_MAGIC)) != SQLITE_MAGIC:
-            raise SpecError("store", str(path), "is not a SQLite file (refusing to touch it)")
+            raise StoreError("store", str(path), "is not a SQLite file (refusing to touch it)")
     # Opened for writing but refusing every write (query_only): a read-only connection
     # cannot remove the WAL's -wal and -shm files when it is the last to close, this one does
     # (having nothing to checkpoint after the writer's close, it leaves the store unchanged).
@@ -259,9 +259,9 @@ class TrialStore:
         self.path = Path(path)
         kind = file_kind(self.path)
         if kind is not None:
-            raise SpecError("store", str(self.path), f"is {kind}; give a file path")
+            raise StoreError("store", str(self.path), f"is {kind}; give a file path")
         if self.path.exists() and not os.access(self.path, os.W_OK):
-            raise SpecError(
+            raise StoreError(
                 "store",
                 str(self.path),
                 "is read-only; a sweep writes to its store: pass another --store or make it "
@@ -276,7 +276,7 @@ class TrialStore:
             fcntl.flock(self._lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError as exc:
             self._lock.close()
-            raise SpecError(
+            raise StoreError(
                 "store",
                 str(self.path),
                 "another sweep is writing to this store; wait for it or pass another --store",
@@ -350,7 +350,7 @@ class TrialStore:
         stored = dict(self.conn.execute("SELECT state_index, x0 FROM states"))
         clash = [i for i, x in enumerate(encoded) if i in stored and stored[i] != x]
         if clash:
-            raise SpecError(
+            raise StoreError(
                 "states",
                 state_set.source,
                 f"differ from the states this store was run with (index {clash[0]}, "
@@ -587,12 +587,12 @@ _CONVERTERS = {"INTEGER": (_integer, "an integer"), "REAL": (_real, "a number")}
 def _import_format(path: Path, store: Path) -> str:
     """The export format of ``path`` ("csv" or "parquet"), after refusing what is none."""
     if store.resolve() == path.resolve():
-        raise SpecError("store", str(store), "is the file being imported; pass another --store")
+        raise StoreError("store", str(store), "is the file being imported; pass another --store")
     kind = file_kind(path)
     if kind is not None or not path.is_file():
-        raise SpecError("file", str(path), f"is {kind}" if kind else "no such file")
+        raise StoreError("file", str(path), f"is {kind}" if kind else "no such file")
     if is_sqlite(path):
-        raise SpecError(
+        raise StoreError(
             "file",
             str(path),
             "is a SQLite file, not an export; import reads the CSV or Parquet "
@@ -600,7 +600,7 @@ def _import_format(path: Path, store: Path) -> str:
         )
     fmt = path.suffix.lower().removeprefix(".")
     if fmt not in EXPORT_FORMATS:
-        raise SpecError(
+        raise StoreError(
             "file",
             str(path),
             f"has an unknown format: the suffix must be .{', .'.join(EXPORT_FORMATS)}",
@@ -618,18 +618,18 @@ def _read_export(path: Path, fmt: str) -> pd.DataFrame:
             df = pd.read_parquet(path)
     except ValueError as exc:  # the parsers' errors, pyarrow's ArrowInvalid and bad UTF-8
         reason = " ".join(str(exc).split())[:200]
-        raise SpecError("file", str(path), f"is not a readable {fmt} file ({reason})") from None
+        raise StoreError("file", str(path), f"is not a readable {fmt} file ({reason})") from None
     columns = _schema_columns("trials")
     missing = [c for c in columns if c not in df and c not in _ADDED_NAMES]
     if missing:
-        raise SpecError(
+        raise StoreError(
             "file",
             str(path),
             f"lacks the trials column(s) {', '.join(missing)} that `impc bench export` writes",
         )
     unknown = [c for c in df if c not in columns]
     if unknown:
-        raise SpecError(
+        raise StoreError(
             "file",
             str(path),
             f"has column(s) the trials table has no place for: {', '.join(unknown)}",
@@ -655,9 +655,9 @@ def _trial_rows(df: pd.DataFrame, path: Path) -> list[tuple[Any, ...]]:
             try:
                 values.append(convert(value))
             except (TypeError, ValueError):
-                raise SpecError(column, value, f"is not {what} (row {row} of {path})") from None
+                raise StoreError(column, value, f"is not {what} (row {row} of {path})") from None
             if not_null and values[-1] is None:
-                raise SpecError(column, value, f"is empty, and must not be (row {row} of {path})")
+                raise StoreError(column, value, f"is empty, and must not be (row {row} of {path})")
         converted.append(values)
     return list(zip(*converted, strict=True))
 
@@ -729,7 +729,7 @@ def _check_values(rows: Sequence[tuple[Any, ...]], path: Path) -> None:
         problem = _row_problem(row, index, lengths)
         if problem is not None:
             column, message = problem
-            raise SpecError(column, row[index[column]], f"{message} (row {number} of {path})")
+            raise StoreError(column, row[index[column]], f"{message} (row {number} of {path})")
 
 
 def _first_clash(pairs: Iterable[tuple[Any, Any]]) -> tuple[Any, Any, Any] | None:
@@ -750,14 +750,14 @@ def _configs_and_states(
     pairs = [(row[cid], row[si]) for row in rows]
     if len(set(pairs)) != len(pairs):
         twice = next(p for p, n in Counter(pairs).items() if n > 1)
-        raise SpecError("state_index", twice, f"appears twice for one config_id in {path}")
+        raise StoreError("state_index", twice, f"appears twice for one config_id in {path}")
     configs: dict[str, tuple[Any, ...]] = {}
     for row in rows:
         if row[cid] in configs:
             continue
         spec_hash = row[cid].rpartition("/")[2]
         if "/" not in row[cid] or not spec_hash:
-            raise SpecError(
+            raise StoreError(
                 "config_id", row[cid], "does not end in /<spec hash> as sweeps write it"
             )
         configs[row[cid]] = (
@@ -768,14 +768,14 @@ def _configs_and_states(
     for column in _CONFIG_COLUMNS:
         clash = _first_clash((row[cid], row[index[column]]) for row in rows)
         if clash:
-            raise SpecError(
+            raise StoreError(
                 "config_id",
                 clash[0],
                 f"has rows of different {column} in {path} ({clash[1]!r}, {clash[2]!r})",
             )
     clash = _first_clash((row[si], row[x0]) for row in rows)
     if clash:
-        raise SpecError("state_index", clash[0], f"has two different x0 in {path}")
+        raise StoreError("state_index", clash[0], f"has two different x0 in {path}")
     return configs, dict((row[si], row[x0]) for row in rows)
 
 
@@ -805,7 +805,7 @@ def _check_against_store(
                 for c, a, b in zip(_CONFIG_KEYS, stored_configs[cid], values, strict=True)
                 if a != b
             )
-            raise SpecError(
+            raise StoreError(
                 "config_id",
                 cid,
                 f"is in the store with {column} {was!r}, the file has {new!r}; "
@@ -814,7 +814,7 @@ def _check_against_store(
     stored_states = dict(conn.execute("SELECT state_index, x0 FROM states"))
     clash = sorted(i for i, x in states.items() if i in stored_states and stored_states[i] != x)
     if clash:
-        raise SpecError(
+        raise StoreError(
             "states",
             str(file),
             f"differ from the states of this store (index {clash[0]}, and "

@@ -9,7 +9,7 @@ import pandas as pd
 
 from impc_framework.bench.store import load_trials
 from impc_framework.bench.worker import ERROR
-from impc_framework.errors import SpecError
+from impc_framework.errors import StoreError
 
 CELL = ("spec", "method", "solver", "horizon", "mcbf", "gamma", "policy", "accuracy")
 # Statuses whose step yields an input (reaching j_max included, as the paper counted it).
@@ -31,7 +31,7 @@ def _numeric(df: pd.DataFrame, origin: str) -> pd.DataFrame:
         damaged = numbers.isna() & df[column].notna()
         if damaged.any():
             row = df[damaged].iloc[0]
-            raise SpecError(
+            raise StoreError(
                 column,
                 row[column],
                 f"is not a number in the trial of {row['config_id']}, state "

@@ -37,7 +37,7 @@ from impc_framework.bench.grid import BenchConfig, Grid, SpecSource
 from impc_framework.bench.sampling import StateSet
 from impc_framework.bench.store import DEFAULT_STORE, TrialStore
 from impc_framework.bench.worker import BlockResult, Task, init_local_worker, run_block
-from impc_framework.errors import SpecError
+from impc_framework.errors import SpecError, StoreError
 from impc_framework.solvers import get_solver
 
 DEFAULT_BLOCK = 50
@@ -346,7 +346,7 @@ def run_sweep(
     }
     with TrialStore(store) as db:
         if not resume and db.trial_count():
-            raise SpecError(
+            raise StoreError(
                 "store",
                 str(store),
                 f"already holds {db.trial_count()} trials; resume it or pass another --store",

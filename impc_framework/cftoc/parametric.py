@@ -8,7 +8,6 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse._sparsetools import csr_matvec
 
-from impc_framework.errors import SpecError
 from impc_framework.solvers.protocol import QPData
 
 
@@ -61,7 +60,7 @@ class ParametricQP:
         self.P = P_upper
         self.n_var, self.n_con = n, m
         if prog.P is not None and sp.csr_matrix(prog.P)[:, :-1].nnz:
-            raise SpecError("cftoc", "P(theta)", "the quadratic cost must not depend on parameters")
+            raise RuntimeError("CFTOC: the quadratic cost depends on parameters (P(theta))")
         # A linear cost with no parameter in it never needs an update.
         self.q_varies = bool(q_map[:, :-1].nnz)
         self._q_fixed = q_map @ theta

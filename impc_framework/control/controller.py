@@ -33,6 +33,7 @@ from impc_framework.model.finite import check_numbers
 from impc_framework.model.spec import Spec
 from impc_framework.model.world import check_time
 from impc_framework.solvers import QPSolver, QPStatus, SolverPlugin, get_solver
+from impc_framework.solvers.checks import checked
 
 __all__ = ["IterativeMPC"]
 
@@ -81,7 +82,9 @@ class IterativeMPC:
         self.spec = spec
         self.model = spec.model
         self.config = spec.mpc
-        self.plugin = get_solver(solver or spec.solver) if not hasattr(solver, "setup") else solver
+        self.plugin = (
+            get_solver(solver or spec.solver) if not hasattr(solver, "setup") else checked(solver)
+        )
         # The spec's ``solver.options`` belong to its solver; the argument's override them.
         own = spec.solver_options if self.plugin.name == spec.solver else {}
         self.settings = self.plugin.settings(

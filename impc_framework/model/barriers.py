@@ -11,6 +11,7 @@ from __future__ import annotations
 import numbers
 from collections.abc import Mapping, Sequence
 from functools import cached_property
+from typing import Any, ClassVar
 
 import casadi as ca
 import numpy as np
@@ -21,6 +22,10 @@ from impc_framework.model.world import World, evaluate_over_time
 from impc_framework.validate import MAX_MAGNITUDE
 
 LINEARIZATIONS = ("tangent", "taylor")
+
+#: Every barrier shape by its spec ``type``, filled as each :class:`Shape` subclass is defined:
+#: the spec loader and the figures dispatch from it, so a new shape is one class.
+SHAPES: dict[str, type[Shape]] = {}
 
 # Newton steps of the ellipse's nearest boundary point: enough from any position the box
 # allows (the numerical solve stops early; the symbolic one of the merit runs them all).
@@ -221,6 +226,15 @@ class Shape(Barrier):
     """
 
     _scalars: tuple[str, ...] = ()  # fields that are one number, evaluated as ``(K,)``
+    #: Geometry keys of the spec's barrier entry, each a keyword of the constructor.
+    spec_keys: ClassVar[tuple[str, ...]] = ()
+    #: Geometry keys that may be left out (the constructor's default applies).
+    optional_keys: ClassVar[tuple[str, ...]] = ()
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        if "kind" in cls.__dict__:
+            SHAPES[cls.kind] = cls
 
     def __init__(
         self,
@@ -318,6 +332,25 @@ class Shape(Barrier):
         for shapes whose half-plane there passes through ``h(p)`` (halfspace, polygon)."""
         return self.expr
 
+    def outline(
+        self, geometry: Mapping[str, np.ndarray], box: tuple[float, float, float, float]
+    ) -> tuple[str, tuple, dict[str, Any]] | None:
+        """How the unsafe set of one instant's ``geometry`` is drawn in the plane of
+        :attr:`position`: ``(name, args, kwargs)`` of the matplotlib patch
+        (``matplotlib.patches.<name>(*args, **kwargs)``), or ``None`` when nothing of it
+        lies in ``box = (x_min, x_max, y_min, y_max)``."""
+        raise NotImplementedError
+
+    def extent(self, geometry: Mapping[str, np.ndarray]) -> np.ndarray | None:
+        """Corners ``(2, 2)`` (min, max) of the unsafe set's bounding box in the plane of
+        :attr:`position`, or ``None`` for an unbounded set."""
+        return None
+
+    def anchor(self, geometry: Mapping[str, np.ndarray]) -> np.ndarray | None:
+        """Where a label of the drawn set goes ``(2,)``: its centre; ``None`` for a set without
+        one (a half-plane)."""
+        return None
+
     def _fail(self, key: str, value: object, message: str) -> SpecError:
         return SpecError(f"barriers.{self.name}.{key}", _shown(value), message)
 
@@ -351,6 +384,7 @@ class Circle(Shape):
     """``h = ‖p − c‖² − r²``: outside a disc (or ball) of radius ``r`` around ``c``."""
 
     kind = "circle"
+    spec_keys = ("center", "radius")
     _scalars = ("radius",)
 
     def __init__(
@@ -391,6 +425,18 @@ class Circle(Shape):
     def _invalid(self, geometry: Mapping[str, np.ndarray]) -> tuple[np.ndarray, str, str]:
         return ~(geometry["radius"] > 0), "radius", "must be a positive number"
 
+    def outline(
+        self, geometry: Mapping[str, np.ndarray], box: tuple[float, float, float, float]
+    ) -> tuple[str, tuple, dict[str, Any]] | None:
+        return "Circle", (geometry["center"], geometry["radius"]), {}
+
+    def extent(self, geometry: Mapping[str, np.ndarray]) -> np.ndarray | None:
+        half = np.full(2, geometry["radius"])
+        return np.vstack([geometry["center"] - half, geometry["center"] + half])
+
+    def anchor(self, geometry: Mapping[str, np.ndarray]) -> np.ndarray | None:
+        return np.asarray(geometry["center"])
+
     def _expression(self, fields: Mapping[str, ca.SX], p: ca.SX) -> ca.SX:
         d = p - fields["center"]
         return ca.dot(d, d) - fields["radius"] ** 2
@@ -429,6 +475,8 @@ class Ellipse(Shape):
     """``h = (d₁/a)² + (d₂/b)² − 1`` with ``d = R(−angle)(p − c)``: outside an ellipse."""
 
     kind = "ellipse"
+    spec_keys = ("center", "semi_axes", "angle")
+    optional_keys = ("angle",)
     _scalars = ("angle",)
 
     def __init__(
@@ -477,6 +525,25 @@ class Ellipse(Shape):
 
     def _invalid(self, geometry: Mapping[str, np.ndarray]) -> tuple[np.ndarray, str, str]:
         return np.any(geometry["semi_axes"] <= 0, axis=1), "semi_axes", "must be positive"
+
+    def outline(
+        self, geometry: Mapping[str, np.ndarray], box: tuple[float, float, float, float]
+    ) -> tuple[str, tuple, dict[str, Any]] | None:
+        a, b = geometry["semi_axes"]
+        return (
+            "Ellipse",
+            (geometry["center"], 2 * a, 2 * b),
+            {"angle": np.degrees(geometry["angle"])},
+        )
+
+    def extent(self, geometry: Mapping[str, np.ndarray]) -> np.ndarray | None:
+        a, b = geometry["semi_axes"]
+        c, s = np.cos(geometry["angle"]), np.sin(geometry["angle"])
+        half = np.hypot([a * c, a * s], [b * s, b * c])
+        return np.vstack([geometry["center"] - half, geometry["center"] + half])
+
+    def anchor(self, geometry: Mapping[str, np.ndarray]) -> np.ndarray | None:
+        return np.asarray(geometry["center"])
 
     def _expression(self, fields: Mapping[str, ca.SX], p: ca.SX) -> ca.SX:
         c, s = ca.cos(fields["angle"]), ca.sin(fields["angle"])
@@ -546,10 +613,31 @@ class Ellipse(Shape):
         return G, -np.sum(G * tilde, axis=1)
 
 
+def clip_halfplane(
+    box: tuple[float, float, float, float], normal: np.ndarray, offset: float
+) -> np.ndarray:
+    """The polygon ``{p ∈ box : normal·p − offset ≤ 0}`` (the unsafe side), ``(V, 2)``.
+
+    One Sutherland–Hodgman pass of the box's corners against the line ``h = 0``.
+    """
+    x0, x1, y0, y1 = box
+    corners = np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]])
+    h = corners @ normal - offset
+    out = []
+    for k in range(4):
+        p, q, hp, hq = corners[k], corners[(k + 1) % 4], h[k], h[(k + 1) % 4]
+        if hp <= 0:
+            out.append(p)
+        if (hp < 0 < hq) or (hq < 0 < hp):
+            out.append(p + (q - p) * hp / (hp - hq))
+    return np.array(out).reshape(-1, 2)
+
+
 class Halfspace(Shape):
     """``h = normal · p − offset``: already affine, so every linearization is exact."""
 
     kind = "halfspace"
+    spec_keys = ("normal", "offset")
     _scalars = ("offset",)
 
     def __init__(
@@ -589,6 +677,12 @@ class Halfspace(Shape):
 
     def _invalid(self, geometry: Mapping[str, np.ndarray]) -> tuple[np.ndarray, str, str]:
         return ~np.any(geometry["normal"] != 0, axis=1), "normal", "must not be zero"
+
+    def outline(
+        self, geometry: Mapping[str, np.ndarray], box: tuple[float, float, float, float]
+    ) -> tuple[str, tuple, dict[str, Any]] | None:
+        polygon = clip_halfplane(box, geometry["normal"], geometry["offset"])
+        return None if len(polygon) < 3 else ("Polygon", (polygon,), {"closed": True})
 
     def _expression(self, fields: Mapping[str, ca.SX], p: ca.SX) -> ca.SX:
         return ca.dot(fields["normal"], p) - fields["offset"]
@@ -659,6 +753,7 @@ class Polygon(Shape):
     """
 
     kind = "polygon"
+    spec_keys = ("vertices",)
 
     def __init__(
         self,
@@ -722,6 +817,18 @@ class Polygon(Shape):
             "must be the corners of a convex polygon in order, without repeated or collinear "
             "points",
         )
+
+    def outline(
+        self, geometry: Mapping[str, np.ndarray], box: tuple[float, float, float, float]
+    ) -> tuple[str, tuple, dict[str, Any]] | None:
+        return "Polygon", (geometry["vertices"],), {"closed": True}
+
+    def extent(self, geometry: Mapping[str, np.ndarray]) -> np.ndarray | None:
+        V = geometry["vertices"]
+        return np.vstack([V.min(axis=0), V.max(axis=0)])
+
+    def anchor(self, geometry: Mapping[str, np.ndarray]) -> np.ndarray | None:
+        return geometry["vertices"].mean(axis=0)
 
     def _edges(self, fields: Mapping[str, ca.SX]) -> list[tuple[ca.SX, ca.SX]]:
         """Vertex pairs ``(a, b)`` of each edge, counter-clockwise."""

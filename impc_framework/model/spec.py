@@ -28,7 +28,7 @@ from impc_framework.config import (
 )
 from impc_framework.errors import SpecError
 from impc_framework.fileio import file_kind
-from impc_framework.model.barriers import Barrier, Circle, Ellipse, Halfspace, Model, Polygon
+from impc_framework.model.barriers import SHAPES, Barrier, Model
 from impc_framework.model.documents import check_keys, load_document
 from impc_framework.model.expressions import parse_expression
 from impc_framework.model.finite import check_spec_numbers
@@ -68,14 +68,9 @@ _MPC_KEYS = {
     "path",
     "escape",
 }
-_BARRIER_KEYS = {
-    "circle": {"center", "radius", "position"},
-    "ellipse": {"center", "semi_axes", "angle", "position"},
-    "halfspace": {"normal", "offset", "position"},
-    "polygon": {"vertices", "position"},
-    "expression": {"h"},
-}
 _COMMON_BARRIER_KEYS = {"type", "name", "linearization", "relative_degree"}
+# Any h(x, t, p) of the states: the barrier kind no shape class stands for.
+_EXPRESSION = "expression"
 
 
 @dataclass(frozen=True)
@@ -306,79 +301,45 @@ def _geometry(value: Any, names: Mapping[str, Any], field: str) -> Any:
 def _barrier(
     system: System, names: Mapping[str, Any], data: Any, index: int, world: World
 ) -> Barrier:
+    """One barrier of ``barriers[index]``: a :data:`~impc_framework.model.barriers.SHAPES`
+    entry built from its geometry keys, or an ``expression``."""
     if not isinstance(data, Mapping) or "type" not in data:
         raise SpecError(f"barriers[{index}]", data, "must be a mapping with a 'type'")
     kind = data["type"]
-    if kind not in _BARRIER_KEYS:
-        raise SpecError(
-            f"barriers[{index}].type", kind, f"must be one of {', '.join(_BARRIER_KEYS)}"
-        )
+    kinds = [*SHAPES, _EXPRESSION]
+    if kind not in kinds:
+        raise SpecError(f"barriers[{index}].type", kind, f"must be one of {', '.join(kinds)}")
+    shape = SHAPES.get(kind)
+    own = {"h"} if shape is None else {*shape.spec_keys, "position"}
+    optional = set() if shape is None else set(shape.optional_keys)
     name = data.get("name", f"{kind}{index}")
     field = f"barriers[{index}]"
     validate.names([name], f"{field}.name", ascii_only=True)
-    d = check_keys(
-        data,
-        _BARRIER_KEYS[kind] | _COMMON_BARRIER_KEYS,
-        field,
-        sorted(_BARRIER_KEYS[kind] - {"angle"}),
-    )
-    lin = d.get("linearization", "taylor" if kind == "expression" else "tangent")
-    for key in _BARRIER_KEYS[kind] - {"position", "h"}:
+    d = check_keys(data, own | _COMMON_BARRIER_KEYS, field, sorted(own - optional))
+    lin = d.get("linearization", "taylor" if shape is None else "tangent")
+    if shape is None:
+        state_names = {
+            **world.symbols,
+            **{k: v for k, v in names.items() if k not in system.inputs},
+        }
+        h = parse_expression(d["h"], state_names, field=f"{field}.h")
+        return Barrier(system, h, name=name, linearization=lin, world=world)
+    for key in shape.spec_keys:
         validate.no_booleans(d.get(key), f"{field}.{key}")
     # Geometry may use t, the parameters and the constants; declared names shadow t.
     constants = {k: v for k, v in names.items() if not isinstance(v, ca.SX)}
     shape_names = {**world.symbols, **constants}
-    g = {
-        k: _geometry(d[k], shape_names, f"{field}.{k}")
-        for k in _BARRIER_KEYS[kind] - {"position", "h"}
-        if k in d
+    geometry = {
+        k: _geometry(d[k], shape_names, f"{field}.{k}") for k in shape.spec_keys if k in d
     }
-    if kind == "circle":
-        return Circle(
-            system,
-            g["center"],
-            g["radius"],
-            _names(d["position"], f"{field}.position"),
-            name=name,
-            linearization=lin,
-            world=world,
-        )
-    if kind == "ellipse":
-        return Ellipse(
-            system,
-            g["center"],
-            g["semi_axes"],
-            _names(d["position"], f"{field}.position"),
-            angle=g.get("angle", 0.0),
-            name=name,
-            linearization=lin,
-            world=world,
-        )
-    if kind == "halfspace":
-        return Halfspace(
-            system,
-            g["normal"],
-            g["offset"],
-            _names(d["position"], f"{field}.position"),
-            name=name,
-            linearization=lin,
-            world=world,
-        )
-    if kind == "polygon":
-        return Polygon(
-            system,
-            g["vertices"],
-            _names(d["position"], f"{field}.position"),
-            name=name,
-            linearization=lin,
-            world=world,
-        )
-    state_names = {
-        **world.symbols,
-        **{k: v for k, v in names.items() if k not in system.inputs},
-    }
-    h = parse_expression(d["h"], state_names, field=f"{field}.h")
-    return Barrier(system, h, name=name, linearization=lin, world=world)
+    return shape(
+        system,
+        position=_names(d["position"], f"{field}.position"),
+        name=name,
+        linearization=lin,
+        world=world,
+        **geometry,
+    )
 
 
 def _reference_vector(

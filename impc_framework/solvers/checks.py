@@ -27,7 +27,16 @@ from typing import Any
 import numpy as np
 from scipy.sparse._sparsetools import csc_matvec
 
-from impc_framework.solvers.protocol import QPData, QPSolution, QPSolver, QPStatus, nan_solution
+from impc_framework.config import ACCURACY_TIERS
+from impc_framework.solvers.protocol import (
+    QPData,
+    QPSolution,
+    QPSolver,
+    QPStatus,
+    SolverPlugin,
+    SolverSettings,
+    nan_solution,
+)
 
 # A point counts as feasible when its worst row violation is within this many times the
 # tier's tolerance, scaled by the size of the data: interior point and ADMM solvers test
@@ -287,3 +296,63 @@ class CheckedSolver:
         if not math.isfinite(float(sol.x.sum())):
             worst = math.nan
         return worst, bound
+
+
+def residual_tolerance(plugin: SolverPlugin, settings: SolverSettings) -> float:
+    """The feasibility tolerance the checks hold ``plugin``'s answers to.
+
+    The plugin's own ``residual_tolerance(settings)`` where it has one (a named profile
+    states its tolerances in the solver's options), else the accuracy tier's.
+
+    Raises
+    ------
+    ValueError
+        For an accuracy that is neither a tier nor resolved by the plugin.
+    """
+    own = getattr(plugin, "residual_tolerance", None)
+    if own is not None:
+        return float(own(settings))
+    if settings.accuracy not in ACCURACY_TIERS:
+        raise ValueError(
+            f"accuracy {settings.accuracy!r} is not a tier of {sorted(ACCURACY_TIERS)}"
+        )
+    return ACCURACY_TIERS[settings.accuracy]
+
+
+class CheckedPlugin:
+    """A plugin whose every persistent solver is a :class:`CheckedSolver`.
+
+    The registry loads every plugin through this wrapper, so that no plugin, shipped or
+    third-party, can hand an unchecked answer to the controller. Every other attribute is the
+    wrapped plugin's.
+
+    Parameters
+    ----------
+    plugin
+        Any :class:`~impc_framework.solvers.protocol.SolverPlugin`.
+    """
+
+    def __init__(self, plugin: SolverPlugin) -> None:
+        self.plugin = plugin
+
+    def __getattr__(self, name: str) -> Any:
+        # Only for attributes not found on the wrapper: a copy or an unpickling asks before
+        # ``plugin`` is set.
+        if name == "plugin":
+            raise AttributeError(name)
+        return getattr(self.plugin, name)
+
+    def __repr__(self) -> str:
+        return f"CheckedPlugin({self.plugin!r})"
+
+    def setup(self, qp: QPData, settings: SolverSettings) -> CheckedSolver:
+        """The plugin's persistent solver for ``qp``, wrapped in the checks at the tolerance of
+        ``settings`` (:func:`residual_tolerance`)."""
+        plugin = self.plugin
+        tolerance = residual_tolerance(plugin, settings)
+        return CheckedSolver(lambda data: plugin.setup(data, settings), qp, tolerance, plugin.name)
+
+
+def checked(plugin: SolverPlugin) -> CheckedPlugin:
+    """``plugin`` behind :class:`CheckedPlugin` (unchanged when it is one already)."""
+    return plugin if isinstance(plugin, CheckedPlugin) else CheckedPlugin(plugin)

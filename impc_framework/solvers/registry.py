@@ -8,6 +8,7 @@ from typing import Any
 
 from impc_framework.config import ACCURACY_TIERS
 from impc_framework.errors import SolverNotFound
+from impc_framework.solvers.checks import CheckedPlugin, checked
 from impc_framework.solvers.protocol import SolverPlugin
 
 GROUP = "impc_framework.solvers"
@@ -26,11 +27,11 @@ def _entry_points() -> dict[str, EntryPoint]:
 
 
 @cache
-def _load(name: str) -> SolverPlugin:
+def _load(name: str) -> CheckedPlugin:
     plugin = _entry_points()[name].load()()
     if not isinstance(plugin, SolverPlugin):
         raise SolverNotFound(f"entry point {name!r} of {GROUP} does not implement SolverPlugin")
-    return plugin
+    return checked(plugin)
 
 
 def refresh() -> None:
@@ -44,8 +45,9 @@ def solver_names() -> list[str]:
     return sorted(_entry_points())
 
 
-def get_solver(name: str) -> SolverPlugin:
-    """The plugin registered as ``name``, with its solver package importable.
+def get_solver(name: str) -> CheckedPlugin:
+    """The plugin registered as ``name``, with its solver package importable, every answer of
+    its solvers checked (:class:`~impc_framework.solvers.checks.CheckedPlugin`).
 
     Raises
     ------

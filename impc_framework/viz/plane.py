@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from impc_framework.errors import SpecError
-from impc_framework.model.barriers import Barrier, Circle, Ellipse, Polygon, Shape
+from impc_framework.model.barriers import Barrier, Shape
 from impc_framework.model.spec import Spec
 
 Box = tuple[float, float, float, float]
@@ -77,16 +77,11 @@ def view_box(points: np.ndarray, margin: float = MARGIN) -> Box:
 
 
 def bounded_extent(barrier: Barrier, plane: tuple[int, int]) -> np.ndarray | None:
-    """Corners ``(2, 2)`` of the bounding box of a circle's or ellipse's unsafe set, else None."""
-    if not isinstance(barrier, Circle | Ellipse) or tuple(barrier.index) != plane:
+    """Corners ``(2, 2)`` of the bounding box of a shape's bounded unsafe set in ``plane`` at
+    ``t = 0`` (:meth:`Shape.extent`), else None."""
+    if not isinstance(barrier, Shape) or tuple(barrier.index) != plane:
         return None
-    if isinstance(barrier, Circle):
-        half = np.full(2, barrier.radius)
-    else:
-        a, b = barrier.semi_axes
-        c, s = np.cos(barrier.angle), np.sin(barrier.angle)
-        half = np.hypot([a * c, a * s], [b * s, b * c])
-    return np.vstack([barrier.center - half, barrier.center + half])
+    return barrier.extent({key: value[0] for key, value in barrier.geometry(np.zeros(1)).items()})
 
 
 def overlaps(corners: np.ndarray, box: Box) -> bool:
@@ -96,24 +91,6 @@ def overlaps(corners: np.ndarray, box: Box) -> bool:
         and corners[0, 1] <= box[3]
         and corners[1, 1] >= box[2]
     )
-
-
-def _clip_halfplane(box: Box, normal: np.ndarray, offset: float) -> np.ndarray:
-    """The polygon ``{p ∈ box : normal·p − offset ≤ 0}`` (the unsafe side), ``(V, 2)``.
-
-    One Sutherland–Hodgman pass of the box's corners against the line ``h = 0``.
-    """
-    x0, x1, y0, y1 = box
-    corners = np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]])
-    h = corners @ normal - offset
-    out = []
-    for k in range(4):
-        p, q, hp, hq = corners[k], corners[(k + 1) % 4], h[k], h[(k + 1) % 4]
-        if hp <= 0:
-            out.append(p)
-        if (hp < 0 < hq) or (hq < 0 < hp):
-            out.append(p + (q - p) * hp / (hp - hq))
-    return np.array(out).reshape(-1, 2)
 
 
 def draw_barrier(
@@ -174,19 +151,11 @@ def draw_section(
     own = params if barrier.world.size else None
     if isinstance(barrier, Shape) and index == plane:
         g = {key: value[0] for key, value in barrier.geometry(np.array([time]), own).items()}
-        if isinstance(barrier, Circle):
-            shape = patches.Circle(g["center"], g["radius"], **style)
-        elif isinstance(barrier, Ellipse):
-            shape = patches.Ellipse(
-                g["center"], *(2 * g["semi_axes"]), angle=np.degrees(g["angle"]), **style
-            )
-        elif isinstance(barrier, Polygon):
-            shape = patches.Polygon(g["vertices"], closed=True, **style)
-        else:
-            polygon = _clip_halfplane(box, g["normal"], g["offset"])
-            if len(polygon) < 3:
-                return []
-            shape = patches.Polygon(polygon, closed=True, **style)
+        drawing = barrier.outline(g, box)
+        if drawing is None:
+            return []
+        name, args, options = drawing
+        shape = getattr(patches, name)(*args, **options, **style)
         ax.add_patch(shape)
         shape.set_clip_path(clip, ax.transData)
         return [shape]
@@ -236,7 +205,7 @@ def draw_changing_barrier(
     focus: int | None = None,
     marker_label: str | None = None,
 ) -> bool:
-    """Draw a polygon, or any barrier whose drawing changes along a run, on ``ax``.
+    """Draw a barrier whose drawing changes along a run on ``ax``.
 
     A barrier that changes (:func:`changes_along_a_run`) is drawn as it is at ``instants``
     times spread over ``times: (T,)``, with the run-time parameters ``params: (T, n_p)`` in
@@ -247,22 +216,22 @@ def draw_changing_barrier(
     that stretch, centred on it, instead of the whole run. Returns ``False`` (and draws
     nothing) for any other barrier.
     """
-    changing = changes_along_a_run(barrier, plane)
-    if not changing and not isinstance(barrier, Polygon):
+    if not changes_along_a_run(barrier, plane):
         return False
     last = len(times) - 1 if focus is None else min(2 * focus, len(times) - 1)
-    picks = np.unique(np.linspace(0, last, instants if changing else 1).round().astype(int))
+    picks = np.unique(np.linspace(0, last, instants).round().astype(int))
     used: list[np.ndarray] = []
     for rank, k in enumerate(picks):
-        alpha = 0.25 + 0.75 * (rank + 1) / len(picks) if changing else 1.0
+        alpha = 0.25 + 0.75 * (rank + 1) / len(picks)
         style = {"facecolor": "0.75", "edgecolor": "0.25", "zorder": 1, "alpha": alpha}
         drawn = draw_section(ax, barrier, plane, box, times[k], params[k], states[k], style)
-        if changing and drawn:
+        if drawn:
             where = states[k, list(plane)]
-            if isinstance(barrier, Circle | Ellipse | Polygon) and tuple(barrier.index) == plane:
+            if isinstance(barrier, Shape) and tuple(barrier.index) == plane:
                 own = params[k] if barrier.world.size else None
-                g = barrier.geometry(times[k : k + 1], own)
-                where = g["vertices"][0].mean(axis=0) if "vertices" in g else g["center"][0]
+                g = {key: v[0] for key, v in barrier.geometry(times[k : k + 1], own).items()}
+                centre = barrier.anchor(g)
+                where = where if centre is None else centre
             spot = _label_anchor(where, box)
             # Discs beyond the same edge are labelled at one spot: stack them inwards.
             rise = 0.08 * (box[3] - box[2]) * (1 if spot[1] < (box[2] + box[3]) / 2 else -1)
@@ -281,20 +250,19 @@ def draw_changing_barrier(
                 annotation_clip=False,
                 clip_on=True,
             )
-        if changing:
-            ax.plot(
-                *states[k, list(plane)],
-                "o",
-                color="k",
-                ms=4,
-                alpha=alpha,
-                zorder=4,
-                # One legend entry for the marks of every changing barrier.
-                label=marker_label
-                if rank == len(picks) - 1
-                and marker_label not in [line.get_label() for line in ax.lines]
-                else None,
-            )
+        ax.plot(
+            *states[k, list(plane)],
+            "o",
+            color="k",
+            ms=4,
+            alpha=alpha,
+            zorder=4,
+            # One legend entry for the marks of every changing barrier.
+            label=marker_label
+            if rank == len(picks) - 1
+            and marker_label not in [line.get_label() for line in ax.lines]
+            else None,
+        )
     return True
 
 

@@ -24,7 +24,6 @@ from impc_framework.solvers import (
     SolverSettings,
     nan_solution,
 )
-from impc_framework.solvers.checks import CheckedSolver
 
 
 class PluginBase:
@@ -32,9 +31,8 @@ class PluginBase:
 
     Subclasses set the class attributes and implement ``tier_options`` (the solver's own
     option names for a tolerance), ``build`` (a persistent solver) and, when CVXPY names
-    options differently, ``cvxpy_options``. :meth:`setup` wraps what ``build`` returns in a
-    :class:`CheckedSolver`: non-finite data and claimed solutions that violate the QP become
-    ``solver_error``, whatever the solver did with them.
+    options differently, ``cvxpy_options``. The registry checks every answer of what
+    :meth:`setup` returns (:class:`~impc_framework.solvers.checks.CheckedPlugin`).
     """
 
     name: ClassVar[str]
@@ -118,13 +116,8 @@ class PluginBase:
         keys = self.tier_options(1.0)
         return max(float(settings.options[k]) for k in keys)
 
-    def setup(self, qp: QPData, settings: SolverSettings) -> CheckedSolver:
-        return CheckedSolver(
-            lambda data: self.build(data, settings),
-            qp,
-            self.residual_tolerance(settings),
-            self.name,
-        )
+    def setup(self, qp: QPData, settings: SolverSettings) -> QPSolver:
+        return self.build(qp, settings)
 
 
 def _type_error(example: Any, value: Any) -> str | None:

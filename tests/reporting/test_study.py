@@ -12,17 +12,17 @@ import pytest
 import yaml
 
 from impc_framework import load_spec
-from impc_framework.methods import make_controller
-from impc_framework.report import PAPER_REPORT, STUDIES
-from impc_framework.simulate import simulate
-from impc_framework.solvers import solver_names
-from impc_framework.study import (
+from impc_framework.closedloop.factory import make_controller
+from impc_framework.closedloop.simulate import simulate
+from impc_framework.reporting.report import PAPER_REPORT, STUDIES
+from impc_framework.reporting.study import (
     SPEC_REPORT,
     agreement_tolerance,
     input_spread,
     plan_study,
     sweep_study,
 )
+from impc_framework.solvers import solver_names
 from tests.conftest import STUDY_EXAMPLE
 
 

@@ -6,7 +6,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from impc_framework.errors import SpecError
+from impc_framework.errors import LimitError, SpecError
 from impc_framework.model.expressions import FUNCTIONS, parse_expression
 
 FIELD = "dynamics.x_dot"
@@ -74,8 +74,8 @@ def test_functions_whitelist():
     assert set(FUNCTIONS) == expected
 
 
-def rejects(text: object, *pieces: str) -> SpecError:
-    with pytest.raises(SpecError) as info:
+def rejects(text: object, *pieces: str, error: type[Exception] = SpecError) -> SpecError:
+    with pytest.raises(error) as info:
         parse_expression(text, NAMES, field=FIELD)
     err = info.value
     assert err.field == FIELD
@@ -176,7 +176,7 @@ def test_rejects_other_operators():
 
 
 def test_rejects_long_input():
-    rejects("x+" * 5000 + "x", "too long")
+    rejects("x+" * 5000 + "x", "too long", error=LimitError)
 
 
 @pytest.mark.parametrize(

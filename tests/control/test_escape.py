@@ -7,19 +7,17 @@ escape changes nothing: the same plans from the same number of QPs.
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 
 from impc_framework import NMPC, IterativeMPC, SpecError, load_spec, simulate
+from impc_framework.closedloop.summary import summarize_run
 from impc_framework.config import EscapeConfig
-from impc_framework.escape import Escape, seed_inputs
-from impc_framework.stall import StallTest, stalled
-from impc_framework.summary import summarize_run
-from tests.scripts import load_script
+from impc_framework.control.escape import Escape, seed_inputs
+from impc_framework.control.stall import StallTest, stalled
+from tests.scripts import ROOT, load_script
 
-EXAMPLE = Path(__file__).resolve().parent.parent / "examples" / "deadlock_escape.yaml"
+EXAMPLE = ROOT / "examples" / "deadlock_escape.yaml"
 # "Reached" as the benchmark counts it (benchmarks/deadlock.py), and the plant's tolerance.
 REACH = 0.3
 UNSAFE_TOL = 1e-9
@@ -182,7 +180,7 @@ def test_the_suite_has_twenty_seeded_scenes_each_with_a_collision_free_route():
 def test_the_committed_record_meets_the_issue_targets():
     import json
 
-    record = Path(__file__).resolve().parent.parent / "benchmarks" / "results" / "deadlock.json"
+    record = ROOT / "benchmarks" / "results" / "deadlock.json"
     data = json.loads(record.read_text(encoding="utf-8"))
     runs = data["runs"]
     assert len(data["scenes"]) >= 20 and data["seed"] == 0

@@ -26,7 +26,7 @@ from impc_framework.bench import (
 )
 from impc_framework.bench.worker import ERROR, BlockResult, error_trial
 from impc_framework.cli import app
-from impc_framework.errors import SpecError
+from impc_framework.errors import StoreError
 from tests.benchrows import config_row
 
 pytestmark = pytest.mark.slow
@@ -155,13 +155,13 @@ def test_a_config_stored_with_other_columns_is_an_error_and_nothing_is_written(s
     frame["state_index"] += 100  # new trials and states, which must not be written either
     other = tmp_path / "other.parquet"
     frame.to_parquet(other, index=False)
-    with pytest.raises(SpecError, match="accuracy") as info:
+    with pytest.raises(StoreError, match="accuracy") as info:
         import_trials(other, store)
     assert info.value.field == "config_id" and cid in str(info.value)
     assert {t: _table(store, t) for t in before} == before
     frame.loc[frame.index[rows][0], "accuracy"] = "mid"
     frame.to_parquet(other, index=False)
-    with pytest.raises(SpecError, match="rows of different accuracy"):
+    with pytest.raises(StoreError, match="rows of different accuracy"):
         import_trials(other, tmp_path / "fresh.sqlite")
     assert not (tmp_path / "fresh.sqlite").exists()
 
@@ -192,7 +192,7 @@ def test_other_states_under_the_same_index_are_an_error(swept, tmp_path):
     frame["config_id"] = frame["config_id"].str.replace("/N4/", "/N5/")
     shifted = tmp_path / "shifted.parquet"
     frame.to_parquet(shifted, index=False)
-    with pytest.raises(SpecError, match="differ from the states of this store") as info:
+    with pytest.raises(StoreError, match="differ from the states of this store") as info:
         import_trials(shifted, store)
     assert info.value.field == "states"
 
@@ -232,12 +232,12 @@ def test_bad_files_are_refused_with_one_line_naming_them(swept, tmp_path):
         ),
     ]
     for path, field, needle in cases:
-        with pytest.raises(SpecError) as info:
+        with pytest.raises(StoreError) as info:
             import_trials(path, tmp_path / "new.sqlite")
         message = str(info.value)
         assert info.value.field == field and needle in message and "\n" not in message, message
     assert not (tmp_path / "new.sqlite").exists()
-    with pytest.raises(SpecError, match="is the file being imported") as info:
+    with pytest.raises(StoreError, match="is the file being imported") as info:
         import_trials(swept["csv"], swept["csv"])
     assert info.value.field == "store"
 

@@ -10,11 +10,11 @@ from typer.testing import CliRunner
 
 from impc_framework.baselines.nmpc import INITIAL_GUESSES, NMPC, VARIANTS, cbf_steps
 from impc_framework.cli import app
-from impc_framework.controller import IterativeMPC, StepStatus, shift_guess
+from impc_framework.closedloop.factory import make_controller
+from impc_framework.closedloop.simulate import simulate
+from impc_framework.control.controller import IterativeMPC, StepStatus, shift_guess
 from impc_framework.errors import SpecError
-from impc_framework.methods import make_controller
 from impc_framework.model.spec import load_spec
-from impc_framework.simulate import simulate
 
 # Both positions would leave |x| ≤ 10 after one step whatever the input: x_1 = x + Δt v cos θ.
 LEAVES_BOX = ([9.99, 0.0, 0.0, 10.0], [-9.5, 3.0, np.pi, 9.0])

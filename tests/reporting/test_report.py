@@ -18,11 +18,11 @@ import papermill as pm
 import pytest
 from typer.testing import CliRunner
 
-from impc_framework import report
 from impc_framework.bench.speed import RECORD_COMMAND
 from impc_framework.cli import app
 from impc_framework.errors import SpecError
-from impc_framework.report import (
+from impc_framework.reporting import report
+from impc_framework.reporting.report import (
     STUDIES,
     StudyRun,
     expected_files,
@@ -35,7 +35,7 @@ from impc_framework.report import (
     write_html,
     write_readme,
 )
-from impc_framework.study import SPEC_REPORT
+from impc_framework.reporting.study import SPEC_REPORT
 
 
 def test_save_figure_writes_png_and_svg(tmp_path):
@@ -215,7 +215,7 @@ def test_cli_report_without_store_exits_2(tmp_path):
 
 
 def test_a_full_run_of_studies_that_read_no_store_needs_no_store(tmp_path, monkeypatch):
-    import impc_framework.report as report
+    import impc_framework.reporting.report as report
 
     ran = []
     monkeypatch.setattr(pm, "execute_notebook", lambda *a, **kw: ran.append(kw["parameters"]))

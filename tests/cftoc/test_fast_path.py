@@ -17,14 +17,15 @@ import pytest
 import scipy.sparse as sp
 
 from impc_framework import load_spec
-from impc_framework.cftoc import CFTOC
-from impc_framework.controller import IterativeMPC, StepStatus
+from impc_framework.cftoc.problem import CFTOC
+from impc_framework.closedloop.simulate import simulate
+from impc_framework.control.controller import IterativeMPC, StepStatus
 from impc_framework.errors import SpecError
-from impc_framework.simulate import simulate
 from impc_framework.solvers import QPData, QPStatus, get_solver
 from impc_framework.solvers.checks import nonfinite
 from tests.conftest import SPECS
-from tests.test_plugins import PLUGINS
+from tests.scripts import ROOT
+from tests.solvers.test_plugins import PLUGINS
 
 SHIPPED = ["unicycle", *sorted(SPECS.glob("*.yaml"))]
 
@@ -380,7 +381,7 @@ def test_nonfinite_names_the_first_bad_entry(values, allowed, expected):
     assert message is None if expected is None else expected in message
 
 
-EXAMPLES = sorted((Path(__file__).parents[1] / "examples").glob("*.y*ml"))
+EXAMPLES = sorted((ROOT / "examples").glob("*.y*ml"))
 
 
 def _closed_loop_qps(spec, steps: int) -> tuple[CFTOC, list[QPData]]:

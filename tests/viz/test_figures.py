@@ -12,9 +12,10 @@ from matplotlib.contour import ContourSet
 from matplotlib.patches import Polygon
 
 from impc_framework import IterativeMPC, load_spec, simulate
-from impc_framework.animation import animate_closed_loop
 from impc_framework.errors import SpecError
-from impc_framework.plotting import MARGIN, outside_axes, plot_trajectories
+from impc_framework.viz.animation import animate_closed_loop
+from impc_framework.viz.figures import plot_trajectories
+from impc_framework.viz.plane import MARGIN, outside_axes
 
 POINT = {
     "states": ["x", "y", "vx", "vy"],
@@ -223,7 +224,7 @@ def test_a_sphere_is_drawn_on_x_y_as_its_circles_at_the_runs_z():
 
 
 def test_plane_chooses_the_drawn_states_and_refuses_anything_else():
-    from impc_framework.plotting import position_plane, resolve_plane
+    from impc_framework.viz.plane import position_plane, resolve_plane
 
     spec, traj = _sphere_run()
     assert resolve_plane(spec, None) == position_plane(spec) == (0, 1)

@@ -10,15 +10,17 @@ import numpy as np
 import pytest
 
 import impc_framework
-from impc_framework import CFTOC, NMPC, IterativeMPC, SpecError, StepStatus, load_spec, simulate
-from impc_framework.cftoc import order_rows as _order_rows
-from impc_framework.controller import StepResult as ControllerStepResult
+from impc_framework import NMPC, IterativeMPC, SpecError, StepStatus, load_spec, simulate
+from impc_framework.cftoc import CFTOC
+from impc_framework.cftoc.problem import order_rows as _order_rows
+from impc_framework.control.controller import StepResult as ControllerStepResult
+from impc_framework.control.iteration import FullStep, Merit, TrustRegion, scheme_for
+from impc_framework.control.results import StepResult
 from impc_framework.data import data_path
-from impc_framework.iteration import FullStep, Merit, TrustRegion, scheme_for
 from impc_framework.model.spec import read_spec
-from impc_framework.results import StepResult
 from impc_framework.solvers import QPStatus
 from tests.conftest import SPECS
+from tests.scripts import ROOT
 
 STATES = np.loadtxt(data_path("initial_states_1000.csv"), delimiter=",", skiprows=1)
 _ROOT = Path(impc_framework.__file__).parent
@@ -362,15 +364,12 @@ def test_a_state_at_rest_inside_its_box_is_never_called_infeasible():
     """The 3-D double integrator at rest, which zero input keeps in its box: OSQP's plan
     rolls out 1e-5 outside the box (its accuracy), and no verdict overrides a step solved
     with the hard box (issue 19: it was called infeasible)."""
-    from pathlib import Path
 
     from impc_framework import load_spec
-    from impc_framework.controller import IterativeMPC
-    from impc_framework.results import StepStatus
+    from impc_framework.control.controller import IterativeMPC
+    from impc_framework.control.results import StepStatus
 
-    spec = load_spec(
-        Path(__file__).resolve().parent.parent / "examples/double_integrator_sphere.yaml"
-    )
+    spec = load_spec(ROOT / "examples/double_integrator_sphere.yaml")
     result = IterativeMPC(spec, "osqp").step(spec.initial_state)
     assert result.status is StepStatus.CONVERGED, result.message
     system = spec.model.system

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import copy
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,11 +11,12 @@ import yaml
 
 from impc_framework import SpecError, load_spec
 from impc_framework.model.spec import builtin_specs
+from tests.scripts import ROOT
 
 
 @pytest.fixture(scope="module")
 def raw() -> dict:
-    path = Path(__file__).parents[1] / "impc_framework" / "specs" / "unicycle.yaml"
+    path = ROOT / "impc_framework" / "specs" / "unicycle.yaml"
     return yaml.safe_load(path.read_text())
 
 
@@ -125,7 +125,7 @@ def test_a_spec_carries_solver_options_checked_by_the_plugin(tmp_path):
     """``solver: {name, options}``: the options reach the plugin's settings; an unknown or
     mistyped one is a one-line error naming ``solver.options.<key>``; another solver asked
     for runs at its own defaults."""
-    from impc_framework.controller import IterativeMPC
+    from impc_framework.control.controller import IterativeMPC
     from impc_framework.errors import SpecError
 
     base = {

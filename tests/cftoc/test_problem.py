@@ -7,8 +7,9 @@ import cvxpy.settings as cps
 import numpy as np
 import pytest
 
-from impc_framework import CFTOC, load_spec, shift_coefficients, z_coefficients
-from impc_framework.cftoc import order_rows as _order_rows
+from impc_framework import load_spec
+from impc_framework.cftoc import CFTOC, shift_coefficients, z_coefficients
+from impc_framework.cftoc.problem import order_rows as _order_rows
 from tests.conftest import SPECS
 
 

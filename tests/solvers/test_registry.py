@@ -17,7 +17,7 @@ import pytest
 from typer.testing import CliRunner
 
 from impc_framework.cli import app
-from impc_framework.controller import IterativeMPC, StepStatus
+from impc_framework.control.controller import IterativeMPC, StepStatus
 from impc_framework.errors import SolverNotFound
 from impc_framework.solvers import GROUP, get_solver, registry, solver_names
 
@@ -87,7 +87,7 @@ def test_dummy_plugin_is_listed_and_used_for_a_step(third_party, unicycle):
     controller = IterativeMPC(unicycle, "dummy")
     result = controller.step(np.asarray(unicycle.initial_state))
     assert result.status is StepStatus.CONVERGED and result.solver == "dummy"
-    assert type(plugin).calls["setup"] == 1
+    assert type(plugin.plugin).calls["setup"] == 1  # the registry wraps it in the checks
 
 
 def test_impc_solvers_lists_every_discovered_plugin(third_party):

@@ -9,7 +9,7 @@ import pytest
 
 from impc_framework import ConvergenceConfig, IterativeMPC, StepStatus, solver_names
 from impc_framework.config import ACCURACY_TIERS, MPCConfig
-from impc_framework.controller import shift_guess
+from impc_framework.control.controller import shift_guess
 from impc_framework.data import data_path
 
 

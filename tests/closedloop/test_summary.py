@@ -12,7 +12,7 @@ import pytest
 import yaml
 
 from impc_framework import IterativeMPC, simulate
-from impc_framework.summary import StallTest, summarize_run, summary_table
+from impc_framework.closedloop.summary import StallTest, summarize_run, summary_table
 from tests.conftest import SPECS
 
 # A cart at 3 m/s, 1 m from a wall, braking at most 1 m/s²: it stops after 4.5 m whatever the
@@ -145,7 +145,7 @@ def test_animate_rejects_other_suffixes(tmp_path, suffix):
 
 def test_the_applied_input_is_the_plans_projected_onto_the_box():
     """``project_input``: inside the box nothing moves; outside, the distance is recorded."""
-    from impc_framework.results import project_input
+    from impc_framework.control.results import project_input
 
     lower, upper = np.array([-7.0, -5.0]), np.array([7.0, 5.0])
     u, moved = project_input(np.array([1.0, -2.0]), lower, upper)
@@ -157,7 +157,7 @@ def test_the_applied_input_is_the_plans_projected_onto_the_box():
 def test_inaccurate_steps_are_counted_apart_and_projections_recorded(unicycle):
     import dataclasses
 
-    from impc_framework.controller import StepStatus
+    from impc_framework.control.controller import StepStatus
 
     traj = simulate(IterativeMPC(unicycle), steps=2)
     results = list(traj.results)

@@ -28,8 +28,8 @@ from impc_framework.bench import speed
 from impc_framework.data import data_path
 from impc_framework.errors import SpecError
 from impc_framework.model.spec import load_spec
+from tests.baselines.test_fatrop import JERK
 from tests.scripts import load_script
-from tests.test_nmpc_fatrop import JERK
 
 # The worker's own code (it imports nothing of ours), here on the project's CasADi.
 WORKER = load_script("benchmarks/acados/worker.py", "acados_worker")

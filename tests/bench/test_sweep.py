@@ -35,9 +35,9 @@ from impc_framework.bench.grid import NMPC_SOLVER
 from impc_framework.bench.store import open_readonly
 from impc_framework.bench.worker import run_trial
 from impc_framework.cli import app
+from impc_framework.closedloop.factory import make_controller
 from impc_framework.data import data_path
-from impc_framework.errors import SpecError
-from impc_framework.methods import make_controller
+from impc_framework.errors import SpecError, StoreError
 from impc_framework.model.spec import load_spec
 from tests.benchrows import block_result, config_row
 
@@ -194,9 +194,9 @@ def test_store_writes_each_pair_once_and_keeps_x0_exact(tmp_path):
         assert db.add_block(run, block_result("c", [0, 1]), config_row("c"), x0, None) == 2
         assert db.add_block(run, block_result("c", [1]), config_row("c"), x0, None) == 0
         assert db.finished() == {("c", 0), ("c", 1)}
-        with pytest.raises(SpecError, match="another sweep"):
+        with pytest.raises(StoreError, match="another sweep"):
             TrialStore(path)
-        with pytest.raises(SpecError, match="differ from the states"):
+        with pytest.raises(StoreError, match="differ from the states"):
             db.add_states(StateSet(X[::-1].copy(), "other"))
         db.end_run(run, "completed", 2, 1.0)
     trials = load_trials(path)
@@ -283,7 +283,7 @@ def test_sweep_compiles_once_per_config_and_resumes_to_nothing(unicycle, tmp_pat
     assert sorted(compiles["config_id"]) == sorted(first.config_ids)
     again = run_sweep("unicycle", SMALL_GRID, states, store=store, workers=1, progress=False)
     assert (again.skipped, again.inserted) == (48, 0)
-    with pytest.raises(SpecError, match="already holds 48 trials"):
+    with pytest.raises(StoreError, match="already holds 48 trials"):
         run_sweep("unicycle", SMALL_GRID, states, store=store, resume=False, progress=False)
     trials = load_trials(store)
     assert len(trials) == 48 and trials["seed"].eq(5).all()

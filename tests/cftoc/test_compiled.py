@@ -15,14 +15,15 @@ import numpy as np
 import pytest
 
 from impc_framework import load_spec
-from impc_framework.cftoc import CFTOC
-from impc_framework.compiled_cftoc import CompiledCFTOC
-from impc_framework.controller import IterativeMPC, StepStatus
-from impc_framework.simulate import simulate
+from impc_framework.cftoc.compiled import CompiledCFTOC
+from impc_framework.cftoc.problem import CFTOC
+from impc_framework.closedloop.simulate import simulate
+from impc_framework.control.controller import IterativeMPC, StepStatus
 from impc_framework.solvers import QPStatus, get_solver
 from tests.conftest import SPECS
+from tests.scripts import ROOT
 
-EXAMPLES = Path(__file__).parent.parent / "examples"
+EXAMPLES = ROOT / "examples"
 SHIPPED = ["unicycle", *sorted(SPECS.glob("*.yaml")), *sorted(EXAMPLES.glob("*.*"))]
 
 

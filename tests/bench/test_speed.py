@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from impc_framework import SpecError, load_spec
+from impc_framework import SpecError, StoreError, load_spec
 from impc_framework.bench.speed import (
     CONTENDERS,
     DEFAULT_CONTENDER,
@@ -131,7 +131,7 @@ def _record(tmp_path, **changes):
 
 def test_a_missing_record_names_its_path_and_the_command_that_makes_it(tmp_path):
     path = tmp_path / "results" / "speed.json"
-    with pytest.raises(SpecError) as err:
+    with pytest.raises(StoreError) as err:
         load_record(path)
     assert err.value.field == "record" and str(path) in str(err.value)
     assert RECORD_COMMAND in str(err.value)
@@ -149,7 +149,7 @@ def test_a_missing_record_names_its_path_and_the_command_that_makes_it(tmp_path)
 def test_a_file_that_is_no_record_is_rejected_with_the_reason(tmp_path, text, problem):
     path = tmp_path / "speed.json"
     path.write_text(text)
-    with pytest.raises(SpecError, match=problem) as err:
+    with pytest.raises(StoreError, match=problem) as err:
         load_record(path)
     assert str(path) in str(err.value) and RECORD_COMMAND in str(err.value)
 
@@ -158,13 +158,13 @@ def test_a_record_without_a_protocol_or_with_unlisted_contenders_is_rejected(tmp
     record = json.loads(_record(tmp_path).read_text())
     del record["horizons"]["24"]["loop"]
     path = _record(tmp_path, horizons=record["horizons"])
-    with pytest.raises(SpecError, match="no loop protocol at N = 24"):
+    with pytest.raises(StoreError, match="no loop protocol at N = 24"):
         load_record(path)
     assert load_record(path, protocols=["cold"])["count"] == 3
     contenders = [{"label": "nmpc ipopt", "method": "nmpc"}]
-    with pytest.raises(SpecError, match="does not list"):
+    with pytest.raises(StoreError, match="does not list"):
         load_record(_record(tmp_path, contenders=contenders))
-    with pytest.raises(SpecError, match="no NMPC"):
+    with pytest.raises(StoreError, match="no NMPC"):
         load_record(_record(tmp_path, contenders=[{"label": "x", "method": "impc"}]))
 
 

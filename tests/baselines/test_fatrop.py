@@ -16,13 +16,14 @@ from impc_framework.baselines.stagewise import lifted_states
 from impc_framework.bench import Grid, StateSet, load_trials, run_sweep
 from impc_framework.bench.store import TrialStore
 from impc_framework.cli import app
-from impc_framework.controller import StepStatus
+from impc_framework.closedloop.factory import make_controller
+from impc_framework.closedloop.simulate import simulate
+from impc_framework.control.controller import StepStatus
 from impc_framework.data import data_path
 from impc_framework.errors import SpecError
-from impc_framework.methods import make_controller
 from impc_framework.model.spec import load_spec
-from impc_framework.simulate import simulate
-from tests.test_nmpc import POINT_MASS
+from tests.baselines.test_nmpc import POINT_MASS
+from tests.scripts import ROOT
 
 PAPER_STATES = np.loadtxt(data_path("initial_states_1000.csv"), delimiter=",", skiprows=1)
 
@@ -370,13 +371,10 @@ def test_a_step_fatrop_stops_on_is_ipopts_and_named_fallback():
     """The slalom's t = 1: FATROP stops on a tiny step (no answer); IPOPT solves the same NLP
     from the same guess, the step is ``fallback`` (applied, counted in the summary), and its
     timings hold both solves."""
-    from pathlib import Path
 
-    from impc_framework.summary import summarize_run
+    from impc_framework.closedloop.summary import summarize_run
 
-    spec = load_spec(
-        Path(__file__).resolve().parent.parent / "examples/double_integrator_slalom.yaml"
-    )
+    spec = load_spec(ROOT / "examples/double_integrator_slalom.yaml")
     traj = simulate(NMPC(spec, nlp_solver="fatrop"), steps=2)
     first, second = traj.results
     assert first.status is StepStatus.CONVERGED
