@@ -27,7 +27,7 @@ ACCURACY_PROFILES = {"paper-osqp": "osqp"}
 DEFAULT_SOLVER = "piqp"
 # ``compiled``: one CasADi call from (x(t), X̄, Ū) to the solver's data (compiled_cftoc.py);
 # within the noise of ``fast`` per QP (docs/choices.md), so ``fast`` stays the default.
-SOLVE_PATHS = ("fast", "cvxpy", "compiled")
+SOLVE_PATHS = ("fast", "cvxpy", "compiled", "generated")
 
 
 def weight_matrix(value: Any, size: int, field_name: str) -> np.ndarray:

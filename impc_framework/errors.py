@@ -51,3 +51,8 @@ class StoreError(_FieldError, ValueError):
 
 class SolverNotFound(ImpcError, LookupError):
     """A solver name that no installed plugin provides, or whose package is missing."""
+
+
+class CompilerNotFound(ImpcError, RuntimeError):
+    """No C compiler for the generated controller (``mpc.path: generated``): the message
+    says what to install, or which compiler failed and how."""

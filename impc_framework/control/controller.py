@@ -13,6 +13,12 @@ from impc_framework.cftoc.compiled import CompiledCFTOC
 from impc_framework.cftoc.problem import CFTOC
 from impc_framework.config import ACCURACY_TIERS, ElasticConfig
 from impc_framework.control.escape import Escape
+from impc_framework.control.generated import (
+    GENERATED_SOLVER,
+    GeneratedController,
+    GeneratedRun,
+    GeneratedSettings,
+)
 from impc_framework.control.iteration import (
     IterationRun,
     IterationScheme,
@@ -34,6 +40,7 @@ from impc_framework.model.spec import Spec
 from impc_framework.model.world import check_time
 from impc_framework.solvers import QPSolver, QPStatus, SolverPlugin, get_solver
 from impc_framework.solvers.checks import checked
+from impc_framework.solvers.protocol import SolverSettings
 
 __all__ = ["IterativeMPC"]
 
@@ -82,14 +89,35 @@ class IterativeMPC:
         self.spec = spec
         self.model = spec.model
         self.config = spec.mpc
-        self.plugin = (
-            get_solver(solver or spec.solver) if not hasattr(solver, "setup") else checked(solver)
-        )
-        # The spec's ``solver.options`` belong to its solver; the argument's override them.
-        own = spec.solver_options if self.plugin.name == spec.solver else {}
-        self.settings = self.plugin.settings(
-            self.config.accuracy, {**own, **dict(solver_options or {})}
-        )
+        generated = self.config.path == "generated"
+        if generated:
+            # DAQP in C solves every QP; the spec's solver options are read where they are DAQP's.
+            if solver is not None and solver != GENERATED_SOLVER:
+                raise SpecError(
+                    "solver",
+                    getattr(solver, "name", solver),
+                    f"mpc.path: generated solves its QPs with {GENERATED_SOLVER} in C; "
+                    "choose another path for another solver",
+                )
+            own = spec.solver_options if spec.solver == GENERATED_SOLVER else {}
+            self._generated_settings = GeneratedSettings.of(
+                self.config, {**own, **dict(solver_options or {})}
+            )
+            self.plugin = None
+            self.settings = SolverSettings(
+                GENERATED_SOLVER, self.config.accuracy, self._generated_settings.options
+            )
+        else:
+            self.plugin = (
+                get_solver(solver or spec.solver)
+                if not hasattr(solver, "setup")
+                else checked(solver)
+            )
+            # The spec's ``solver.options`` belong to its solver; the argument's override them.
+            own = spec.solver_options if self.plugin.name == spec.solver else {}
+            self.settings = self.plugin.settings(
+                self.config.accuracy, {**own, **dict(solver_options or {})}
+            )
         self.record_iterates = record_iterates
         self.scheme = iteration if iteration is not None else scheme_for(self.config)
         start = time.perf_counter()
@@ -101,6 +129,11 @@ class IterativeMPC:
         self._cftocs = {False: self.cftoc}
         if self.config.elastic_box is not None:
             self._cftocs[True] = build(self.model, self.config, spec.reference)
+        self._generated = (
+            GeneratedController(self._cftocs, self._generated_settings, record_iterates)
+            if generated
+            else None
+        )
         self.compile_time_s = time.perf_counter() - start
         self._solvers: dict[bool, QPSolver] = {}
         self._U_prev: np.ndarray | None = None
@@ -113,13 +146,15 @@ class IterativeMPC:
 
     @property
     def solver_name(self) -> str:
-        return self.plugin.name
+        return GENERATED_SOLVER if self.plugin is None else self.plugin.name
 
     @property
     def tolerance(self) -> float:
         """The QPs' feasibility tolerance: the accuracy tier's, or a profile's as its plugin
         resolves it (profiles belong to shipped plugins)."""
         accuracy = self.config.accuracy
+        if self._generated is not None:
+            return self._generated_settings.tolerance
         if accuracy in ACCURACY_TIERS:
             return ACCURACY_TIERS[accuracy]
         return float(self.plugin.residual_tolerance(self.settings))
@@ -132,6 +167,8 @@ class IterativeMPC:
         self._U_prev = None
         if self.escape is not None:
             self.escape.reset()
+        if self._generated is not None:
+            self._generated.reset()
         for key, solver in list(self._solvers.items()):
             restart = getattr(solver, "reset", None)
             if restart is None:
@@ -258,6 +295,8 @@ class IterativeMPC:
     def merit(self, x: np.ndarray, U: np.ndarray) -> float:
         """The trust region's merit :class:`~impc_framework.control.iteration.Merit` of a plan
         ``U: (N, q)`` from ``x: (n,)`` at the current step (built once, on first use)."""
+        if self._generated is not None:
+            return self._generated.merit(x, U)
         if self._merit is None:
             if isinstance(self.scheme, TrustRegion):
                 self._merit = self.scheme.merit(self.cftoc)
@@ -273,8 +312,11 @@ class IterativeMPC:
         tried: list[IterationRun] = []
 
         def solve(U: np.ndarray) -> tuple[IterationRun, float]:
-            X = self.model.system.rollout(x, U)
-            cand = self.scheme.run(self, x, X, U, budget, False)
+            if self._generated is not None:
+                cand = _iteration_run(self._generated.run_from(x, U, budget))
+            else:
+                X = self.model.system.rollout(x, U)
+                cand = self.scheme.run(self, x, X, U, budget, False)
             tried.append(cand)
             return cand, (self.merit(x, cand.U) if cand.status.applied else float("inf"))
 
@@ -306,13 +348,18 @@ class IterativeMPC:
             params,
             varying_only=True,
         )
-        self.cftoc.set_time(t, params)
-        self._world_now, self._timed = (t, params), {False}
         t_start = time.perf_counter()
         conv = self.config.convergence
         first = self._U_prev is None
-        Xbar, Ubar = self.initial_guess(x)
-        run = self.scheme.run(self, x, Xbar, Ubar, conv.budget(first), self.record_iterates)
+        native_s = float("nan")
+        if self._generated is not None:
+            out = self._generated.step(x, t, params)
+            run, native_s = _iteration_run(out), out.time_s
+        else:
+            self.cftoc.set_time(t, params)
+            self._world_now, self._timed = (t, params), {False}
+            Xbar, Ubar = self.initial_guess(x)
+            run = self.scheme.run(self, x, Xbar, Ubar, conv.budget(first), self.record_iterates)
         message = run.message
         if (
             self.escape is not None
@@ -320,6 +367,8 @@ class IterativeMPC:
             and self.escape.wanted(run.X, run.U, t, params)
         ):
             run, message = self._escape(self.escape, x, run)
+            if self._generated is not None:
+                self._generated.set_previous(run.U if run.status.applied else None)
         status, Ubar = run.status, run.U
         if status is StepStatus.MAX_ITERATIONS and conv.budget(first) < conv.max_iterations:
             message = message or f"real-time iteration: {conv.qps_per_step} QP(s) per step"
@@ -340,9 +389,10 @@ class IterativeMPC:
             iterations=len(run.rows),
             status=status,
             qp_status=run.raw,
-            solver=self.plugin.name,
+            solver=self.solver_name,
             timings=timings,
             time_s=time.perf_counter() - t_start,
+            native_time_s=native_s,
             qp_iterations=np.array(run.qp_iterations),
             errors=np.array(run.errors),
             message=message,
@@ -350,3 +400,23 @@ class IterativeMPC:
             iterates=tuple(run.iterates),
             input_projection=projection,
         )
+
+
+def _iteration_run(out: GeneratedRun) -> IterationRun:
+    """The C scheme's run as the Python schemes hand theirs back."""
+    times = out.timings
+    rows = list(
+        zip(times.linearize, times.update, times.solve, times.solver, times.total, strict=True)
+    )
+    return IterationRun(
+        out.X,
+        out.U,
+        out.omega,
+        status=out.status,
+        raw=out.raw,
+        message=out.message,
+        rows=rows,
+        qp_iterations=out.qp_iterations.tolist(),
+        errors=out.errors.tolist(),
+        iterates=list(out.iterates),
+    )

@@ -59,7 +59,8 @@ class StepResult:
     ``U: (N, q)`` the last nominal trajectory; ``omega: (n_barriers, m_cbf, N)`` slacks
     (NaN where absent); ``time_s`` the wall time of the whole step; ``input_projection`` how
     far the plan's first input lay outside the input box, ``max |u − U[0]|`` (``u`` is its
-    projection onto the box: solvers meet bounds only to their tolerance).
+    projection onto the box: solvers meet bounds only to their tolerance); ``native_time_s``
+    the part of ``time_s`` spent inside generated C (``mpc.path: generated``; NaN otherwise).
     """
 
     u: np.ndarray
@@ -78,6 +79,7 @@ class StepResult:
     settings: Mapping[str, Any] = field(default_factory=dict)
     iterates: tuple[np.ndarray, ...] = ()
     input_projection: float = 0.0
+    native_time_s: float = float("nan")
 
 
 def project_input(u: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> tuple[np.ndarray, float]:

@@ -159,6 +159,20 @@ class Barrier:
         """
         return self.expr
 
+    def plane_expr(self) -> tuple[ca.SX, ca.SX]:
+        """:meth:`linearize` as expressions: ``G (len(index),)`` and ``e`` of
+        ``ψ̃_0(x) = G · x[index] + e`` at the nominal state ``system.x``, in the symbols of
+        the state, ``world.t`` and ``world.p`` (what the generated controller evaluates).
+
+        Returns
+        -------
+        G : (len(index), 1) SX
+        e : (1, 1) SX
+        """
+        x = self.system.x
+        G = ca.vertcat(*(ca.jacobian(self.expr, x[int(j)]) for j in self.index))
+        return G, self.expr - ca.dot(G, x[self.index.tolist()])
+
     def _world_args(
         self, K: int, times: np.ndarray | float | None, params: np.ndarray | None
     ) -> tuple[np.ndarray, np.ndarray]:
@@ -332,6 +346,16 @@ class Shape(Barrier):
         for shapes whose half-plane there passes through ``h(p)`` (halfspace, polygon)."""
         return self.expr
 
+    def plane_expr(self) -> tuple[ca.SX, ca.SX]:
+        if self.linearization == "taylor":
+            return super().plane_expr()
+        fields = {key: value for key, (_, value) in self._fields.items()}
+        return self._supporting_expr(fields, self.system.x[self.index.tolist()])
+
+    def _supporting_expr(self, fields: Mapping[str, ca.SX], p: ca.SX) -> tuple[ca.SX, ca.SX]:
+        """:meth:`_supporting` at one symbolic position ``p``: ``(G, e)`` as SX."""
+        raise NotImplementedError
+
     def outline(
         self, geometry: Mapping[str, np.ndarray], box: tuple[float, float, float, float]
     ) -> tuple[str, tuple, dict[str, Any]] | None:
@@ -445,6 +469,15 @@ class Circle(Shape):
         """Eq. (19) at its own point: ``r (‖p − c‖ − r)`` (``−r²`` at the centre too)."""
         r = fields["radius"]
         return r * (ca.norm_2(p - fields["center"]) - r)
+
+    def _supporting_expr(self, fields: Mapping[str, ca.SX], p: ca.SX) -> tuple[ca.SX, ca.SX]:
+        C, r = fields["center"], fields["radius"]
+        d = p - C
+        norm = ca.norm_2(d)
+        centre = norm <= 1e-12
+        d = ca.if_else(centre, ca.DM.eye(p.numel())[:, 0], d)
+        G = r * d / ca.if_else(centre, 1.0, norm)
+        return G, -ca.dot(G, C) - r**2
 
     def _supporting(
         self, P: np.ndarray, geometry: Mapping[str, np.ndarray]
@@ -582,9 +615,11 @@ class Ellipse(Shape):
         local = a2 * Y / (t[:, None] + a2)
         return (np.swapaxes(rot, -1, -2) @ local[..., None])[..., 0] + C
 
-    def _supporting_at_itself(self, fields: Mapping[str, ca.SX], p: ca.SX) -> ca.SX:
-        """``∇h(p̃)ᵀ(p − p̃) / 2`` at ``p``: :meth:`nearest_boundary_point`'s safeguarded
-        Newton solve, unrolled for all its steps (converged steps change nothing)."""
+    @staticmethod
+    def _nearest_local(fields: Mapping[str, ca.SX], p: ca.SX) -> tuple[ca.SX, ca.SX]:
+        """``(p − c)`` and its nearest boundary point, both in the ellipse frame:
+        :meth:`nearest_boundary_point`'s safeguarded Newton solve, unrolled for all its steps
+        (converged steps change nothing)."""
         c, s = ca.cos(fields["angle"]), ca.sin(fields["angle"])
         d = p - fields["center"]
         y = ca.vertcat(c * d[0] + s * d[1], -s * d[0] + c * d[1])
@@ -599,8 +634,20 @@ class Ellipse(Shape):
             dF = -2.0 * ca.sum1(r**2 / (t + a2))
             t_new = t - F / dF
             t = ca.if_else(t_new > lower, t_new, 0.5 * (t + lower))
-        local = a2 * Y / (t + a2)
-        return ca.dot(local / a2, y - local)
+        return y, a2 * Y / (t + a2)
+
+    def _supporting_at_itself(self, fields: Mapping[str, ca.SX], p: ca.SX) -> ca.SX:
+        """``∇h(p̃)ᵀ(p − p̃) / 2`` at ``p`` (:meth:`_nearest_local`)."""
+        y, local = self._nearest_local(fields, p)
+        return ca.dot(local / fields["semi_axes"] ** 2, y - local)
+
+    def _supporting_expr(self, fields: Mapping[str, ca.SX], p: ca.SX) -> tuple[ca.SX, ca.SX]:
+        _, local = self._nearest_local(fields, p)
+        c, s = ca.cos(fields["angle"]), ca.sin(fields["angle"])
+        g = local / fields["semi_axes"] ** 2
+        G = ca.vertcat(c * g[0] - s * g[1], s * g[0] + c * g[1])
+        tilde = ca.vertcat(c * local[0] - s * local[1], s * local[0] + c * local[1])
+        return G, -ca.dot(G, tilde + fields["center"])
 
     def _supporting(
         self, P: np.ndarray, geometry: Mapping[str, np.ndarray]
@@ -686,6 +733,9 @@ class Halfspace(Shape):
 
     def _expression(self, fields: Mapping[str, ca.SX], p: ca.SX) -> ca.SX:
         return ca.dot(fields["normal"], p) - fields["offset"]
+
+    def _supporting_expr(self, fields: Mapping[str, ca.SX], p: ca.SX) -> tuple[ca.SX, ca.SX]:
+        return fields["normal"], -fields["offset"]
 
     def _supporting(
         self, P: np.ndarray, geometry: Mapping[str, np.ndarray]
@@ -857,6 +907,32 @@ class Polygon(Shape):
         # Outside: distance to the nearest edge; inside: minus the distance to the nearest
         # edge's line, which for a convex polygon is the largest (least negative) side value.
         return ca.if_else(side > 0, ca.sqrt(gap), side)
+
+    def _supporting_expr(self, fields: Mapping[str, ca.SX], p: ca.SX) -> tuple[ca.SX, ca.SX]:
+        """:func:`polygon_projection` for one position: the nearest edge (the first of equal
+        gaps), its foot and the supporting normal there."""
+        best = None
+        side = None
+        for a, b in self._edges(fields):
+            e = b - a
+            along = ca.fmin(ca.fmax(ca.dot(p - a, e) / ca.dot(e, e), 0), 1)
+            foot = a + along * e
+            gap = ca.norm_2(p - foot)
+            outward = ca.vertcat(e[1], -e[0]) / ca.norm_2(e)
+            s = ca.dot(outward, p - a)
+            side = s if side is None else ca.fmax(side, s)
+            if best is None:
+                best = (gap, foot, outward)
+            else:
+                closer = gap < best[0]
+                best = tuple(
+                    ca.if_else(closer, new, old)
+                    for new, old in zip((gap, foot, outward), best, strict=True)
+                )
+        gap, nearest, outward = best
+        away = (p - nearest) / ca.if_else(gap > 1e-12, gap, 1.0)
+        normal = ca.if_else(ca.logic_and(side > 0, gap > 1e-12), away, outward)
+        return normal, -ca.dot(normal, nearest)
 
     def _supporting(
         self, P: np.ndarray, geometry: Mapping[str, np.ndarray]

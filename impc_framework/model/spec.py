@@ -329,9 +329,7 @@ def _barrier(
     # Geometry may use t, the parameters and the constants; declared names shadow t.
     constants = {k: v for k, v in names.items() if not isinstance(v, ca.SX)}
     shape_names = {**world.symbols, **constants}
-    geometry = {
-        k: _geometry(d[k], shape_names, f"{field}.{k}") for k in shape.spec_keys if k in d
-    }
+    geometry = {k: _geometry(d[k], shape_names, f"{field}.{k}") for k in shape.spec_keys if k in d}
     return shape(
         system,
         position=_names(d["position"], f"{field}.position"),

@@ -1,0 +1,682 @@
+"""Algorithm 1 as generated C (``mpc.path: generated``): one C call per time step.
+
+:func:`controller_sources` writes a spec's controller as C: the model's functions (CasADi
+codegen of the same SX the other paths evaluate), the CFTOC's data as constant arrays
+(CVXPY's map θ → QP data, layouts, the condensing plan of the DAQP solve) and the scheme's
+settings, beside the fixed sources of ``codegen/csrc``. :class:`GeneratedController` builds
+it (cached) and steps it. The measurements behind it are in docs/choices.md ("Generated C").
+"""
+
+from __future__ import annotations
+
+import ctypes
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+import scipy.sparse as sp
+
+from impc_framework.cftoc.problem import CFTOC, order_rows
+from impc_framework.codegen.build import GeneratedLibrary, build_library, core_sources
+from impc_framework.codegen.emit import c_array, c_double
+from impc_framework.config import ACCURACY_TIERS, ElasticConfig, MPCConfig
+from impc_framework.control.results import StepStatus, Timings
+from impc_framework.errors import SpecError
+from impc_framework.solvers.condensing import CondensingPlan
+
+# The C statuses (impc.h) as the Python ones.
+STATUSES = (
+    StepStatus.CONVERGED,
+    StepStatus.MAX_ITERATIONS,
+    StepStatus.INFEASIBLE,
+    StepStatus.INACCURATE,
+    StepStatus.SOLVER_ERROR,
+)
+# DAQP's proximal weight where the condensed Hessian is only semidefinite (the elastic box's
+# slacks have no curvature): DAQP 0.5 then solves a converging sequence of regularized QPs.
+_EPS_PROX = 1e-6
+DEFAULT_ITER_LIMIT = 1000
+# The QP solver of the generated path: DAQP on the condensed QP, in C.
+GENERATED_SOLVER = "daqp"
+
+
+@dataclass(frozen=True)
+class GeneratedSettings:
+    """What the generated controller's QP solve is asked: DAQP at the tier's tolerance.
+
+    Parameters
+    ----------
+    tolerance : float
+        DAQP's ``primal_tol`` and the checks' tolerance (the accuracy tier's).
+    iter_limit : int
+        DAQP's iteration limit per QP.
+    """
+
+    tolerance: float
+    iter_limit: int = DEFAULT_ITER_LIMIT
+
+    @property
+    def options(self) -> dict[str, object]:
+        """The settings as a result records them."""
+        return {
+            "path": "generated",
+            "primal_tol": self.tolerance,
+            "max_iter": self.iter_limit,
+            "soft_slacks": True,
+        }
+
+    @classmethod
+    def of(cls, config: MPCConfig, options: Mapping[str, object]) -> GeneratedSettings:
+        """The settings for ``config``'s accuracy, with DAQP's ``max_iter`` from ``options``.
+
+        Parameters
+        ----------
+        config : MPCConfig
+        options : mapping
+            The spec's ``solver.options`` when its solver is ``daqp`` (else empty).
+
+        Returns
+        -------
+        GeneratedSettings
+
+        Raises
+        ------
+        SpecError
+            ``mpc.accuracy`` for a solver profile (it names another solver's options), and
+            ``solver.options.<key>`` for an option the generated DAQP does not take.
+        """
+        if config.accuracy not in ACCURACY_TIERS:
+            raise SpecError(
+                "mpc.accuracy",
+                config.accuracy,
+                f"the generated path takes a tier ({', '.join(ACCURACY_TIERS)}), not a profile",
+            )
+        unknown = sorted(set(options) - {"max_iter", "soft_slacks", "primal_tol"})
+        if unknown:
+            raise SpecError(
+                f"solver.options.{unknown[0]}",
+                options[unknown[0]],
+                "is not an option of the generated path (max_iter, primal_tol)",
+            )
+        iter_limit = options.get("max_iter", DEFAULT_ITER_LIMIT)
+        tolerance = options.get("primal_tol", ACCURACY_TIERS[config.accuracy])
+        return cls(float(tolerance), int(iter_limit))
+
+
+# ---------------------------------------------------------------------------- the C sources
+
+
+def _functions(cftoc: CFTOC) -> list[ca.Function]:
+    """The model's functions the C calls, named as the definition refers to them."""
+    model, config = cftoc.model, cftoc.config
+    system, world = model.system, model.world
+    stage = system.stage_linearization(config.linearization)
+    functions = [
+        ca.Function("impc_f", [system.x, system.u], [system.update]),
+        ca.Function("impc_stage", stage.sx_in(), stage.call(stage.sx_in())),
+    ]
+    for b, barrier in enumerate(cftoc.barriers):
+        G, e = barrier.plane_expr()
+        args = [system.x, barrier.world.t, barrier.world.p]
+        functions.append(ca.Function(f"impc_plane_{b}", args, [G, e]))
+        functions.append(ca.Function(f"impc_psi_{b}", args, [barrier.self_linearization]))
+    reference = cftoc._moving
+    if reference is not None:
+        functions.append(
+            ca.Function(
+                "impc_reference",
+                [world.t, world.p],
+                [reference.target_expr, reference.input_ref_expr],
+            )
+        )
+    return functions
+
+
+def _casadi_source(functions: list[ca.Function]) -> str:
+    generator = ca.CodeGenerator(
+        "impc_functions.c", {"casadi_int": "int", "with_header": False, "with_export": False}
+    )
+    for fn in functions:
+        generator.add(fn)
+    return generator.dump()
+
+
+def _ints(name: str, values: object) -> str:
+    return c_array(name, np.asarray(values, dtype=np.int64), "int")
+
+
+def _doubles(name: str, values: object) -> str:
+    return c_array(name, np.asarray(values, dtype=float))
+
+
+def _qp_definition(prefix: str, cftoc: CFTOC) -> tuple[str, str]:
+    """The arrays of one CFTOC and the initializer of its ``impc_qp_def``."""
+    qp = cftoc.qp
+    data = cftoc.qp_data()
+    plan = CondensingPlan.of(data, soft_slacks=True)
+    A = qp._A_pattern
+    P = sp.csc_matrix(qp.P)
+    M = sp.csr_matrix(qp.map_matrix)
+    names = cftoc.params
+    col = {name: qp.param_cols[param.id] for name, param in names.items()}
+    nb = len(cftoc.barriers)
+    e_size = cftoc.elastic.size if cftoc.elastic is not None else 0
+    Pxx = sp.csc_matrix(plan.P_xx)
+    diagonal = (Pxx - sp.diags(Pxx.diagonal())).count_nonzero() == 0
+    Pxv = sp.csc_matrix(plan.P_xv)
+    arrays = [
+        _ints(f"{prefix}A_p", A.indptr),
+        _ints(f"{prefix}A_i", A.indices),
+        _ints(f"{prefix}P_p", P.indptr),
+        _ints(f"{prefix}P_i", P.indices),
+        _doubles(f"{prefix}P_x", P.data),
+        _doubles(f"{prefix}q_fixed", qp.fixed_q),
+        _ints(f"{prefix}M_p", M.indptr),
+        _ints(f"{prefix}M_j", M.indices),
+        _doubles(f"{prefix}M_x", M.data),
+        _doubles(f"{prefix}theta0", qp.theta_template()),
+        _ints(f"{prefix}off_G", [col[f"G{b}"] for b in range(nb)]),
+        _ints(f"{prefix}off_e", [col[f"e{b}"] for b in range(nb)]),
+        _ints(f"{prefix}off_h0", [col[f"h0_{b}"] for b in range(nb)]),
+        _ints(f"{prefix}ulo_mask", cftoc._input_rows[0]),
+        _ints(f"{prefix}uhi_mask", cftoc._input_rows[1]),
+        _ints(f"{prefix}c_v", plan.v),
+        _ints(f"{prefix}c_E_p", plan.E_p),
+        _ints(f"{prefix}c_E_j", plan.E_j),
+        _ints(f"{prefix}c_E_a", plan.E_a),
+        _ints(f"{prefix}c_Ev_row", plan.Ev_row),
+        _ints(f"{prefix}c_Ev_col", plan.Ev_col),
+        _ints(f"{prefix}c_Ev_a", plan.Ev_a),
+        _ints(f"{prefix}c_S_last", plan.S_last),
+        _doubles(f"{prefix}c_p_xx", Pxx.diagonal()),
+        _ints(f"{prefix}c_Pxx_p", Pxx.indptr),
+        _ints(f"{prefix}c_Pxx_i", Pxx.indices),
+        _doubles(f"{prefix}c_Pxx_x", Pxx.data),
+        _ints(f"{prefix}c_Pxv_p", Pxv.indptr),
+        _ints(f"{prefix}c_Pxv_i", Pxv.indices),
+        _doubles(f"{prefix}c_Pxv_x", Pxv.data),
+        _doubles(f"{prefix}c_P_vv", plan.P_vv),
+        _ints(f"{prefix}c_bound_entry", plan.bound_entry),
+        _ints(f"{prefix}c_bound_row", plan.bound_row),
+        _ints(f"{prefix}c_bound_var", plan.bound_var),
+        _ints(f"{prefix}c_bound_start", plan.bound_start),
+        _ints(f"{prefix}c_rows", plan.rows),
+        _ints(f"{prefix}c_Cv_p", plan.Cv_p),
+        _ints(f"{prefix}c_Cv_j", plan.Cv_j),
+        _ints(f"{prefix}c_Cv_a", plan.Cv_a),
+        _ints(f"{prefix}c_Ix_p", plan.Ix_p),
+        _ints(f"{prefix}c_Ix_j", plan.Ix_j),
+        _ints(f"{prefix}c_Ix_a", plan.Ix_a),
+        _ints(f"{prefix}c_soft_col", plan.soft_col),
+        _ints(f"{prefix}c_soft_row", plan.soft_row),
+        _ints(f"{prefix}c_soft_a", plan.soft_a),
+        _doubles(f"{prefix}c_soft_p", plan.soft_p),
+    ]
+
+    def off(name: str, absent: int = -1) -> int:
+        # A block of size 0 (no structural nonzero in B_k) is written nowhere: any offset.
+        return col.get(name, absent)
+
+    p = prefix
+    init = f"""{{
+    {qp.n_var}, {qp.n_con}, {qp.n_eq}, {qp.A_nnz},
+    {p}A_p, {p}A_i, {p}P_p, {p}P_i, {p}P_x,
+    {int(qp.q_varies)}, {p}q_fixed,
+    {qp.theta_template().size}, {M.shape[0]}, {p}M_p, {p}M_j, {p}M_x, {p}theta0,
+    {off("x0", 0)}, {off("a", 0)}, {off("b", 0)}, {off("r", 0)},
+    {off("u_lo")}, {off("u_hi")}, {off("zr")},
+    {p}off_G, {p}off_e, {p}off_h0, {p}ulo_mask, {p}uhi_mask,
+    {cftoc._z_col}, {cftoc._e_col if e_size else 0}, {e_size}, {c_double(cftoc.elastic_weight)},
+    {{
+        {plan.n_x}, {plan.n_v}, {p}c_v,
+        {p}c_E_p, {p}c_E_j, {p}c_E_a,
+        {plan.Ev_row.size}, {p}c_Ev_row, {p}c_Ev_col, {p}c_Ev_a,
+        {p}c_S_last,
+        {int(diagonal)}, {p}c_p_xx, {p}c_Pxx_p, {p}c_Pxx_i, {p}c_Pxx_x,
+        {p}c_Pxv_p, {p}c_Pxv_i, {p}c_Pxv_x, {p}c_P_vv,
+        {plan.bound_entry.size}, {p}c_bound_entry, {p}c_bound_row,
+        {plan.bound_var.size}, {p}c_bound_var, {p}c_bound_start,
+        {plan.rows.size}, {p}c_rows,
+        {p}c_Cv_p, {p}c_Cv_j, {p}c_Cv_a,
+        {p}c_Ix_p, {p}c_Ix_j, {p}c_Ix_a,
+        {plan.soft_col.size}, {p}c_soft_col, {p}c_soft_row, {p}c_soft_a, {p}c_soft_p,
+        {c_double(_EPS_PROX if plan.semidefinite else 0.0)}
+    }}
+}}"""
+    return "".join(arrays), init
+
+
+def model_source(
+    cftocs: Mapping[bool, CFTOC], settings: GeneratedSettings, functions: list[ca.Function]
+) -> str:
+    """``impc_model.c``: the definition of one controller (``impc_def.h``'s ``IMPC_MODEL``).
+
+    Parameters
+    ----------
+    cftocs : mapping of bool to CFTOC
+        The hard CFTOC (``False``) and, with an elastic box, the elastic one (``True``).
+    settings : GeneratedSettings
+    functions : list of casadi.Function
+        From :func:`_functions`, in that order.
+
+    Returns
+    -------
+    str
+    """
+    hard = cftocs[False]
+    model, config = hard.model, hard.config
+    system, world = model.system, model.world
+    N, n, q = config.horizon, system.n, system.q
+    lay = hard.layout
+    nb = len(hard.barriers)
+    glob, conv = config.globalization, config.convergence
+    elastic_box = config.elastic_box
+    rows = [order_rows(config.gamma, i, N) for i in range(1, config.mcbf + 1)]
+    T = np.vstack([T for T, _ in rows]) if rows else np.zeros((0, N + 1))
+    w = np.concatenate([w for _, w in rows]) if rows else np.zeros(0)
+    shape, dest, src = lay._omega_gather
+    W = sp.csc_matrix(hard.weights)
+    index = [np.asarray(b.index, dtype=int) for b in hard.barriers]
+    own = [b.world is world for b in hard.barriers]
+    own_defaults = [
+        np.zeros(0) if o else b.world.defaults for b, o in zip(hard.barriers, own, strict=True)
+    ]
+    sizes = [f.sz_arg() for f in functions], [f.sz_res() for f in functions]
+    sz_iw, sz_w = max(f.sz_iw() for f in functions), max(f.sz_w() for f in functions)
+    (ra, _), (rb, _) = system.jacobian_sparsity
+    bounds = np.abs(np.r_[system.x_lower, system.x_upper])
+    box_scale = 1.0 + float(np.max(bounds[np.isfinite(bounds)], initial=0.0))
+    hard_arrays, hard_init = _qp_definition("H_", hard)
+    parts = [
+        '#include <math.h>\n#include "impc_def.h"\n\n',
+        "".join(
+            f"int {fn.name()}(const double **arg, double **res, int *iw, double *w, int mem);\n"
+            for fn in functions
+        ),
+        hard_arrays,
+    ]
+    elastic_ref = "NULL"
+    if True in cftocs:
+        elastic_arrays, elastic_init = _qp_definition("E_", cftocs[True])
+        parts.append(elastic_arrays)
+        parts.append(f"static const impc_qp_def QP_ELASTIC = {elastic_init};\n")
+        elastic_ref = "&QP_ELASTIC"
+    parts.append(f"static const impc_qp_def QP_HARD = {hard_init};\n")
+    parts += [
+        _doubles("x_lower", system.x_lower),
+        _doubles("x_upper", system.x_upper),
+        _doubles("u_lower", system.u_lower),
+        _doubles("u_upper", system.u_upper),
+        _ints("bar_L", [i.size for i in index]),
+        _ints("bar_index_start", np.cumsum([0, *(i.size for i in index)])[:-1]),
+        _ints("bar_index", np.concatenate(index) if index else []),
+        _ints("bar_own_world", own),
+        _doubles("bar_defaults", np.concatenate(own_defaults) if own_defaults else []),
+        _ints("bar_defaults_start", np.cumsum([0, *(d.size for d in own_defaults)])[:-1]),
+        _ints("omega_dest", dest),
+        _ints("omega_src", src),
+        _ints("W_p", W.indptr),
+        _ints("W_i", W.indices),
+        _doubles("W_x", W.data),
+        _doubles("z_ref", hard.z_ref),
+        _doubles("merit_T", T),
+        _doubles("merit_w", w),
+        _doubles("p_defaults", world.defaults),
+        "static const impc_casadi_fn plane_fns[] = {"
+        + ", ".join(f"impc_plane_{b}" for b in range(nb))
+        + ("" if nb else "0")
+        + "};\n",
+        "static const impc_casadi_fn psi_fns[] = {"
+        + ", ".join(f"impc_psi_{b}" for b in range(nb))
+        + ("" if nb else "0")
+        + "};\n",
+    ]
+    reference = "impc_reference" if hard._moving is not None else "0"
+    penalty = (elastic_box or ElasticConfig()).weight
+    d = c_double
+    parts.append(f"""
+const impc_model IMPC_MODEL = {{
+    {n}, {q}, {N}, {nb}, {config.mcbf}, {world.size},
+    {d(system.dt)},
+    {ra.size}, {rb.size},
+    x_lower, x_upper, u_lower, u_upper,
+    bar_L, bar_index_start, bar_index, bar_own_world, bar_defaults, bar_defaults_start,
+    {lay.n_state_vars}, {lay.n_input_vars}, {lay.n_slack}, {lay.size},
+    omega_dest, omega_src,
+    W_p, W_i, W_x, z_ref, {int(hard._moving is not None)},
+    {T.shape[0]}, merit_T, merit_w,
+    {d(config.omega_ref)},
+    p_defaults,
+    {int(config.scheme == "trust-region")}, {d(config.damping)},
+    {int(conv.policy == "reference")}, {d(conv.abs)}, {d(conv.rel)},
+    {conv.max_iterations}, {conv.qps_per_step or 0},
+    {d(glob.radius)}, {d(glob.max_radius)}, {d(glob.accept)}, {d(glob.expand)},
+    {d(glob.shrink)}, {d(glob.grow)}, {d(glob.decrease)},
+    {glob.backtracks},
+    {int(True in cftocs)},
+    {d(penalty)},
+    {d(settings.tolerance)},
+    {d(box_scale)},
+    {settings.iter_limit},
+    &QP_HARD, {elastic_ref},
+    impc_f, impc_stage, {reference},
+    plane_fns, psi_fns,
+    {max(sizes[0])}, {max(sizes[1])}, {sz_iw}, {sz_w}
+}};
+""")
+    return "".join(parts)
+
+
+def controller_sources(cftocs: Mapping[bool, CFTOC], settings: GeneratedSettings) -> dict[str, str]:
+    """Every C file of the controller of ``cftocs`` (the spec's own and the fixed ones).
+
+    Parameters
+    ----------
+    cftocs : mapping of bool to CFTOC
+        As :func:`model_source` takes them.
+    settings : GeneratedSettings
+
+    Returns
+    -------
+    dict of str to str
+        File name to text.
+    """
+    functions = _functions(cftocs[False])
+    return {
+        "impc_functions.c": _casadi_source(functions),
+        "impc_model.c": model_source(cftocs, settings, functions),
+        **core_sources(),
+    }
+
+
+# ---------------------------------------------------------------------------- the library
+
+
+class _Result(ctypes.Structure):
+    _fields_ = [
+        ("status", ctypes.c_int),
+        ("applied", ctypes.c_int),
+        ("n_qp", ctypes.c_int),
+        ("n_errors", ctypes.c_int),
+        ("n_iterates", ctypes.c_int),
+        ("projection", ctypes.c_double),
+        ("time_s", ctypes.c_double),
+        ("u", ctypes.POINTER(ctypes.c_double)),
+        ("X", ctypes.POINTER(ctypes.c_double)),
+        ("U", ctypes.POINTER(ctypes.c_double)),
+        ("omega", ctypes.POINTER(ctypes.c_double)),
+        ("rows", ctypes.POINTER(ctypes.c_double)),
+        ("qp_iterations", ctypes.POINTER(ctypes.c_int)),
+        ("errors", ctypes.POINTER(ctypes.c_double)),
+        ("iterates", ctypes.POINTER(ctypes.c_double)),
+        ("raw", ctypes.c_char_p),
+        ("message", ctypes.c_char_p),
+    ]
+
+
+@dataclass(frozen=True)
+class GeneratedRun:
+    """One run of the C scheme, copied out of the workspace.
+
+    Attributes
+    ----------
+    status : StepStatus
+    X : (N+1, n) ndarray
+    U : (N, q) ndarray
+    omega : (n_barriers, m_cbf, N) ndarray
+    u : (q,) ndarray
+        The input to apply (NaN unless applied; :meth:`GeneratedController.step` only).
+    timings : Timings
+    qp_iterations, errors : ndarray
+    iterates : tuple of (N+1, n) ndarray
+    raw, message : str
+    projection : float
+    time_s : float
+        Wall time inside C.
+    """
+
+    status: StepStatus
+    X: np.ndarray
+    U: np.ndarray
+    omega: np.ndarray
+    u: np.ndarray
+    timings: Timings
+    qp_iterations: np.ndarray
+    errors: np.ndarray
+    iterates: tuple[np.ndarray, ...]
+    raw: str
+    message: str
+    projection: float
+    time_s: float
+
+
+class GeneratedController:
+    """The C controller of one set of CFTOCs, built (or found in the cache) and loaded.
+
+    Parameters
+    ----------
+    cftocs : mapping of bool to CFTOC
+        The hard CFTOC (``False``) and, with an elastic box, the elastic one (``True``).
+    settings : GeneratedSettings
+    record_iterates : bool
+        Keep ``X`` of every iteration.
+
+    Raises
+    ------
+    CompilerNotFound
+        Without a C compiler (or when it fails).
+    """
+
+    def __init__(
+        self,
+        cftocs: Mapping[bool, CFTOC],
+        settings: GeneratedSettings,
+        record_iterates: bool = False,
+    ) -> None:
+        hard = cftocs[False]
+        system, config = hard.model.system, hard.config
+        self.settings = settings
+        self._cftocs = dict(cftocs)
+        self.sources = controller_sources(cftocs, settings)
+        self.library: GeneratedLibrary = build_library(self.sources)
+        lib = self.library.load()
+        self._lib = lib
+        double_p, int_p = ctypes.POINTER(ctypes.c_double), ctypes.c_int
+        lib.impc_init.restype = ctypes.c_void_p
+        lib.impc_init.argtypes = [int_p]
+        lib.impc_free.argtypes = [ctypes.c_void_p]
+        lib.impc_reset.argtypes = [ctypes.c_void_p]
+        lib.impc_step.restype = ctypes.c_int
+        lib.impc_step.argtypes = [
+            ctypes.c_void_p,
+            double_p,
+            ctypes.c_double,
+            double_p,
+            double_p,
+            ctypes.POINTER(_Result),
+        ]
+        lib.impc_run_from.restype = ctypes.c_int
+        lib.impc_run_from.argtypes = [
+            ctypes.c_void_p,
+            double_p,
+            double_p,
+            ctypes.c_int,
+            ctypes.POINTER(_Result),
+        ]
+        lib.impc_set_previous.argtypes = [ctypes.c_void_p, double_p]
+        lib.impc_solve_qp.restype = ctypes.c_int
+        lib.impc_solve_qp.argtypes = [ctypes.c_void_p, ctypes.c_int] + [double_p] * 10
+        lib.impc_merit.restype = ctypes.c_double
+        lib.impc_merit.argtypes = [ctypes.c_void_p, double_p, double_p]
+        self._ws = lib.impc_init(int(record_iterates))
+        if not self._ws:
+            raise MemoryError("impc_init: out of memory")
+        self._N, self._n, self._q = config.horizon, system.n, system.q
+        self._omega_shape = (len(hard.barriers), config.mcbf, config.horizon)
+        self._x = np.zeros(system.n)
+        self._p = np.zeros(max(hard.model.world.size, 1))
+        self._u = np.zeros(system.q)
+        self._U = np.zeros((config.horizon, system.q))
+        self._result = _Result()
+        self._ptr = {
+            name: array.ctypes.data_as(double_p)
+            for name, array in (("x", self._x), ("p", self._p), ("u", self._u), ("U", self._U))
+        }
+        self._result_ref = ctypes.byref(self._result)
+
+    def __del__(self) -> None:
+        ws, lib = getattr(self, "_ws", None), getattr(self, "_lib", None)
+        if ws and lib is not None:
+            lib.impc_free(ws)
+            self._ws = None
+
+    def reset(self) -> None:
+        """Forget the previous step (the next one starts from ``U = 0``)."""
+        self._lib.impc_reset(self._ws)
+
+    def _run(self, u_out: bool) -> GeneratedRun:
+        r = self._result
+        N, n, q = self._N, self._n, self._q
+        k = r.n_qp
+        rows = np.ctypeslib.as_array(r.rows, (max(k, 1), 5))[:k].copy() if k else np.zeros((0, 5))
+        timings = Timings(*(rows[:, i].copy() for i in range(5)))
+        iterates = ()
+        if r.n_iterates:
+            stacked = np.ctypeslib.as_array(r.iterates, (r.n_iterates, N + 1, n))
+            iterates = tuple(X.copy() for X in stacked)
+        n_omega = int(np.prod(self._omega_shape))
+        omega = (
+            np.ctypeslib.as_array(r.omega, (n_omega,)).reshape(self._omega_shape).copy()
+            if n_omega
+            else np.full(self._omega_shape, np.nan)
+        )
+        return GeneratedRun(
+            status=STATUSES[r.status],
+            X=np.ctypeslib.as_array(r.X, (N + 1, n)).copy(),
+            U=np.ctypeslib.as_array(r.U, (N, q)).copy(),
+            omega=omega,
+            u=self._u.copy() if u_out else np.full(q, np.nan),
+            timings=timings,
+            qp_iterations=np.ctypeslib.as_array(r.qp_iterations, (max(k, 1),))[:k].copy(),
+            errors=(
+                np.ctypeslib.as_array(r.errors, (r.n_errors,)).copy() if r.n_errors else np.zeros(0)
+            ),
+            iterates=iterates,
+            raw=(r.raw or b"").decode(),
+            message=(r.message or b"").decode(),
+            projection=float(r.projection),
+            time_s=float(r.time_s),
+        )
+
+    def step(self, x: np.ndarray, t: float, parameters: np.ndarray) -> GeneratedRun:
+        """One time step from ``x: (n,)`` at ``t`` (s) with the parameters ``(n_p,)``.
+
+        Parameters
+        ----------
+        x : (n,) ndarray
+        t : float
+        parameters : (n_p,) ndarray
+
+        Returns
+        -------
+        GeneratedRun
+        """
+        self._x[:] = x
+        self._p[: parameters.size] = parameters
+        ptr = self._ptr
+        self._lib.impc_step(self._ws, ptr["x"], t, ptr["p"], ptr["u"], self._result_ref)
+        return self._run(True)
+
+    def run_from(self, x: np.ndarray, U0: np.ndarray, budget: int) -> GeneratedRun:
+        """The scheme from the inputs ``U0: (N, q)`` at the last step's time (the escape).
+
+        Parameters
+        ----------
+        x : (n,) ndarray
+        U0 : (N, q) ndarray
+        budget : int
+            QPs allowed.
+
+        Returns
+        -------
+        GeneratedRun
+        """
+        self._x[:] = x
+        self._U[:] = U0
+        ptr = self._ptr
+        self._lib.impc_run_from(self._ws, ptr["x"], ptr["U"], budget, self._result_ref)
+        return self._run(False)
+
+    def set_previous(self, U: np.ndarray | None) -> None:
+        """Keep ``U: (N, q)`` as the previous plan, whose shift starts the next step (``None``:
+        none)."""
+        if U is None:
+            self._lib.impc_set_previous(self._ws, None)
+            return
+        self._U[:] = U
+        self._lib.impc_set_previous(self._ws, self._ptr["U"])
+
+    def solve_qp(
+        self,
+        x: np.ndarray,
+        Xbar: np.ndarray,
+        Ubar: np.ndarray,
+        lower: np.ndarray,
+        upper: np.ndarray,
+        elastic: bool = False,
+    ) -> tuple[int, dict[str, np.ndarray], float]:
+        """One linearize-and-solve in C, for comparing with the Python definition.
+
+        Parameters
+        ----------
+        x : (n,) ndarray
+        Xbar : (N+1, n) ndarray
+        Ubar, lower, upper : (N, q) ndarray
+        elastic : bool
+
+        Returns
+        -------
+        status : int
+            The C QP status (``impc.h``).
+        data : dict of str to ndarray
+            ``Ax``, ``q``, ``l``, ``u`` and the solution ``z``.
+        value : float
+            The QP's cost at ``z``.
+        """
+        cftoc = self._cftocs[elastic]
+        qp = cftoc.qp
+        out = {
+            "Ax": np.zeros(qp.A_nnz),
+            "q": np.zeros(qp.n_var),
+            "l": np.zeros(qp.n_con),
+            "u": np.zeros(qp.n_con),
+            "z": np.zeros(qp.n_var),
+        }
+        value = ctypes.c_double()
+        args = [np.ascontiguousarray(a, dtype=float) for a in (x, Xbar, Ubar, lower, upper)]
+        double_p = ctypes.POINTER(ctypes.c_double)
+        status = self._lib.impc_solve_qp(
+            self._ws,
+            int(elastic),
+            *(a.ctypes.data_as(double_p) for a in args),
+            *(out[k].ctypes.data_as(double_p) for k in ("Ax", "q", "l", "u", "z")),
+            ctypes.byref(value),
+        )
+        return int(status), out, float(value.value)
+
+    def merit(self, x: np.ndarray, U: np.ndarray) -> float:
+        """The trust region's merit of ``U: (N, q)`` from ``x: (n,)`` at the last step's time.
+
+        Parameters
+        ----------
+        x : (n,) ndarray
+        U : (N, q) ndarray
+
+        Returns
+        -------
+        float
+        """
+        self._x[:] = x
+        self._U[:] = U
+        return float(self._lib.impc_merit(self._ws, self._ptr["x"], self._ptr["U"]))
