@@ -1,11 +1,9 @@
 """The command line's one error boundary: an exception of bad input or environment → one line.
 
-Before this, 50 hostile inputs ended in a raw traceback: a read-only folder, a truncated store,
-a UTF-16 spec, YAML nested 10⁵ deep. Every layer raises :class:`SpecError` where it knows the
-field; what reaches the boundary unconverted (an ``OSError`` from a writer deep in pandas, a
-``sqlite3.DatabaseError`` from a store that broke while read) is still bad input or a bad
-environment, not a bug, and gets one line naming the path and exit code 2. Anything else is a
-bug and keeps its traceback.
+:func:`error_line` turns an :class:`~impc_framework.errors.ImpcError`, an ``OSError``, a
+``sqlite3.DatabaseError``, undecodable text, a too-deep nesting or a ``MemoryError`` into one
+line (exit code :data:`BAD_INPUT`); anything else is a bug and keeps its traceback
+(docs/choices.md, "One error boundary").
 """
 
 from __future__ import annotations
@@ -26,7 +24,21 @@ def _os_error(exc: OSError) -> str:
 
 
 def error_line(exc: BaseException) -> str | None:
-    """The one-line message for an exception of bad input or environment; ``None`` for a bug."""
+    """The one-line message for an exception of bad input or environment; ``None`` for a bug.
+
+    Parameters
+    ----------
+    exc : BaseException
+        The exception that reached the command line.
+
+    Returns
+    -------
+    str or None
+        The message: the exception's own for an :class:`~impc_framework.errors.ImpcError`, the
+        path and reason for an ``OSError``, and a fixed sentence for undecodable text, a
+        broken SQLite store, a ``RecursionError`` or a ``MemoryError`` (naming the horizon
+        limit). ``None`` for any other exception, which is a bug.
+    """
     if isinstance(exc, ImpcError):
         return str(exc)
     if isinstance(exc, UnicodeDecodeError):

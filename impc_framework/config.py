@@ -25,7 +25,7 @@ ACCURACY_PROFILES = {"paper-osqp": "osqp"}
 # The same solver at every horizon: PIQP was the fastest per QP at each N measured, on the
 # fast and the compiled path alike (docs/choices.md, "QP solver and path per horizon").
 DEFAULT_SOLVER = "piqp"
-# ``compiled``: one CasADi call from (x(t), X̄, Ū) to the solver's data (compiled_cftoc.py);
+# ``compiled``: one CasADi call from (x(t), X̄, Ū) to the solver's data (cftoc/compiled.py);
 # within the noise of ``fast`` per QP (docs/choices.md), so ``fast`` stays the default.
 SOLVE_PATHS = ("fast", "cvxpy", "compiled")
 
@@ -33,8 +33,26 @@ SOLVE_PATHS = ("fast", "cvxpy", "compiled")
 def weight_matrix(value: Any, size: int, field_name: str) -> np.ndarray:
     """A cost weight from a scalar (``s·I``), a list (diagonal) or a list of lists (matrix).
 
-    Raises :class:`SpecError` unless the result is a symmetric positive semidefinite
-    ``(size, size)`` matrix.
+    Parameters
+    ----------
+    value : Any
+        A number, a list of ``size`` numbers (the diagonal) or a ``(size, size)`` nested list
+        or array.
+    size : int
+        The matrix's order: ``n`` for ``Q`` and ``P``, ``q`` for ``R``.
+    field_name : str
+        The spec field (``mpc.Q``), for the error.
+
+    Returns
+    -------
+    (size, size) ndarray
+        The weight matrix.
+
+    Raises
+    ------
+    SpecError
+        Unless the result is a finite, symmetric (to 1e-12) positive semidefinite (to 1e-10)
+        ``(size, size)`` matrix; also for booleans or strings among the entries.
     """
     validate.numeric_leaves(value, field_name)
     try:
@@ -62,14 +80,30 @@ def weight_matrix(value: Any, size: int, field_name: str) -> np.ndarray:
 
 @dataclass(frozen=True)
 class ConvergenceConfig:
-    """Stopping test of Algorithm 1.
+    """Stopping test of Algorithm 1 (``mpc.convergence``).
 
-    ``paper``: ``e_abs = ‖X* − X̄‖ < abs`` OR ``e_abs / ‖X̄‖ < rel`` (the paper's text).
-    ``reference``: ``‖X* − X̄‖/‖X̄‖ ≤ rel`` AND ``RMS(X* − X̄) ≤ abs`` (the authors' code).
+    Parameters
+    ----------
+    policy : {"paper", "reference"}, optional
+        ``paper``: ``e_abs = ‖X* − X̄‖ < abs`` OR ``e_abs / ‖X̄‖ < rel`` (the paper's text).
+        ``reference``: ``‖X* − X̄‖/‖X̄‖ ≤ rel`` AND ``RMS(X* − X̄) ≤ abs`` (the authors' code);
+        see docs/choices.md, "Convergence test".
+    abs : float, optional
+        The absolute tolerance, > 0.
+    rel : float, optional
+        The relative tolerance, > 0.
+    max_iterations : int, optional
+        QPs allowed in one time step, ≥ 1.
+    qps_per_step : int or None, optional
+        Real-time iteration (RTI, as acados' ``SQP_RTI``) when set: the first step after a
+        reset iterates to the test above, every later step solves at most this many QPs,
+        warm-started from the shifted previous solution. ``None`` iterates every step.
 
-    ``qps_per_step``: real-time iteration (RTI, as acados' ``SQP_RTI``) when set: the first
-    step after a reset iterates to the test above, every later step solves at most this many
-    QPs, warm-started from the shifted previous solution. ``None`` iterates every step.
+    Raises
+    ------
+    SpecError
+        For an unknown policy, a tolerance that is not a number > 0, or a count that is not an
+        integer ≥ 1.
     """
 
     policy: str = "paper"
@@ -93,13 +127,40 @@ class ConvergenceConfig:
             validate.integer(k, "mpc.convergence.qps_per_step", minimum=1)
 
     def budget(self, first_step: bool) -> int:
-        """QPs allowed in a time step: ``max_iterations``, or ``qps_per_step`` under RTI."""
+        """QPs allowed in a time step: ``max_iterations``, or ``qps_per_step`` under RTI.
+
+        Parameters
+        ----------
+        first_step : bool
+            Whether this is the first step after a reset, which always iterates to the test.
+
+        Returns
+        -------
+        int
+            ``max_iterations`` on the first step or without RTI, else the smaller of
+            ``qps_per_step`` and ``max_iterations``.
+        """
         if first_step or self.qps_per_step is None:
             return self.max_iterations
         return min(self.qps_per_step, self.max_iterations)
 
     def converged(self, delta: float, nominal: float, size: int) -> bool:
-        """Apply the policy to ``‖X* − X̄‖`` (``delta``), ``‖X̄‖`` and the entry count."""
+        """Apply the policy to ``‖X* − X̄‖`` (``delta``), ``‖X̄‖`` and the entry count.
+
+        Parameters
+        ----------
+        delta : float
+            ``‖X* − X̄‖``, the Euclidean norm of the change of the stacked plan.
+        nominal : float
+            ``‖X̄‖``, the norm of the previous iterate (floored at 1e-300 when divided by).
+        size : int
+            The number of entries of ``X*``, for the RMS of the ``reference`` policy.
+
+        Returns
+        -------
+        bool
+            Whether the iteration has converged.
+        """
         rel = delta / max(nominal, 1e-300)
         if self.policy == "paper":
             return delta < self.abs or rel < self.rel
@@ -110,17 +171,40 @@ class ConvergenceConfig:
 class GlobalizationConfig:
     """How the iteration accepts a QP's step (see :mod:`impc_framework.control.iteration`).
 
-    ``method``: ``none`` takes every QP solution (Algorithm 1, optionally damped);
-    ``trust-region`` bounds the inputs by ``|u_k − ū_k|∞ ≤ Δ`` and accepts a step when the
-    ratio of the actual to the predicted decrease of the merit is at least ``accept``;
-    ``auto`` is ``trust-region`` for ``linearization: sqp`` (undamped) and ``none`` for
-    ``previous-iterate`` or a damped ``sqp``. ``radius`` is the first Δ of every time step,
-    ``max_radius`` the largest (also the Δ of a retry after an infeasible QP). A rejected step
-    (ratio below ``accept``) shrinks Δ to ``shrink`` times the step; a ratio above ``expand``
-    grows Δ to ``grow`` times the step. Before a rejected step costs a new QP, up to
-    ``backtracks`` halvings of it are tried against the merit; the one accepted sets Δ. The
-    step has converged when a QP predicts a decrease of the merit below ``decrease`` times
-    the merit (or when the convergence policy holds).
+    Parameters
+    ----------
+    method : {"auto", "none", "trust-region"}, optional
+        ``none`` takes every QP solution (Algorithm 1, optionally damped); ``trust-region``
+        bounds the inputs by ``|u_k − ū_k|∞ ≤ Δ`` and accepts a step when the ratio of the
+        actual to the predicted decrease of the merit is at least ``accept``; ``auto`` is
+        ``trust-region`` for ``linearization: sqp`` (undamped) and ``none`` for
+        ``previous-iterate`` or a damped ``sqp``.
+    radius : float, optional
+        The first Δ of every time step, in the inputs' units; ≤ ``max_radius``.
+    max_radius : float, optional
+        The largest Δ (also the Δ of a retry after an infeasible QP).
+    accept : float, optional
+        The smallest ratio of actual to predicted decrease that accepts a step;
+        ``0 < accept < expand``.
+    expand : float, optional
+        A ratio above it grows Δ; ``expand < 1``.
+    shrink : float, optional
+        A rejected step (ratio below ``accept``) shrinks Δ to ``shrink`` times the step;
+        ``shrink < 1``.
+    grow : float, optional
+        A ratio above ``expand`` grows Δ to ``grow`` times the step; ``grow > 1``.
+    backtracks : int, optional
+        Before a rejected step costs a new QP, up to this many halvings of it are tried
+        against the merit; the one accepted sets Δ. An integer ≥ 0.
+    decrease : float, optional
+        The step has converged when a QP predicts a decrease of the merit below ``decrease``
+        times the merit (or when the convergence policy holds).
+
+    Raises
+    ------
+    SpecError
+        For an unknown method, a value that is not a finite number > 0, a negative or
+        non-integer ``backtracks``, ``radius > max_radius``, or the orderings above violated.
     """
 
     method: str = "auto"
@@ -173,6 +257,16 @@ class ElasticConfig:
     An exact (L1) penalty: a QP that is infeasible only because of the linearization becomes
     feasible, and a large enough ``weight`` keeps ``s = 0`` whenever the box can be met. The
     same weight prices a box violation in the trust region's merit.
+
+    Parameters
+    ----------
+    weight : float, optional
+        The price of a unit of box violation; finite and > 0.
+
+    Raises
+    ------
+    SpecError
+        When ``weight`` is not a finite number > 0.
     """
 
     weight: float = 1e4
@@ -192,10 +286,21 @@ MAX_ESCAPE_SEEDS = 64
 class EscapeConfig:
     """The escape from deadlocks (:mod:`impc_framework.control.escape`), off unless ``mpc.escape``.
 
-    ``trigger``: ``stalled`` runs the escape on a step whose plan is stalled (the rule of
-    :class:`~impc_framework.control.stall.StallTest` on the planned inputs and terminal state),
-    ``always`` on every step. ``seeds``: how many initial input sequences are tried besides the
-    step's own plan (1 … 64); ``seed`` makes the sampled ones reproducible.
+    Parameters
+    ----------
+    seeds : int, optional
+        How many initial input sequences are tried besides the step's own plan (1 … 64).
+    trigger : {"stalled", "always"}, optional
+        ``stalled`` runs the escape on a step whose plan is stalled (the rule of
+        :class:`~impc_framework.control.stall.StallTest` on the planned inputs and terminal
+        state), ``always`` on every step.
+    seed : int, optional
+        The random seed (≥ 0) that makes the sampled sequences reproducible.
+
+    Raises
+    ------
+    SpecError
+        For ``seeds`` outside 1 … 64, an unknown trigger or a negative or non-integer seed.
     """
 
     seeds: int = 8
@@ -214,8 +319,63 @@ class EscapeConfig:
 class MPCConfig:
     """Everything that defines one CFTOC (Eq. (16)) and the iteration around it.
 
-    Weights are matrices already: ``Q, P: (n, n)``, ``R: (q, q)``; ``S`` a scalar weight per
-    DHOCBF order ``(m_cbf,)`` (slacks of order ``i`` share ``S[i-1]``).
+    Built by the spec loader from ``mpc:``; every field is validated on construction.
+
+    Parameters
+    ----------
+    horizon : int
+        The horizon ``N``, ≥ 1 and within :data:`impc_framework.limits.HORIZON`.
+    mcbf : int
+        The DHOCBF order ``m_cbf`` (Def. 1's relative degree bounds it), ≥ 0.
+    gamma : tuple of float
+        ``(m_cbf,)`` decay rates ``γ_1 … γ_m``, each in (0, 1] (Eq. (14)).
+    Q : (n, n) ndarray
+        The stage state weight of Eq. (16a).
+    R : (q, q) ndarray
+        The input weight of Eq. (16a).
+    P : (n, n) ndarray
+        The terminal state weight of Eq. (16a).
+    S : tuple of float
+        ``(m_cbf,)`` nonnegative slack weights; the slacks of order ``i`` share ``S[i-1]``.
+    target : (n,) ndarray
+        The state reference of the cost.
+    input_ref : (q,) ndarray
+        The input reference of the cost.
+    omega_ref : float, optional
+        The reference ``ω_r`` of every relaxation slack.
+    convergence : ConvergenceConfig, optional
+        The stopping test of Algorithm 1.
+    linearization : {"sqp", "previous-iterate"}, optional
+        ``previous-iterate`` is Eq. (16b) as printed; ``sqp`` (the default, a deviation from
+        the paper) linearizes around ``f(x̄_k, ū_k)`` (docs/choices.md, "Dynamics
+        linearization").
+    damping : float, optional
+        The fraction of each QP's step taken, ``X̄ + damping·(X* − X̄)``, in (0, 1]; 1 means
+        no damping. Not with ``globalization: trust-region``.
+    globalization : GlobalizationConfig, optional
+        How a QP's step is accepted.
+    elastic : ElasticConfig, "auto" or None, optional
+        The elastic state box; ``auto`` is elastic under the trust region and a hard box
+        otherwise, ``None`` always a hard box.
+    distance_states : tuple of int, optional
+        Indices of the states whose distance to ``target`` the summaries report (all when
+        empty).
+    accuracy : str, optional
+        A tier of :data:`ACCURACY_TIERS` (``low``, ``mid``, ``high``) or a profile of
+        :data:`ACCURACY_PROFILES` (``paper-osqp``).
+    path : {"fast", "cvxpy", "compiled"}, optional
+        How each QP's data are built (docs/choices.md, "QP solver and path per horizon").
+    escape : EscapeConfig or None, optional
+        The escape from deadlocks; ``None`` (the default) is off.
+
+    Raises
+    ------
+    SpecError
+        When a field is out of its range or of the wrong kind, or fields disagree (a γ or an
+        ``S`` per order, ``trust-region`` without ``sqp``, ``damping`` with the trust region,
+        a ``target`` or ``input_ref`` of the wrong length).
+    LimitError
+        When ``horizon`` exceeds the horizon limit.
     """
 
     horizon: int
@@ -239,7 +399,8 @@ class MPCConfig:
     elastic: ElasticConfig | str | None = "auto"
     distance_states: tuple[int, ...] = ()
     # At ``low`` (1e-3) the plugins' closed loops differ by up to 0.04; at ``mid`` they agree
-    # within 1e-3 and reproduce the authors' iteration counts (DESIGN.md §5).
+    # within 1e-3 and reproduce the authors' iteration counts (docs/choices.md, "Accuracy and
+    # the default solver").
     accuracy: str = "mid"
     path: str = "fast"
     # Off: the paper's figures are made without it (docs/deadlocks.md).
@@ -307,11 +468,39 @@ class MPCConfig:
 
     @classmethod
     def default(cls, name: str) -> Any:
-        """The default of a field, the one place it is written."""
+        """The default of a field, the one place it is written.
+
+        Parameters
+        ----------
+        name : str
+            A field of :class:`MPCConfig`.
+
+        Returns
+        -------
+        Any
+            Its default; ``dataclasses.MISSING`` for a field without one or with a default
+            factory.
+        """
         return cls.__dataclass_fields__[name].default
 
     def with_(self, **changes: Any) -> MPCConfig:
-        """A copy with some fields changed (validated again)."""
+        """A copy with some fields changed (validated again).
+
+        Parameters
+        ----------
+        **changes : Any
+            New values by field name.
+
+        Returns
+        -------
+        MPCConfig
+            The copy.
+
+        Raises
+        ------
+        SpecError
+            When the copy does not validate.
+        """
         return replace(self, **changes)
 
 
@@ -320,5 +509,24 @@ def gamma_tuple(value: float | Sequence[float], mcbf: int, field_name: str = "mp
 
     A list of another length is an error, never truncated or repeated: with ``mcbf``
     overridden, pass the decay rates for the new order too (a scalar serves every order).
+
+    Parameters
+    ----------
+    value : float or sequence of float
+        The decay rate(s) of Eq. (14).
+    mcbf : int
+        The DHOCBF order ``m_cbf``.
+    field_name : str, optional
+        The spec field, for the error.
+
+    Returns
+    -------
+    tuple of float
+        ``(m_cbf,)`` decay rates; their range is checked by :class:`MPCConfig`.
+
+    Raises
+    ------
+    SpecError
+        When a list has another length than ``mcbf``, or holds a non-number.
     """
     return validate.per_order(value, mcbf, field_name)

@@ -9,11 +9,26 @@ _MAX_SHOWN = 200
 
 
 class ImpcError(Exception):
-    """Base of every exception the framework raises on purpose."""
+    """Base of every exception the framework raises on purpose.
+
+    Catch it to handle at once every error the framework raises on purpose: bad input
+    (:class:`SpecError`), exceeded limits (:class:`LimitError`), unusable stored results
+    (:class:`StoreError`) and missing solvers (:class:`SolverNotFound`).
+    """
 
 
 class _FieldError(ImpcError):
-    """An error about one named field or path and the value it held."""
+    """An error about one named field or path and the value it held.
+
+    Parameters
+    ----------
+    field : str
+        The field, argument or path to blame.
+    value : object
+        What it held; shown by its ``repr`` on one line, cut to 200 characters.
+    message : str
+        What is wrong.
+    """
 
     def __init__(self, field: str, value: object, message: str) -> None:
         self.field, self.value = field, value
@@ -27,27 +42,56 @@ class _FieldError(ImpcError):
 class SpecError(_FieldError, ValueError):
     """Bad user input: names the spec field (or argument) and the offending value.
 
+    Also a :class:`ValueError`, so code that catches that keeps working.
+
     Parameters
     ----------
-    field
+    field : str
         The spec field or argument, dotted (``mpc.gamma[1]``).
-    value
+    value : object
         What it held.
-    message
+    message : str
         What is wrong, and what would be valid.
     """
 
 
 class LimitError(_FieldError, ValueError):
-    """A resource limit exceeded: names the field, the amount, the limit and the environment
-    variable that raises it (:mod:`impc_framework.limits`)."""
+    """A resource limit exceeded: names the field, the amount, the limit and how to raise it.
+
+    Raised by :meth:`impc_framework.limits.Limit.check` (and when a limit's environment variable
+    is not a positive integer); the message names the environment variable that raises the
+    limit. Also a :class:`ValueError`.
+
+    Parameters
+    ----------
+    field : str
+        The spec field or argument whose size is too large (or the environment variable).
+    value : object
+        The amount, or the value that carries it.
+    message : str
+        The quantity, its amount, the limit and the variable that raises it.
+    """
 
 
 class StoreError(_FieldError, ValueError):
-    """Stored results that cannot be used: a store, an exported table or a benchmark record;
-    names the path (or column) and what is wrong (not SQLite, another schema, corrupt rows,
-    locked, another state set)."""
+    """Stored results that cannot be used: a store, an exported table or a benchmark record.
+
+    Names the path (or column) and what is wrong: not SQLite, another schema, corrupt rows,
+    locked, another state set. Also a :class:`ValueError`.
+
+    Parameters
+    ----------
+    field : str
+        The path of the store or file, or the column at fault.
+    value : object
+        What was found there.
+    message : str
+        What is wrong.
+    """
 
 
 class SolverNotFound(ImpcError, LookupError):
-    """A solver name that no installed plugin provides, or whose package is missing."""
+    """A solver name that no installed plugin provides, or whose package is missing.
+
+    Also a :class:`LookupError`; constructed like any exception, with the message.
+    """

@@ -1,15 +1,11 @@
 """Writing outputs without ever losing a file: atomic replacement and guarded destinations.
 
-``impc bench export STORE --out STORE`` once replaced a 400-trial SQLite store by its own CSV.
-Every output now goes through :func:`atomic_path`: written to a temporary file in the same
-folder and renamed over the destination only when complete, so a crash or a full disk leaves
-the old file intact; and :func:`guard_output` refuses a destination that is one of the command's
-inputs (after resolving links) or any existing SQLite file unless the user forces it.
-
-Only a regular file or a new path is ever written: ``--json /dev/full`` once replaced the
-character device by a regular file (the rename went over it), and a FIFO as an output hung
-the command (it was opened to look for a SQLite header). A destination that is a symbolic link
-is written at the link's target, and the link stays.
+Every output goes through :func:`atomic_path`: written to a temporary file in the same folder
+and renamed over the destination only when complete, so a crash or a full disk leaves the old
+file intact. :func:`guard_output` refuses a destination that is one of the command's inputs
+(after resolving links) or any existing SQLite file unless the user forces it. Only a regular
+file or a new path is ever written; a symbolic link is written at its target, and the link
+stays (docs/choices.md, "Outputs never lose a file").
 """
 
 from __future__ import annotations
@@ -38,10 +34,21 @@ _KINDS = (
 
 
 def file_kind(path: str | Path) -> str | None:
-    """What ``path`` is when it exists and is not a regular file (links followed): "a FIFO
-    (named pipe)", "a character device", …; ``None`` for a regular file or a missing path.
+    """What ``path`` is when it exists and is not a regular file (links followed).
 
     Only ``stat`` is used: nothing is opened, so a FIFO cannot block the caller.
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        The path to look at.
+
+    Returns
+    -------
+    str or None
+        ``"a directory"``, ``"a FIFO (named pipe)"``, ``"a character device"``, ``"a block
+        device"``, ``"a socket"`` or ``"not a regular file"``; ``None`` for a regular file or
+        a missing path.
     """
     try:
         mode = os.stat(path).st_mode
@@ -53,7 +60,19 @@ def file_kind(path: str | Path) -> str | None:
 
 
 def is_sqlite(path: str | Path) -> bool:
-    """Whether ``path`` is an existing regular file that starts with SQLite's header."""
+    """Whether ``path`` is an existing regular file that starts with SQLite's header.
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        The path to look at; only a regular file is opened.
+
+    Returns
+    -------
+    bool
+        ``True`` when its first 16 bytes are ``SQLite format 3\\0``; ``False`` otherwise,
+        also when it cannot be read.
+    """
     try:
         if not stat.S_ISREG(os.stat(path).st_mode):
             return False
@@ -68,11 +87,31 @@ def guard_output(
 ) -> Path:
     """``out`` unless it would destroy data: raise :class:`SpecError` naming ``field``.
 
-    Refused always: ``-`` (no output here means stdout), a destination that resolves to one of
-    ``inputs`` or to a file SQLite keeps beside one (``-wal``, ``-shm``, …), or an existing
-    path that is not a regular file (a directory, a device, a FIFO, a socket). Refused unless
-    ``force``: any other existing SQLite file. A symbolic link is judged (and later written)
-    at its target.
+    A symbolic link is judged (and later written) at its target.
+
+    Parameters
+    ----------
+    out : str or pathlib.Path
+        The destination asked for.
+    field : str
+        The option or argument that named it, for the error (``"out"``).
+    inputs : iterable of str or pathlib.Path, optional
+        The command's inputs, which the destination must not be.
+    force : bool, optional
+        Allow overwriting an existing SQLite file that is not an input.
+
+    Returns
+    -------
+    pathlib.Path
+        ``out`` as given (not resolved).
+
+    Raises
+    ------
+    SpecError
+        Always for ``-`` (no output here means stdout), a destination that resolves to one of
+        ``inputs`` or to a file SQLite keeps beside one (``-wal``, ``-shm``, ``-journal``,
+        ``.lock``), or an existing path that is not a regular file (a directory, a device, a
+        FIFO, a socket); unless ``force``, for any other existing SQLite file.
     """
     if str(out) == "-":
         raise SpecError(field, str(out), "stdout is not an output here; give a file path")
@@ -102,9 +141,26 @@ def guard_outputs(
     inputs: Iterable[str | Path] = (),
     force: bool = False,
 ) -> None:
-    """:func:`guard_output` for each of a command's outputs (``{field: path}``, ``None``
-    skipped), and no two of them the same file (same resolved path, or the same inode
-    through a hard link): the second would overwrite the first."""
+    """:func:`guard_output` for each of a command's outputs, and no two of them the same file.
+
+    Two outputs are the same file when they resolve to the same path or, existing, share an
+    inode through a hard link: the second would overwrite the first.
+
+    Parameters
+    ----------
+    outputs : mapping of str to str, pathlib.Path or None
+        ``{field: path}`` of the command's outputs; a ``None`` path is skipped.
+    inputs : iterable of str or pathlib.Path, optional
+        The command's inputs (see :func:`guard_output`).
+    force : bool, optional
+        Allow overwriting existing SQLite files (see :func:`guard_output`).
+
+    Raises
+    ------
+    SpecError
+        When :func:`guard_output` refuses one, or one is the same file as an earlier one (the
+        error names both fields).
+    """
     inputs = list(inputs)
     seen: dict[tuple, str] = {}
     for field, out in outputs.items():
@@ -135,9 +191,23 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
 
     The caller writes the whole output to the yielded path; the rename is atomic on POSIX, so
     readers see the old file or the new one, never a half-written one. On an exception the
-    temporary file is removed and ``path`` is untouched. Missing parent folders are created. A
-    symbolic link is followed (its target is replaced, the link stays); an existing path that
-    is not a regular file is refused (:class:`SpecError`, field ``output``), never replaced.
+    temporary file is removed and ``path`` is untouched. Missing parent folders are created.
+    The new file gets the old file's mode, or the mode a plain ``open`` would give.
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        The destination; a symbolic link is followed (its target is replaced, the link stays).
+
+    Yields
+    ------
+    pathlib.Path
+        The temporary file to write, in the destination's folder.
+
+    Raises
+    ------
+    SpecError
+        Field ``output``, when ``path`` exists and is not a regular file; it is never replaced.
     """
     path = Path(path).resolve()
     kind = file_kind(path)
@@ -159,7 +229,27 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
 
 
 def atomic_write(path: str | Path, data: str | bytes, encoding: str = "utf-8") -> Path:
-    """Write ``data`` to ``path`` atomically (see :func:`atomic_path`); returns ``path``."""
+    """Write ``data`` to ``path`` atomically (see :func:`atomic_path`).
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        The destination.
+    data : str or bytes
+        The whole content; text is encoded with ``encoding``, bytes are written as they are.
+    encoding : str, optional
+        The encoding of text ``data``.
+
+    Returns
+    -------
+    pathlib.Path
+        ``path``, as a :class:`~pathlib.Path` (not resolved).
+
+    Raises
+    ------
+    SpecError
+        When ``path`` exists and is not a regular file.
+    """
     with atomic_path(path) as tmp:
         if isinstance(data, bytes):
             tmp.write_bytes(data)

@@ -1,10 +1,10 @@
 """Resource limits, decided before any work starts: each one names itself and how to raise it.
 
-A spec is untrusted data. A 1 GB file, a YAML "billion laughs" of aliases, a document nested
-ten thousand levels deep or a horizon of 10⁶ (a CFTOC that would need terabytes) must end in
-one line naming the limit, not in a hung machine or a ``MemoryError`` deep inside CVXPY. Each
-limit has a default generous for hand-written models and an environment variable that raises
-it; it is read when checked, so a test or a session can change it without reloading anything.
+A spec is untrusted data, so its size, node count, nesting depth, expression length, horizon
+and the number of states of a store are bounded (docs/choices.md, "Resource limits"). Each
+:class:`Limit` has a default generous for hand-written models and an environment variable that
+raises it; it is read when checked, so a test or a session can change it without reloading
+anything.
 """
 
 from __future__ import annotations
@@ -17,7 +17,17 @@ from impc_framework.errors import LimitError
 
 @dataclass(frozen=True)
 class Limit:
-    """One resource limit: its environment variable, its default and what it bounds."""
+    """One resource limit: its environment variable, its default and what it bounds.
+
+    Parameters
+    ----------
+    variable : str
+        The environment variable that sets the limit (``IMPC_MAX_HORIZON``).
+    default : int
+        The limit when the variable is not set.
+    what : str
+        What is bounded, as the error message names it (``"horizon N"``).
+    """
 
     variable: str
     default: int
@@ -25,7 +35,13 @@ class Limit:
 
     @property
     def value(self) -> int:
-        """The limit in force: the environment variable when set to a positive integer."""
+        """The limit in force: the environment variable when set to a positive integer.
+
+        Raises
+        ------
+        LimitError
+            When the variable is set to anything but a positive integer.
+        """
         raw = os.environ.get(self.variable)
         if raw is None:
             return self.default
@@ -38,8 +54,23 @@ class Limit:
         return value
 
     def check(self, amount: int, field: str, value: object = None) -> None:
-        """Raise :class:`LimitError`, naming the limit and its variable, when ``amount`` exceeds
-        it."""
+        """Raise :class:`LimitError`, naming the limit and its variable, when ``amount`` exceeds it.
+
+        Parameters
+        ----------
+        amount : int
+            The size to check against the limit in force (:attr:`value`).
+        field : str
+            The spec field or argument the amount belongs to, named by the error.
+        value : object, optional
+            What the error shows as the offending value; ``amount`` when ``None``.
+
+        Raises
+        ------
+        LimitError
+            When ``amount`` exceeds the limit, or the limit's environment variable is not a
+            positive integer.
+        """
         limit = self.value
         if amount > limit:
             raise LimitError(

@@ -26,7 +26,14 @@ PACKAGES = (
 
 
 def versions() -> dict[str, str]:
-    """Installed versions of the packages a result depends on (``python`` included)."""
+    """Installed versions of the packages a result depends on (``python`` included).
+
+    Returns
+    -------
+    dict of str to str
+        ``python`` and each name of :data:`PACKAGES` mapped to its version, or to
+        ``"not installed"``.
+    """
     found = {"python": platform.python_version()}
     for name in PACKAGES:
         try:
@@ -48,7 +55,15 @@ def _cpu_model() -> str:
 
 
 def machine() -> dict[str, object]:
-    """Processor, core count, memory and OS of this machine."""
+    """Processor, core count, memory and OS of this machine.
+
+    Returns
+    -------
+    dict of str to object
+        ``cpu`` (the model name), ``cores``, ``memory_gib`` (physical memory in GiB, one
+        decimal; ``None`` where the system does not tell), ``system`` (OS and release),
+        ``machine`` (architecture) and ``hostname``.
+    """
     memory = None
     try:
         memory = round(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / 2**30, 1)
@@ -65,5 +80,11 @@ def machine() -> dict[str, object]:
 
 
 def now() -> str:
-    """UTC time stamp, ISO 8601."""
+    """UTC time stamp, ISO 8601.
+
+    Returns
+    -------
+    str
+        The current time in UTC to the second, e.g. ``2026-12-21T10:00:00+00:00``.
+    """
     return datetime.now(UTC).isoformat(timespec="seconds")

@@ -80,17 +80,26 @@ class Barrier:
 
     Parameters
     ----------
-    system
+    system : System
         The system whose state symbols ``h`` is written in.
-    h
+    h : casadi.SX
         CasADi expression of the state symbols (and of ``world.t`` and ``world.p``).
-    name
-        Label used in reports.
-    linearization
+    name : str
+        Label used in reports and in the CasADi functions' names.
+    linearization : {"tangent", "taylor"}
         ``tangent`` (supporting half-plane at the nearest boundary point; shapes only) or
         ``taylor`` (first-order expansion at the nominal state, for any ``h``).
-    world
+    index : (L,) ndarray of int or None, optional
+        The state indices of the linearization's gradient ``G``, in its column order (shapes
+        pass their position's); ``None``: the states ``h`` structurally depends on.
+    world : World or None, optional
         The time and parameter symbols ``h`` may use; a world without parameters by default.
+
+    Raises
+    ------
+    SpecError
+        For an unknown linearization, ``tangent`` on a barrier that is not a shape, or an
+        ``h`` that depends on no state.
     """
 
     kind = "expression"
@@ -151,11 +160,11 @@ class Barrier:
 
     @cached_property
     def self_linearization(self) -> ca.SX:
-        """``ψ̃_0(x | x)``: the linearization of :meth:`linearize` taken at ``x`` and evaluated
-        there, as an expression of the state, ``world.t`` and ``world.p``.
+        """``ψ̃_0(x | x)``: :meth:`linearize`'s affine function taken at ``x`` and evaluated there.
 
-        A Taylor expansion at its own point is ``h``; shapes with a tangent half-plane
-        override it. The trust region's merit is built from it (one CasADi call per merit).
+        An expression of the state, ``world.t`` and ``world.p``. A Taylor expansion at its own
+        point is ``h``; shapes with a tangent half-plane override it. The trust region's merit
+        is built from it (one CasADi call per merit).
         """
         return self.expr
 
@@ -176,8 +185,19 @@ class Barrier:
     ) -> np.ndarray:
         """True ``h(x_k, t_k, p)`` at states ``X: (K, n)`` → ``(K,)``.
 
-        ``times`` is one time or one per state (default 0), ``params`` one vector ``(n_p,)``
-        or one row per state ``(K, n_p)`` (default: the world's defaults).
+        Parameters
+        ----------
+        X : (K, n) ndarray
+            The states (one ``(n,)`` state is ``K = 1``).
+        times : float, (K,) ndarray or None, optional
+            One time or one per state, in s; ``None`` is 0.
+        params : (n_p,) or (K, n_p) ndarray or None, optional
+            One parameter vector or one row per state; ``None``: the world's defaults.
+
+        Returns
+        -------
+        (K,) ndarray
+            ``h`` at each state.
         """
         X = np.atleast_2d(X)
         K = X.shape[0]
@@ -191,11 +211,26 @@ class Barrier:
         times: np.ndarray | None = None,
         params: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
-        """Affine ``ψ̃_0(x) = G[k] · x[index] + e[k]`` at each nominal state ``Xbar: (K, n)``,
-        with the world at ``times[k]`` (default 0) and parameters ``params`` (default the
-        world's defaults).
+        """Affine ``ψ̃_0(x) = G[k] · x[index] + e[k]`` at each nominal state ``Xbar: (K, n)``.
 
-        Returns ``G: (K, len(index))`` and ``e: (K,)``.
+        The first-order Taylor expansion of ``h`` at ``x̄_k``, with the world at
+        ``times[k]``; shapes with ``tangent`` linearize to a supporting half-plane instead.
+
+        Parameters
+        ----------
+        Xbar : (K, n) ndarray
+            The nominal states.
+        times : (K,) ndarray or None, optional
+            The time of each row, in s; ``None`` is 0.
+        params : (n_p,) or (K, n_p) ndarray or None, optional
+            One parameter vector or one row per state; ``None``: the world's defaults.
+
+        Returns
+        -------
+        G : (K, L) ndarray
+            The gradient rows, ``L = len(index)``, columns in the order of :attr:`index`.
+        e : (K,) ndarray
+            The offsets.
         """
         K = Xbar.shape[0]
         if K not in self._taylor_maps:
@@ -206,7 +241,15 @@ class Barrier:
         return G, e
 
     def describe(self) -> dict[str, object]:
-        """A JSON-ready description for reports."""
+        """A JSON-ready description for reports.
+
+        Returns
+        -------
+        dict of str to object
+            ``type``, ``name``, ``h`` (the expression's text), ``linearization`` and
+            ``time_varying``; shapes add their geometry (numbers at ``t = 0``, or the
+            expressions as written when it moves) and ``position``.
+        """
         return {
             "type": self.kind,
             "name": self.name,
@@ -222,7 +265,35 @@ class Shape(Barrier):
     Subclasses pass their geometry as CasADi columns (``fields``) and implement
     :meth:`_expression` (the symbolic ``h``), :meth:`_invalid` (which evaluated geometries
     are invalid) and :meth:`_supporting` (the half-planes at nominal positions). Geometry that
-    moves is checked every time it is evaluated, constant geometry once.
+    moves is checked every time it is evaluated, constant geometry once. A subclass that sets
+    ``kind`` is registered in :data:`SHAPES` under it.
+
+    Parameters
+    ----------
+    system : System
+        The system whose states hold the position.
+    position : sequence of str
+        The states of the position ``p`` the geometry is drawn in, in the order of its
+        coordinates.
+    fields : Mapping[str, casadi.SX]
+        The geometry by spec key, each a CasADi column of numbers or expressions of ``t`` and
+        the parameters.
+    raw : Mapping[str, object]
+        The geometry as given, by the same keys, for error messages and :meth:`describe`.
+    name : str
+        Label used in reports.
+    linearization : {"tangent", "taylor"}
+        ``tangent``: the supporting half-plane at the boundary point nearest the nominal
+        position (Eq. (19) for the circle); ``taylor``: the first-order expansion of ``h``.
+    world : World or None
+        The time and parameter symbols the geometry may use; ``None`` for a world without
+        parameters.
+
+    Raises
+    ------
+    SpecError
+        For a position that names no state or an unknown one, or geometry that is invalid at
+        ``t = 0`` with the default parameters (including numbers beyond ±1e15).
     """
 
     _scalars: tuple[str, ...] = ()  # fields that are one number, evaluated as ``(K,)``
@@ -269,10 +340,25 @@ class Shape(Barrier):
     ) -> dict[str, np.ndarray]:
         """The geometry at ``times: (K,)``: each field as an array ``(K, *field shape)``.
 
+        Parameters
+        ----------
+        times : (K,) ndarray
+            The times, in s (a scalar is one time).
+        params : (n_p,) or (K, n_p) ndarray or None, optional
+            One parameter vector or one row per time; ``None``: the world's defaults.
+
+        Returns
+        -------
+        dict of str to ndarray
+            Each field by spec key: ``(K,)`` for a number (a radius, an offset, an angle),
+            ``(K, L)`` for a vector, ``(K, M, 2)`` for a polygon's vertices
+            (counter-clockwise). Constant geometry is broadcast (read-only).
+
         Raises
         ------
         SpecError
-            Naming the field and the first time at which the geometry is invalid.
+            Naming the field and the first time at which the geometry is invalid (or beyond
+            ±1e15).
         """
         times = np.atleast_1d(np.asarray(times, dtype=float))
         K = times.size
@@ -335,20 +421,57 @@ class Shape(Barrier):
     def outline(
         self, geometry: Mapping[str, np.ndarray], box: tuple[float, float, float, float]
     ) -> tuple[str, tuple, dict[str, Any]] | None:
-        """How the unsafe set of one instant's ``geometry`` is drawn in the plane of
-        :attr:`position`: ``(name, args, kwargs)`` of the matplotlib patch
-        (``matplotlib.patches.<name>(*args, **kwargs)``), or ``None`` when nothing of it
-        lies in ``box = (x_min, x_max, y_min, y_max)``."""
+        """How the unsafe set of one instant's ``geometry`` is drawn in its plane.
+
+        The plane is that of :attr:`position`.
+
+        Parameters
+        ----------
+        geometry : Mapping[str, ndarray]
+            One instant's geometry: each field of :meth:`geometry` at one row.
+        box : tuple of (float, float, float, float)
+            The view ``(x_min, x_max, y_min, y_max)``; an unbounded set is clipped to it.
+
+        Returns
+        -------
+        tuple of (str, tuple, dict) or None
+            ``(name, args, kwargs)`` of the matplotlib patch
+            (``matplotlib.patches.<name>(*args, **kwargs)``), or ``None`` when nothing of it
+            lies in ``box``.
+        """
         raise NotImplementedError
 
     def extent(self, geometry: Mapping[str, np.ndarray]) -> np.ndarray | None:
-        """Corners ``(2, 2)`` (min, max) of the unsafe set's bounding box in the plane of
-        :attr:`position`, or ``None`` for an unbounded set."""
+        """Corners ``(2, 2)`` (min, max) of the unsafe set's bounding box in its plane.
+
+        The plane is that of :attr:`position`.
+
+        Parameters
+        ----------
+        geometry : Mapping[str, ndarray]
+            One instant's geometry (see :meth:`outline`).
+
+        Returns
+        -------
+        (2, 2) ndarray or None
+            Row 0 the lower corner, row 1 the upper; ``None`` for an unbounded set.
+        """
         return None
 
     def anchor(self, geometry: Mapping[str, np.ndarray]) -> np.ndarray | None:
-        """Where a label of the drawn set goes ``(2,)``: its centre; ``None`` for a set without
-        one (a half-plane)."""
+        """Where a label of the drawn set goes: its centre.
+
+        Parameters
+        ----------
+        geometry : Mapping[str, ndarray]
+            One instant's geometry (see :meth:`outline`).
+
+        Returns
+        -------
+        (2,) ndarray or None
+            The centre (a polygon's: the mean of its vertices); ``None`` for a set without
+            one (a half-plane).
+        """
         return None
 
     def _fail(self, key: str, value: object, message: str) -> SpecError:
@@ -360,8 +483,32 @@ class Shape(Barrier):
         times: np.ndarray | None = None,
         params: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
-        """Supporting half-planes at the nominal positions, with each row's geometry at its
-        time; ``taylor`` expands ``h`` instead."""
+        """Supporting half-planes at the nominal positions, each row's geometry at its time.
+
+        With ``linearization: taylor`` this is :meth:`Barrier.linearize`. Constant geometry
+        ignores ``times`` and ``params``.
+
+        Parameters
+        ----------
+        Xbar : (K, n) ndarray
+            The nominal states.
+        times : (K,) ndarray or None, optional
+            The time of each row, in s; ``None`` is 0.
+        params : (n_p,) or (K, n_p) ndarray or None, optional
+            One parameter vector or one row per state; ``None``: the world's defaults.
+
+        Returns
+        -------
+        G : (K, L) ndarray
+            The half-planes' normals (scaled), ``L = len(position)``.
+        e : (K,) ndarray
+            Their offsets: ``ψ̃_0(x) = G[k] · x[index] + e[k]``.
+
+        Raises
+        ------
+        SpecError
+            When moving geometry is invalid at one of the times.
+        """
         if self.linearization == "taylor":
             return super().linearize(Xbar, times, params)
         if not self.geometry_varies:
@@ -381,7 +528,35 @@ class Shape(Barrier):
 
 
 class Circle(Shape):
-    """``h = ‖p − c‖² − r²``: outside a disc (or ball) of radius ``r`` around ``c``."""
+    """``h = ‖p − c‖² − r²``: outside a disc (or ball) of radius ``r`` around ``c``.
+
+    Its tangent linearization is Eq. (19): the half-plane through the boundary point nearest
+    the nominal position.
+
+    Parameters
+    ----------
+    system : System
+        The system whose states hold the position.
+    center : sequence of (float or casadi.SX)
+        The centre ``c``, one entry per coordinate of ``position``; numbers or expressions
+        of ``t`` and the parameters.
+    radius : float or casadi.SX
+        The radius ``r`` > 0, a number or an expression.
+    position : sequence of str
+        The states of the position ``p`` (any number of them).
+    name : str
+        Label used in reports.
+    linearization : {"tangent", "taylor"}, optional
+        The tangent half-plane (Eq. (19)), or the Taylor expansion of ``h``.
+    world : World or None, optional
+        The symbols the geometry may use.
+
+    Raises
+    ------
+    SpecError
+        For a centre of the wrong length, a radius that is not positive, or non-finite
+        geometry.
+    """
 
     kind = "circle"
     spec_keys = ("center", "radius")
@@ -472,7 +647,36 @@ def _rotations(angle: np.ndarray | float) -> np.ndarray:
 
 
 class Ellipse(Shape):
-    """``h = (d₁/a)² + (d₂/b)² − 1`` with ``d = R(−angle)(p − c)``: outside an ellipse."""
+    """``h = (d₁/a)² + (d₂/b)² − 1`` with ``d = R(−angle)(p − c)``: outside an ellipse.
+
+    Its tangent linearization is the half-plane ``∇h(p̃)ᵀ(p − p̃) / 2`` at the boundary point
+    ``p̃`` nearest the nominal position (:meth:`nearest_boundary_point`).
+
+    Parameters
+    ----------
+    system : System
+        The system whose states hold the position.
+    center : sequence of (float or casadi.SX)
+        The centre ``c``, two entries.
+    semi_axes : sequence of (float or casadi.SX)
+        The semi-axes ``(a, b)`` > 0, along the ellipse's own axes.
+    position : sequence of str
+        The two states of the position ``p``.
+    angle : float or casadi.SX, optional
+        The rotation of the first axis from the first coordinate, in rad.
+    name : str
+        Label used in reports.
+    linearization : {"tangent", "taylor"}, optional
+        The tangent half-plane, or the Taylor expansion of ``h``.
+    world : World or None, optional
+        The symbols the geometry may use.
+
+    Raises
+    ------
+    SpecError
+        For a position of other than 2 states, entries of the wrong length, a semi-axis
+        that is not positive, or non-finite geometry.
+    """
 
     kind = "ellipse"
     spec_keys = ("center", "semi_axes", "angle")
@@ -558,8 +762,21 @@ class Ellipse(Shape):
         """Boundary points nearest to positions ``P: (K, 2)``, by a safeguarded Newton solve.
 
         In the ellipse frame the nearest point is ``a_i² y_i / (t + a_i²)`` where ``t`` solves
-        ``Σ (a_i y_i / (t + a_i²))² = 1``, a convex decreasing function of ``t > −min a_i²``.
-        ``geometry`` gives each row's ellipse (default: the one at ``t = 0``).
+        ``Σ (a_i y_i / (t + a_i²))² = 1``, a convex decreasing function of ``t > −min a_i²``
+        (at most 60 Newton steps, each kept above that pole).
+
+        Parameters
+        ----------
+        P : (K, 2) ndarray
+            The positions.
+        geometry : Mapping[str, ndarray] or None, optional
+            Each row's ellipse, as :meth:`geometry` returns it, or one ellipse for all rows;
+            ``None``: the one at ``t = 0`` with the default parameters.
+
+        Returns
+        -------
+        (K, 2) ndarray
+            The nearest boundary points.
         """
         geometry = geometry or self._static
         C, axes = geometry["center"], geometry["semi_axes"]
@@ -619,6 +836,21 @@ def clip_halfplane(
     """The polygon ``{p ∈ box : normal·p − offset ≤ 0}`` (the unsafe side), ``(V, 2)``.
 
     One Sutherland–Hodgman pass of the box's corners against the line ``h = 0``.
+
+    Parameters
+    ----------
+    box : tuple of (float, float, float, float)
+        ``(x_min, x_max, y_min, y_max)``.
+    normal : (2,) ndarray
+        The half-plane's normal ``n`` (pointing to the safe side).
+    offset : float
+        Its offset: ``h = n · p − offset``.
+
+    Returns
+    -------
+    (V, 2) ndarray
+        The vertices in the box's order (counter-clockwise); ``V < 3`` when the unsafe side
+        misses the box.
     """
     x0, x1, y0, y1 = box
     corners = np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]])
@@ -634,7 +866,31 @@ def clip_halfplane(
 
 
 class Halfspace(Shape):
-    """``h = normal · p − offset``: already affine, so every linearization is exact."""
+    """``h = normal · p − offset``: already affine, so every linearization is exact.
+
+    Parameters
+    ----------
+    system : System
+        The system whose states hold the position.
+    normal : sequence of (float or casadi.SX)
+        The normal ``n``, one entry per coordinate of ``position``, not zero; it points to
+        the safe side.
+    offset : float or casadi.SX
+        The offset.
+    position : sequence of str
+        The states of the position ``p`` (any number of them).
+    name : str
+        Label used in reports.
+    linearization : {"tangent", "taylor"}, optional
+        Either gives ``h`` itself.
+    world : World or None, optional
+        The symbols the geometry may use.
+
+    Raises
+    ------
+    SpecError
+        For a normal of the wrong length or zero, or non-finite geometry.
+    """
 
     kind = "halfspace"
     spec_keys = ("normal", "offset")
@@ -705,18 +961,18 @@ def polygon_projection(P: np.ndarray, V: np.ndarray) -> tuple[np.ndarray, np.nda
 
     Parameters
     ----------
-    P : (K, 2)
+    P : (K, 2) ndarray
         Positions.
-    V : (K, M, 2) or (M, 2)
-        Each row's polygon, vertices counter-clockwise.
+    V : (K, M, 2) or (M, 2) ndarray
+        Each row's polygon, or one for all rows, vertices counter-clockwise.
 
     Returns
     -------
-    nearest : (K, 2)
+    nearest : (K, 2) ndarray
         The boundary point nearest each position.
-    distance : (K,)
+    distance : (K,) ndarray
         Signed distance, positive outside.
-    normal : (K, 2)
+    normal : (K, 2) ndarray
         Unit outward normal of a supporting line through ``nearest``: the direction from
         ``nearest`` to an outside position, else the outward normal of the nearest edge.
     """
@@ -741,15 +997,35 @@ def polygon_projection(P: np.ndarray, V: np.ndarray) -> tuple[np.ndarray, np.nda
 
 
 class Polygon(Shape):
-    """Outside a convex polygon: ``h`` is the signed distance to its boundary (positive
-    outside).
+    """Outside a convex polygon: ``h`` is the signed distance to its boundary (positive outside).
 
     The linearization is the supporting half-plane ``n · (p − p̃)`` at the boundary point
     ``p̃`` nearest the nominal position, as the circle's tangent line of Eq. (19)
     generalizes; it equals ``h`` at the nominal position and lies below it everywhere
     (``h`` is convex outside and the half-plane supports the polygon).
-    Vertices are given in either orientation; they may be expressions of ``t`` and the
-    parameters, and must stay a convex polygon (checked whenever they are evaluated).
+
+    Parameters
+    ----------
+    system : System
+        The system whose states hold the position.
+    vertices : sequence of [x, y] pairs of (float or casadi.SX)
+        At least 3 corners, in either orientation (the one at ``t = 0`` decides for all
+        times); numbers or expressions of ``t`` and the parameters. They must stay a convex
+        polygon without repeated or collinear points (checked whenever they are evaluated).
+    position : sequence of str
+        The two states of the position ``p``.
+    name : str
+        Label used in reports.
+    linearization : {"tangent", "taylor"}, optional
+        The supporting half-plane, or the Taylor expansion of ``h``.
+    world : World or None, optional
+        The symbols the geometry may use.
+
+    Raises
+    ------
+    SpecError
+        For a position of other than 2 states, fewer than 3 vertices, a vertex that is not a
+        pair of finite numbers or expressions, or corners that are not a convex polygon.
     """
 
     kind = "polygon"
@@ -910,8 +1186,30 @@ def relative_degree(
 
     The smallest ``m`` with ``∂h(f̄^{m−1}(f(x, u)), t + m·Δt)/∂u ≢ 0``, where
     ``f̄(x) = f(x, 0)``: step ``m`` of the chain sees the world ``m`` steps later, and time and
-    the parameters are probed as free values like the state.
-    Raises :class:`SpecError` when ``u`` never appears within ``2n + 2`` steps.
+    the parameters are probed as free values like the state. A derivative counts as zero when
+    it is structurally zero or vanishes (to 1e-10) at 8 random points.
+
+    Parameters
+    ----------
+    system : System
+        The discrete-time system (its integrator matters: docs/choices.md, "Relative degree
+        is that of the discrete-time model").
+    h : casadi.SX
+        The barrier, an expression of the state symbols, ``world.t`` and ``world.p``.
+    field : str, optional
+        The spec field of the barrier, for the error.
+    world : World or None, optional
+        The symbols of time and the parameters ``h`` may use.
+
+    Returns
+    -------
+    int
+        The relative degree ``m ≥ 1``.
+
+    Raises
+    ------
+    SpecError
+        When ``u`` never appears within ``2n + 2`` steps.
     """
     world = world if world is not None else World()
     rng = np.random.default_rng(0)
@@ -932,18 +1230,24 @@ class Model:
 
     Parameters
     ----------
-    system
+    system : System
         The dynamics and bounds.
-    barriers
-        Any number of barriers; each must have a finite relative degree.
-    declared_degrees
+    barriers : sequence of Barrier
+        Any number of barriers, with distinct names; each must have a finite relative degree.
+    declared_degrees : sequence of (int or None) or None, optional
         Optional declared relative degree per barrier (``None`` entries are not checked);
         a declared value that disagrees with Def. 1 is an error.
-    name
+    name : str, optional
         Label for reports.
-    world
+    world : World or None, optional
         Time and run-time parameters the barriers (and references) may use; every barrier
         must share it or use none of its parameters.
+
+    Raises
+    ------
+    SpecError
+        For repeated barrier names, a barrier with parameters of another world, a barrier
+        whose relative degree is not finite, or a declared degree that disagrees.
     """
 
     def __init__(
@@ -993,8 +1297,20 @@ class Model:
     ) -> np.ndarray:
         """True ``h(x_k, t_k, p)`` of every barrier at states ``X: (K, n)`` → ``(K, n_barriers)``.
 
-        ``times``: one time or one per state (default 0); ``params``: ``(n_p,)`` or
-        ``(K, n_p)`` (default: the world's defaults).
+        Parameters
+        ----------
+        X : (K, n) ndarray
+            The states (one ``(n,)`` state is ``K = 1``).
+        times : float, (K,) ndarray or None, optional
+            One time or one per state, in s; ``None`` is 0.
+        params : (n_p,) or (K, n_p) ndarray or None, optional
+            The model world's parameters; a barrier of another world (without parameters)
+            gets its own defaults. ``None``: the world's defaults.
+
+        Returns
+        -------
+        (K, n_barriers) ndarray
+            ``h`` of each barrier (columns in the order of :attr:`barriers`).
         """
         X = np.atleast_2d(X)
         if not self.barriers:

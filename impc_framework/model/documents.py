@@ -114,11 +114,27 @@ def _measure(data: Any, origin: str) -> None:
 def load_document(path: Path) -> Any:
     """The parsed document of a ``.yaml``/``.yml``/``.toml`` file, every limit checked.
 
+    Parameters
+    ----------
+    path : pathlib.Path
+        The file; a ``.toml`` suffix (any case) is read as TOML, anything else as YAML.
+
+    Returns
+    -------
+    Any
+        The document as plain data: mappings with string keys, lists, strings, numbers,
+        booleans (and ``None`` in YAML).
+
     Raises
     ------
     SpecError
-        Naming the path: too large, not UTF-8, malformed, duplicate or non-string keys, too
-        many values after alias expansion, nested too deeply, or unreadable (``OSError``).
+        Naming the path: unreadable (``OSError``), not UTF-8, malformed (duplicate or
+        non-string keys and tags that are not plain data included), nested too deeply for the
+        parser, or containing a cyclic alias.
+    LimitError
+        Naming the path: larger than :data:`~impc_framework.limits.SPEC_BYTES`, more values
+        after alias expansion than :data:`~impc_framework.limits.SPEC_NODES`, or nested
+        deeper than :data:`~impc_framework.limits.SPEC_DEPTH`.
     """
     kind = "TOML" if path.suffix.lower() == ".toml" else "YAML"
     try:
@@ -153,8 +169,30 @@ def load_document(path: Path) -> Any:
 
 
 def check_keys(data: Any, allowed: set[str], field: str, required: Sequence[str] = ()) -> dict:
-    """``data`` as a dict, refused (naming ``field``) unless it is a mapping with only
-    ``allowed`` keys and every ``required`` one."""
+    """``data`` as a dict, if it is a mapping with only ``allowed`` keys and every ``required`` one.
+
+    Parameters
+    ----------
+    data : Any
+        A section of the document.
+    allowed : set of str
+        The keys it may have.
+    field : str
+        The section's spec field, for the error.
+    required : sequence of str, optional
+        The keys it must have.
+
+    Returns
+    -------
+    dict
+        A shallow copy of ``data``.
+
+    Raises
+    ------
+    SpecError
+        Naming ``field``, when ``data`` is not a mapping, has a key outside ``allowed``, or
+        lacks a required key.
+    """
     if not isinstance(data, Mapping):
         raise SpecError(field, data, "must be a mapping")
     unknown = sorted(set(data) - allowed, key=repr)

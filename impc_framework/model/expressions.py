@@ -91,6 +91,18 @@ def rename_names(text: str | int | float, mapping: Mapping[str, str]) -> str | i
 
     Token by token, so a name inside a longer one (``x`` in ``xv``) is never touched; call it
     on text :func:`parse_expression` accepted (it does not check the grammar itself).
+
+    Parameters
+    ----------
+    text : str or int or float
+        The expression, or a number.
+    mapping : Mapping[str, str]
+        Old name to new name; names not in it are kept.
+
+    Returns
+    -------
+    str or int or float
+        The renamed expression, spacing kept as written; a number unchanged.
     """
     if not isinstance(text, str):
         return text
@@ -123,8 +135,11 @@ def parse_expression(
     Raises
     ------
     SpecError
-        If `text` is not a finite number or a string of the grammar above; the message names
-        the offending piece.
+        If `text` is not a finite number or a string of the grammar above, changes under
+        Unicode NFKC, nests more than 200 operations deep, or has a constant part that
+        evaluates to NaN or ±inf (``10^400``, ``1/0``); the message names the offending piece.
+    LimitError
+        If `text` is longer than :data:`~impc_framework.limits.EXPRESSION_CHARS`.
     """
 
     def fail(message: str) -> SpecError:

@@ -1,14 +1,10 @@
-"""Numbers that stay numbers: ``h``, its gradient, the dynamics' Jacobians and the references
-finite and of bounded size where the controller will evaluate them.
+"""Numbers that stay numbers: ``h``, its gradient, the dynamics' Jacobians and the references.
 
-Finite inputs can still overflow. A circle centred at ``1.0e200`` squares to ``h = inf``: every
-step "converged" with ``u = 0`` and the summary said "inf (safe)"; a centre from ``1e100`` to
-``1e154`` gave QP data the solvers squared into ``inf`` ("non-finite QP data: l[21] = nan").
-A barrier undefined at the initial state (``sqrt(x) + 1`` at ``x = −3``) was NaN, which no
-comparison calls negative. Every number of a spec or a caller that reaches the QP goes through
-the functions checked here, so evaluating them at the points the controller will use (the
-initial state and a rollout over the horizon when a spec is loaded; the state and the horizon's
-last time at each step) finds the offending field before any work.
+:func:`check_numbers` evaluates them where the controller will (the initial state and a rollout
+over the horizon when a spec is loaded, :func:`check_spec_numbers`; the state and the horizon's
+last time at each step) and names the offending field when one is NaN, ±inf or beyond
+±:data:`~impc_framework.validate.MAX_MAGNITUDE`, before any work (docs/choices.md, "Finite
+numbers").
 """
 
 from __future__ import annotations
@@ -46,14 +42,39 @@ def check_numbers(
     *,
     varying_only: bool = False,
 ) -> None:
-    """Raise :class:`SpecError` naming the field when ``h``, ``∂h/∂x``, the references or the
-    dynamics' Jacobians are NaN, ±inf or beyond ±:data:`MAX_MAGNITUDE` at the states
-    ``X: (K, n)``, times ``times: (K,)`` (s) and parameters ``params: (n_p,)``.
+    """Raise :class:`SpecError` naming the field when a number the QP will use is not finite.
 
-    ``U: (K, q)`` are the inputs at which the dynamics are checked (``None``: not checked).
-    ``varying_only`` checks only the barriers and references that depend on time or the
-    parameters (a controller's step: the rest were checked when the spec was loaded, and the
-    QP data check sees them at every state).
+    Checked, in this order: the states themselves, the dynamics' Jacobians, each barrier's
+    ``h``, ``∂h/∂x`` and linearization offset (Eq. (19)), and the references; "not finite"
+    means NaN, ±inf or beyond ±:data:`~impc_framework.validate.MAX_MAGNITUDE`.
+
+    Parameters
+    ----------
+    model : Model
+        The model whose barriers and dynamics are evaluated.
+    reference : Reference
+        The target and input reference.
+    X : (K, n) ndarray
+        The states (a single ``(n,)`` state is taken as ``K = 1``).
+    times : (K,) ndarray
+        The time of each state, in s.
+    params : (n_p,) ndarray
+        The world's parameter values; they reach only the barriers of ``model.world``.
+    U : (K, q) ndarray or None, optional
+        The inputs at which the dynamics' Jacobians are checked, at ``X[:len(U)]``; ``None``
+        does not check them.
+    varying_only : bool, optional
+        Check only the expression barriers and references that depend on time or the
+        parameters, with each barrier's ``h`` taken from its linearization (a controller's
+        step: the rest were checked when the spec was loaded, and the QP data check sees them
+        at every state). Shapes are skipped: their geometry is checked wherever it is
+        evaluated.
+
+    Raises
+    ------
+    SpecError
+        Field ``system.dynamics`` (a state or a Jacobian), ``barriers[i]`` or ``mpc.target`` /
+        ``mpc.input_ref``, with the time and state where it first fails.
     """
     X = np.atleast_2d(np.asarray(X, dtype=float))
     times = np.asarray(times, dtype=float)
@@ -120,8 +141,28 @@ def check_numbers(
 
 
 def check_spec_numbers(model: Model, reference: Reference, x0: np.ndarray, horizon: int) -> None:
-    """:func:`check_numbers` at ``x0`` and along the rollout of the input reference over
-    ``horizon`` steps from ``t = 0`` with the parameters' defaults (a spec being loaded)."""
+    """:func:`check_numbers` at ``x0`` and along the input reference's rollout (a spec loading).
+
+    The rollout applies the input reference over ``horizon`` steps from ``t = 0``, with the
+    world's default parameters; ``x0`` alone is checked first, the rollout being only as
+    finite as the input reference is.
+
+    Parameters
+    ----------
+    model : Model
+        The model being loaded.
+    reference : Reference
+        Its target and input reference.
+    x0 : (n,) ndarray
+        The initial state.
+    horizon : int
+        The horizon ``N``; the rollout has ``N + 1`` states.
+
+    Raises
+    ------
+    SpecError
+        As :func:`check_numbers`, naming the field.
+    """
     system, world = model.system, model.world
     times = system.dt * np.arange(horizon + 1)
     _, input_ref = reference.evaluate(times, world.defaults)

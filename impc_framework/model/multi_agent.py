@@ -1,19 +1,17 @@
 """Many robots from one: the ``agents`` block of a spec, expanded into an ordinary spec document.
 
 A spec's ``system`` describes one robot; ``agents`` lists several copies of it (``members``, or
-a generator such as ``antipodal``) and a ``separation`` between every two of them. The
-expansion writes the document a user would write by hand: the stacked system (agent ``i``'s
-states and inputs renamed ``x_i``, ``u_i``), one barrier per pair
+a generator such as ``antipodal``) and a ``separation`` between every two of them.
+:func:`expand_agents` writes the document a user would write by hand: the stacked system
+(agent ``i``'s states and inputs renamed ``x_i``, ``u_i``), one barrier per pair
 
     h_ij = ‖p_i − p_j‖² − (2r)²    (a disc of radius r around each agent's position p)
 
 the spec's barriers (obstacles) once per agent, the weights block-diagonal, the targets and
 initial states stacked. The layers below see a spec like any other; only :class:`AgentLayout`
 (``Spec.agents``) remembers where each agent lives, for plots, summaries and the JSON record.
-
-Names are substituted token by token (:func:`rename_names`) after the whitelist parser
-accepted every expression (:func:`parse_expression`), so nothing is evaluated and a name
-inside a longer one is never touched.
+Names are renamed token by token, after the whitelist parser accepted every expression
+(docs/choices.md, "Renaming agents' names").
 """
 
 from __future__ import annotations
@@ -52,11 +50,28 @@ there and stays. Each position is moved by a seeded random offset of at most thi
 class AgentLayout:
     """Where each agent lives in the stacked spec.
 
-    ``states[i]`` and ``inputs[i]`` are agent ``i``'s slices of the stacked state and input;
-    ``position[i]`` its position's indices in the stacked state; ``separation`` the least
-    allowed distance between two positions (twice the radius); ``pairs`` the agent pairs in
-    the order of their barriers ``pair_barriers``; ``distance[i]`` agent ``i``'s indices of
-    ``mpc.distance_states``. Agents are numbered from 1 in names, from 0 here.
+    Agents are numbered from 1 in names, from 0 here.
+
+    Parameters
+    ----------
+    count : int
+        The number of agents.
+    states : tuple of slice
+        ``states[i]``: agent ``i``'s slice of the stacked state.
+    inputs : tuple of slice
+        ``inputs[i]``: agent ``i``'s slice of the stacked input.
+    position : tuple of tuple of int
+        ``position[i]``: the indices of agent ``i``'s position in the stacked state.
+    radius : float
+        The radius ``r`` (m) of the disc around each agent; two positions stay
+        :attr:`separation` ``= 2r`` apart.
+    pairs : tuple of (int, int)
+        The agent pairs ``(i, j)``, ``i < j``, in the order of their barriers.
+    pair_barriers : tuple of str
+        The names of the pairs' separation barriers (``separation_1_2``, …).
+    distance : tuple of tuple of int
+        ``distance[i]``: agent ``i``'s indices of ``mpc.distance_states`` in the stacked
+        state.
     """
 
     count: int
@@ -74,30 +89,89 @@ class AgentLayout:
         return 2.0 * self.radius
 
     def positions(self, X: np.ndarray) -> np.ndarray:
-        """Every agent's position ``(K, count, dim)`` at stacked states ``X: (K, n)``."""
+        """Every agent's position ``(K, count, dim)`` at stacked states ``X: (K, n)``.
+
+        Parameters
+        ----------
+        X : (K, n) ndarray
+            Stacked states (one ``(n,)`` state is ``K = 1``).
+
+        Returns
+        -------
+        (K, count, dim) ndarray
+            The positions, ``dim`` coordinates each.
+        """
         X = np.atleast_2d(X)
         return np.stack([X[:, list(p)] for p in self.position], axis=1)
 
     def pairwise_distances(self, X: np.ndarray) -> np.ndarray:
-        """``‖p_i − p_j‖`` of every pair ``(K, pairs)`` at stacked states ``X: (K, n)``."""
+        """``‖p_i − p_j‖`` of every pair ``(K, pairs)`` at stacked states ``X: (K, n)``.
+
+        Parameters
+        ----------
+        X : (K, n) ndarray
+            Stacked states (one ``(n,)`` state is ``K = 1``).
+
+        Returns
+        -------
+        (K, len(pairs)) ndarray
+            The distances, in the order of :attr:`pairs`.
+        """
         P = self.positions(X)
         i, j = np.array(self.pairs, dtype=int).reshape(-1, 2).T
         return np.linalg.norm(P[:, i] - P[:, j], axis=2)
 
     def min_pairwise_distance(self, X: np.ndarray) -> float:
-        """The smallest distance between two agents over the states ``X: (K, n)``."""
+        """The smallest distance between two agents over the states ``X: (K, n)``.
+
+        Parameters
+        ----------
+        X : (K, n) ndarray
+            Stacked states.
+
+        Returns
+        -------
+        float
+            The smallest pairwise distance; ``inf`` for a single agent.
+        """
         D = self.pairwise_distances(X)
         return float(D.min()) if D.size else math.inf
 
     def final_distances(self, x: np.ndarray, target: np.ndarray) -> tuple[float, ...]:
-        """Each agent's distance to its target over its ``mpc.distance_states``."""
+        """Each agent's distance to its target over its ``mpc.distance_states``.
+
+        Parameters
+        ----------
+        x : (n,) ndarray
+            A stacked state (the final one).
+        target : (n,) ndarray
+            The stacked target.
+
+        Returns
+        -------
+        tuple of float
+            ``‖x_d − target_d‖`` per agent, over its :attr:`distance` indices.
+        """
         return tuple(
             float(np.linalg.norm(np.asarray(x)[list(d)] - np.asarray(target)[list(d)]))
             for d in self.distance
         )
 
     def describe(self, states: Sequence[str]) -> dict[str, Any]:
-        """JSON-ready: each agent's slice of the state and input and its position's names."""
+        """JSON-ready: each agent's slice of the state and input and its position's names.
+
+        Parameters
+        ----------
+        states : sequence of str
+            The stacked system's state names.
+
+        Returns
+        -------
+        dict of str to Any
+            ``count``, ``radius``, ``separation``, ``members`` (per agent: ``states`` and
+            ``inputs`` as ``[start, stop]``, ``position`` as state names) and
+            ``pair_barriers``.
+        """
         return {
             "count": self.count,
             "radius": self.radius,
@@ -118,6 +192,18 @@ def agent_name(name: str, agent: int) -> str:
     """Agent ``agent``'s (from 1) copy of a state, input or barrier name: ``x`` → ``x_2``.
 
     The suffix after the last underscore is the agent, so two different names never meet.
+
+    Parameters
+    ----------
+    name : str
+        The one-robot name.
+    agent : int
+        The agent's number, from 1.
+
+    Returns
+    -------
+    str
+        ``f"{name}_{agent}"``.
     """
     return f"{name}_{agent}"
 
@@ -247,14 +333,20 @@ def expand_agents(
 
     Parameters
     ----------
-    document
+    document : Mapping[str, Any]
         A spec document with an ``agents`` block; its ``system``, ``barriers``, ``mpc``
         (``target``, weights, ``distance_states``) and ``simulation.initial_state`` are one
         robot's.
-    origin
+    origin : str
         Where the document came from (a path resolves ``agents.model`` files beside it).
-    read
+    read : callable
         Reads a spec source into ``(document, origin)`` (:func:`read_spec`).
+
+    Returns
+    -------
+    tuple of (dict of str to Any, AgentLayout)
+        The stacked document (named ``<count>_agents`` unless it has a name) and the layout
+        of the agents in it.
 
     Raises
     ------

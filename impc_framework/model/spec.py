@@ -77,10 +77,32 @@ _EXPRESSION = "expression"
 class Spec:
     """A resolved spec: what :class:`IterativeMPC` and :func:`simulate` need.
 
-    ``initial_state: (n,)``; ``steps`` time steps of closed loop; ``solver`` a plugin name;
-    ``solver_options`` overrides of that plugin's options (the spec's ``solver.options``),
-    validated by the plugin when a controller is built; ``agents`` where each agent lives when
-    the spec was expanded from an ``agents`` block.
+    Made by :func:`load_spec`; frozen.
+
+    Parameters
+    ----------
+    name : str
+        The spec's name (the model's).
+    model : Model
+        The system, its barriers and its world.
+    mpc : MPCConfig
+        The CFTOC and the iteration around it.
+    initial_state : (n,) ndarray
+        The closed loop's first state.
+    steps : int
+        Time steps of closed loop.
+    solver : str
+        The QP solver plugin's name.
+    source : str
+        Where the spec came from: a file path or ``<mapping>``.
+    reference : Reference or None, optional
+        The target and input reference as expressions of time and the parameters; ``None``
+        uses ``mpc.target`` and ``mpc.input_ref``.
+    solver_options : Mapping[str, Any], optional
+        Overrides of that plugin's options (the spec's ``solver.options``), validated by the
+        plugin when a controller is built.
+    agents : AgentLayout or None, optional
+        Where each agent lives, when the spec was expanded from an ``agents`` block.
     """
 
     name: str
@@ -95,8 +117,27 @@ class Spec:
     agents: AgentLayout | None = None
 
     def with_mpc(self, **changes: Any) -> Spec:
-        """A copy with MPC fields changed (validated again); a new ``target`` or ``input_ref``
-        (numbers) replaces that part of a time-varying reference."""
+        """A copy with MPC fields changed (validated again).
+
+        A new ``target`` or ``input_ref`` (numbers) replaces that part of a time-varying
+        reference.
+
+        Parameters
+        ----------
+        **changes : Any
+            New values of :class:`MPCConfig` fields, in their resolved form (matrices,
+            tuples, config objects).
+
+        Returns
+        -------
+        Spec
+            The copy.
+
+        Raises
+        ------
+        SpecError
+            When the changed :class:`MPCConfig` does not validate.
+        """
         mpc = self.mpc.with_(**changes)
         reference = self.reference
         if reference is not None and {"target", "input_ref"} & set(changes):
@@ -108,20 +149,57 @@ class Spec:
         return replace(self, mpc=mpc, reference=reference)
 
     def target_at(self, time: float, parameters: Any = None) -> np.ndarray:
-        """The target ``x_r: (n,)`` at ``time`` (s) with ``parameters`` (mapping or vector):
-        ``mpc.target`` unless it is an expression of ``t`` or of a parameter."""
+        """The target ``x_r: (n,)`` at ``time`` (s): ``mpc.target`` unless the target varies.
+
+        Parameters
+        ----------
+        time : float
+            The time, in s.
+        parameters : Mapping[str, float], (n_p,) ndarray or None, optional
+            The run-time parameters (see :meth:`World.resolve`); ``None`` for the defaults.
+
+        Returns
+        -------
+        (n,) ndarray
+            The target; ``mpc.target`` itself (not a copy) unless it is an expression of ``t``
+            or of a parameter.
+
+        Raises
+        ------
+        SpecError
+            For parameters :meth:`World.resolve` refuses (only when the target varies).
+        """
         if self.reference is None or not self.reference.varies:
             return self.mpc.target
         params = self.model.world.resolve(parameters)
         return self.reference.evaluate(np.array([float(time)]), params)[0][0]
 
     def with_solver(self, solver: str) -> Spec:
-        """A copy that uses another solver plugin (the spec's options belong to its own)."""
+        """A copy that uses another solver plugin (the spec's options belong to its own).
+
+        Parameters
+        ----------
+        solver : str
+            The plugin's name; not checked here.
+
+        Returns
+        -------
+        Spec
+            The copy; its ``solver_options`` are kept only when ``solver`` is the spec's own.
+        """
         options = self.solver_options if solver == self.solver else {}
         return replace(self, solver=solver, solver_options=options)
 
     def resolved(self) -> dict[str, Any]:
-        """The resolved configuration as plain JSON-ready data."""
+        """The resolved configuration as plain JSON-ready data.
+
+        Returns
+        -------
+        dict of str to Any
+            Names, dimensions, every MPC setting with its defaults filled in, the initial
+            state, the steps and the solver; ``solver_options``, ``parameters``,
+            ``reference`` and ``agents`` only when the spec has them.
+        """
         cfg, world = self.mpc, self.model.world
         return {
             "name": self.name,
@@ -176,7 +254,13 @@ class Spec:
 
 
 def builtin_specs() -> list[str]:
-    """Names of the specs shipped with the package."""
+    """Names of the specs shipped with the package.
+
+    Returns
+    -------
+    list of str
+        The names (``unicycle``, …), sorted; each loads with :func:`load_spec`.
+    """
     folder = resources.files("impc_framework") / "specs"
     return sorted(p.name.rsplit(".", 1)[0] for p in folder.iterdir() if p.name.endswith(".yaml"))
 
@@ -184,8 +268,26 @@ def builtin_specs() -> list[str]:
 def read_spec(source: str | Path | Mapping[str, Any]) -> tuple[dict[str, Any], str]:
     """The raw document of a spec (a path, a built-in name or a mapping) and where it came from.
 
-    Raises :class:`SpecError` for a missing file or malformed YAML/TOML; nothing is validated
-    beyond that (see :func:`load_spec`).
+    Nothing is validated beyond reading it (see :func:`load_spec`).
+
+    Parameters
+    ----------
+    source : str, pathlib.Path or Mapping[str, Any]
+        A ``.yaml``/``.yml``/``.toml`` path, a built-in spec's name or the document itself.
+
+    Returns
+    -------
+    tuple of (dict of str to Any, str)
+        The document (a shallow copy of a mapping) and its origin: the file's path, or
+        ``<mapping>``.
+
+    Raises
+    ------
+    SpecError
+        For a source that is neither such a file nor a built-in name, a missing file or one
+        that is not a regular file, a document that cannot be read or is not a mapping.
+    LimitError
+        For a file beyond the spec limits (:func:`~impc_framework.model.documents.load_document`).
     """
     if isinstance(source, Mapping):
         return dict(source), "<mapping>"
@@ -329,9 +431,7 @@ def _barrier(
     # Geometry may use t, the parameters and the constants; declared names shadow t.
     constants = {k: v for k, v in names.items() if not isinstance(v, ca.SX)}
     shape_names = {**world.symbols, **constants}
-    geometry = {
-        k: _geometry(d[k], shape_names, f"{field}.{k}") for k in shape.spec_keys if k in d
-    }
+    geometry = {k: _geometry(d[k], shape_names, f"{field}.{k}") for k in shape.spec_keys if k in d}
     return shape(
         system,
         position=_names(d["position"], f"{field}.position"),
@@ -501,14 +601,41 @@ def load_spec(
 ) -> Spec:
     """Load a spec from a .yaml/.yml/.toml path, a built-in name (``unicycle``) or a mapping.
 
-    Keyword arguments override the ``mpc`` section (``horizon``, ``mcbf``, ``gamma``, and any
-    other ``mpc`` key such as ``convergence``) and the solver, written as in a spec's
-    ``solver`` section: a plugin name, or ``{"name": …, "options": {…}}``.
+    The document is validated whole: the system, its barriers and their relative degrees
+    (Def. 1), the ``mpc`` section, the initial state (which must be safe, ``h(x0) ≥ 0``) and
+    the finiteness of every number the controller will evaluate.
+
+    Parameters
+    ----------
+    source : str, pathlib.Path or Mapping[str, Any]
+        The spec (see :func:`read_spec`); a document with an ``agents`` block is expanded into
+        one stacked system.
+    horizon : int or None, optional
+        Overrides ``mpc.horizon`` (default 24).
+    mcbf : int or None, optional
+        Overrides ``mpc.mcbf`` (default: 2, or the barriers' smallest relative degree when
+        lower; 0 without barriers).
+    gamma : float, sequence of float or None, optional
+        Overrides ``mpc.gamma``: one decay rate for every order or one per order.
+    solver : str, Mapping[str, Any] or None, optional
+        Overrides the spec's ``solver`` section: a plugin name, or
+        ``{"name": …, "options": {…}}``.
+    **mpc_overrides : Any
+        Any other ``mpc`` key, as in a spec (``convergence={"policy": "reference"}``); a
+        mapping refines the spec's mapping instead of replacing it.
+
+    Returns
+    -------
+    Spec
+        The resolved spec.
 
     Raises
     ------
     SpecError
         Naming the field and the value, for anything malformed or inconsistent.
+    LimitError
+        When the file, the document, an expression or the horizon exceeds a limit
+        (:mod:`impc_framework.limits`).
     """
     unknown = sorted(set(mpc_overrides) - _MPC_KEYS)
     if unknown:

@@ -36,20 +36,31 @@ def _bounds(values: Sequence[float] | None, size: int, field: str, fill: float) 
 class System:
     """A discrete-time system ``x_{k+1} = f(x_k, u_k)`` with box bounds (paper Eq. (1)).
 
+    Use :meth:`build` to make one from a right-hand side.
+
     Parameters
     ----------
-    states, inputs
-        Names of the state and input coordinates, ``n`` and ``q`` of them.
-    symbols
+    states : sequence of str
+        Names of the ``n`` state coordinates, in the order of ``x``.
+    inputs : sequence of str
+        Names of the ``q`` input coordinates, in the order of ``u``.
+    symbols : Mapping[str, casadi.SX]
         CasADi scalar symbols for every state and input name.
-    update
+    update : casadi.SX
         The discrete map as a CasADi column ``(n, 1)`` in the symbols.
-    dt
+    dt : float
         Sampling time (s); recorded, used by the integrators and by the NMPC paper variant.
-    integrator
-        How ``update`` was obtained: ``euler``, ``rk4`` or ``discrete``.
-    state_bounds, input_bounds
-        ``(lower, upper)`` pairs of arrays of shape ``(n,)`` and ``(q,)``; ``±inf`` for none.
+    integrator : {"euler", "rk4", "discrete"}
+        How ``update`` was obtained.
+    state_bounds : tuple of ((n,) ndarray, (n,) ndarray)
+        ``(lower, upper)`` of the states; ``±inf`` for none.
+    input_bounds : tuple of ((q,) ndarray, (q,) ndarray)
+        ``(lower, upper)`` of the inputs; ``±inf`` for none.
+
+    Raises
+    ------
+    SpecError
+        When a lower bound exceeds its upper bound.
     """
 
     def __init__(
@@ -95,9 +106,39 @@ class System:
     ) -> System:
         """Build a system from a right-hand side (``euler``/``rk4``) or a map (``discrete``).
 
-        ``dynamics`` gives one expression per state, as a mapping keyed by state name or a
-        sequence in state order. For ``euler`` and ``rk4`` it is ``dx/dt``; for ``discrete``
-        it is ``x_{k+1}`` itself.
+        Parameters
+        ----------
+        states : sequence of str
+            Names of the ``n`` states.
+        inputs : sequence of str
+            Names of the ``q`` inputs.
+        dynamics : Mapping[str, casadi.SX] or sequence of casadi.SX
+            One expression per state, as a mapping keyed by state name or a sequence in state
+            order. For ``euler`` and ``rk4`` it is ``dx/dt``; for ``discrete`` it is
+            ``x_{k+1}`` itself.
+        symbols : Mapping[str, casadi.SX]
+            CasADi scalar symbols for every state and input name.
+        dt : float
+            Sampling time, in s; > 0.
+        integrator : {"euler", "rk4", "discrete"}, optional
+            Forward Euler, the classical fourth-order Runge–Kutta step (inputs held over the
+            step), or no discretization.
+        state_bounds : tuple of (sequence of float or None, sequence of float or None), optional
+            ``(lower, upper)`` of the states: ``n`` numbers or one for all, ``None`` for none.
+        input_bounds : tuple of (sequence of float or None, sequence of float or None), optional
+            ``(lower, upper)`` of the inputs, likewise with ``q``.
+
+        Returns
+        -------
+        System
+            The discrete-time system.
+
+        Raises
+        ------
+        SpecError
+            For an unknown integrator, a ``dt`` that is not a positive finite number, dynamics
+            that do not give exactly one expression per state, or bounds that are not numbers,
+            have the wrong length, contain NaN or cross.
         """
         if integrator not in INTEGRATORS:
             raise SpecError(
@@ -198,9 +239,20 @@ class System:
     def stage_linearization(self, mode: str) -> ca.Function:
         """``(x̄_k, ū_k, x̄_{k+1}) -> (A_nz, B_nz, r_k)`` for one stage of the linearized dynamics.
 
-        ``x_{k+1} = A_k x_k + B_k u_k + r_k`` with ``r_k = t_k − A_k x̄_k − B_k ū_k``, where
-        ``t_k = x̄_{k+1}`` (``previous-iterate``, Eq. (16b) as printed) or ``f(x̄_k, ū_k)``
-        (``sqp``). One expanded SX function, so a horizon of stages is one mapped call.
+        ``x_{k+1} = A_k x_k + B_k u_k + r_k`` with ``r_k = t_k − A_k x̄_k − B_k ū_k``. One
+        expanded SX function, so a horizon of stages is one mapped call.
+
+        Parameters
+        ----------
+        mode : {"previous-iterate", "sqp"}
+            ``previous-iterate``: ``t_k = x̄_{k+1}`` (Eq. (16b) as printed); any other value
+            (``sqp``): ``t_k = f(x̄_k, ū_k)``.
+
+        Returns
+        -------
+        casadi.Function
+            ``(x̄_k: (n, 1), ū_k: (q, 1), x̄_{k+1}: (n, 1)) -> (A_nz, B_nz, r_k: (n, 1))``, the
+            Jacobians' structural nonzeros in the order of :attr:`jacobian_sparsity`.
         """
         jac_x = ca.jacobian(self.update, self.x)
         jac_u = ca.jacobian(self.update, self.u)
@@ -211,7 +263,20 @@ class System:
         return ca.Function("stage", [self.x, self.u, x_next], [a_nz, b_nz, residual])
 
     def jacobians(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Dense ``A = ∂f/∂x`` ``(n, n)`` and ``B = ∂f/∂u`` ``(n, q)`` at one point (Eq. (10))."""
+        """Dense ``A = ∂f/∂x`` ``(n, n)`` and ``B = ∂f/∂u`` ``(n, q)`` at one point (Eq. (10)).
+
+        Parameters
+        ----------
+        x : (n,) ndarray
+            The state.
+        u : (q,) ndarray
+            The input.
+
+        Returns
+        -------
+        tuple of ((n, n) ndarray, (n, q) ndarray)
+            ``(A, B)``.
+        """
         _, a_nz, b_nz = self.linearization(x, u)
         (ra, ca_), (rb, cb) = self.jacobian_sparsity
         A = np.zeros((self.n, self.n))
@@ -221,11 +286,37 @@ class System:
         return A, B
 
     def step(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
-        """One step of the true nonlinear plant: ``x_next`` of shape ``(n,)``."""
+        """One step of the true nonlinear plant, ``f(x, u)`` (Eq. (1)).
+
+        Parameters
+        ----------
+        x : (n,) ndarray
+            The state.
+        u : (q,) ndarray
+            The input.
+
+        Returns
+        -------
+        (n,) ndarray
+            ``x_next``.
+        """
         return np.asarray(self.f(x, u)).ravel()
 
     def rollout(self, x0: np.ndarray, U: np.ndarray) -> np.ndarray:
-        """States ``X: (N+1, n)`` from ``x0: (n,)`` under inputs ``U: (N, q)``."""
+        """States ``X: (N+1, n)`` from ``x0: (n,)`` under inputs ``U: (N, q)``.
+
+        Parameters
+        ----------
+        x0 : (n,) ndarray
+            The initial state, ``X[0]``.
+        U : (N, q) ndarray
+            The inputs; ``N = 0`` gives ``x0`` alone.
+
+        Returns
+        -------
+        (N+1, n) ndarray
+            The states of the true nonlinear map, a new array.
+        """
         horizon = U.shape[0]
         if horizon == 0:
             return np.asarray(x0, dtype=float).reshape(1, self.n)
@@ -234,13 +325,29 @@ class System:
         return self._rollouts[horizon](x0, U)
 
     def in_box(self, x: np.ndarray, tol: float = 1e-9) -> bool:
-        """Whether ``x: (n,)`` lies in the state box."""
+        """Whether ``x: (n,)`` lies in the state box.
+
+        Parameters
+        ----------
+        x : (n,) ndarray
+            The state.
+        tol : float, optional
+            How far outside a bound still counts as inside.
+
+        Returns
+        -------
+        bool
+            ``True`` when ``x_lower − tol ≤ x ≤ x_upper + tol`` entry by entry.
+        """
         return bool(np.all(x >= self.x_lower - tol) and np.all(x <= self.x_upper + tol))
 
 
 class _BufferedRollout:
-    """A mapped rollout called through fixed buffers: a plain call converts its arguments to
-    CasADi matrices and back, which cost 87 µs of a 5 µs rollout at N = 24."""
+    """A mapped rollout called through fixed buffers, with no conversion per call.
+
+    A plain call converts its arguments to CasADi matrices and back (docs/choices.md,
+    "Buffered CasADi calls").
+    """
 
     def __init__(self, mapped: ca.Function, n: int, q: int) -> None:
         horizon = mapped.size2_out(0)

@@ -25,28 +25,33 @@ def agents(
 
     Parameters
     ----------
-    robot
+    robot : str, pathlib.Path or Mapping[str, Any]
         The one-robot spec (a built-in name such as ``unicycle``, a file or a mapping): its
         ``system``, obstacles (``barriers``, one copy per agent), ``mpc`` (per agent) and the
         templates of the states the generator does not set (``simulation.initial_state``,
         ``mpc.target``).
-    separation
+    separation : float
         The radius ``r`` (m) of the disc around each agent: ``‖p_i − p_j‖ ≥ 2r`` per pair.
-    members
+    members : sequence of (initial_state, target) pairs or mappings, optional
         ``(initial_state, target)`` per agent, each ``(n,)``, or mappings with those keys.
-    antipodal
+    antipodal : Mapping[str, Any], optional
         Instead of ``members``: ``{count, radius, center?, perturbation?, seed?, heading?}``,
         agents on a circle swapping to the opposite point (see ``docs/agents.md``).
-    position
+    position : sequence of str, optional
         The states of an agent's position (default: its first two states).
-    barriers
+    barriers : sequence of Mapping[str, Any], optional
         Obstacles replacing the robot's (``[]`` drops them).
-    steps
+    steps : int, optional
         Closed-loop steps (default: the robot's ``simulation.steps``).
-    name
+    name : str, optional
         The spec's name (default: ``<count>_agents``).
-    **load_options
+    **load_options : Any
         Passed to :func:`load_spec` (``horizon``, ``mcbf``, ``gamma``, ``solver``, …).
+
+    Returns
+    -------
+    Spec
+        The loaded multi-agent spec: the agents' states stacked into one system.
 
     Raises
     ------

@@ -31,8 +31,15 @@ class World:
 
     Parameters
     ----------
-    parameters
-        Parameter names and default values, in the order of the parameter vector ``p``.
+    parameters : Mapping[str, float] or None, optional
+        Parameter names and default values, in the order of the parameter vector ``p``;
+        ``None`` for none (a world of time alone).
+
+    Raises
+    ------
+    SpecError
+        For a name that is not an identifier or is ``t``, or a default that is not a finite
+        number.
     """
 
     def __init__(self, parameters: Mapping[str, float] | None = None) -> None:
@@ -63,19 +70,39 @@ class World:
         return len(self.names)
 
     def depends(self, expr: ca.SX) -> bool:
-        """Whether ``expr`` depends on time or on a parameter."""
+        """Whether ``expr`` depends on time or on a parameter.
+
+        Parameters
+        ----------
+        expr : casadi.SX
+            An expression in this world's symbols (and others).
+
+        Returns
+        -------
+        bool
+            ``True`` when ``expr`` depends on ``t`` or on an entry of ``p``.
+        """
         return bool(ca.depends_on(ca.SX(expr), ca.vertcat(self.t, self.p)))
 
     def resolve(self, parameters: Mapping[str, float] | np.ndarray | None) -> np.ndarray:
         """The parameter vector ``p: (n_p,)``: the defaults, overridden by ``parameters``.
 
-        ``parameters`` is a mapping of some declared names to finite numbers, or an already
-        resolved vector of all of them (passed through after a shape check).
+        Parameters
+        ----------
+        parameters : Mapping[str, float], (n_p,) ndarray or None
+            A mapping of some declared names to finite numbers, or an already resolved vector
+            of all of them (passed through after a shape check); ``None`` for the defaults.
+
+        Returns
+        -------
+        (n_p,) ndarray
+            The parameter values, a new array.
 
         Raises
         ------
         SpecError
-            For an undeclared name or a value that is not a finite number.
+            For an undeclared name, a value that is not a finite number, a vector of another
+            size, or anything that is neither a mapping nor an array.
         """
         if parameters is None:
             return self.defaults.copy()
@@ -106,7 +133,20 @@ class World:
         return values
 
     def function(self, name: str, outputs: Sequence[ca.SX]) -> ca.Function:
-        """``(t, p) -> outputs``, a CasADi function of time and the parameters only."""
+        """``(t, p) -> outputs``, a CasADi function of time and the parameters only.
+
+        Parameters
+        ----------
+        name : str
+            The CasADi function's name.
+        outputs : sequence of casadi.SX
+            Its outputs, expressions of ``t`` and ``p`` only.
+
+        Returns
+        -------
+        casadi.Function
+            ``(t: scalar, p: (n_p, 1)) -> outputs``.
+        """
         return ca.Function(name, [self.t, self.p], [ca.SX(o) for o in outputs])
 
 
@@ -135,15 +175,29 @@ class _MappedBuffers:
 def read_parameters(pairs: Sequence[str] = (), file: str | Path | None = None) -> dict[str, object]:
     """Run-time parameters given as text (``impc simulate --params FILE --param NAME=VALUE``).
 
-    ``file`` holds a mapping of name: number (``.yaml``/``.yml``, ``.toml`` or ``.json``,
-    read with the spec files' limits); each of ``pairs`` is ``NAME=VALUE`` and overrides it.
-    Names and values are checked by :meth:`World.resolve`, as a spec's ``parameters`` are.
+    Names and values are checked later by :meth:`World.resolve`, as a spec's ``parameters``
+    are.
+
+    Parameters
+    ----------
+    pairs : sequence of str, optional
+        ``NAME=VALUE`` each; they override the file's values.
+    file : str, pathlib.Path or None, optional
+        A mapping of name: number (``.yaml``/``.yml``, ``.toml`` or ``.json``, read with the
+        spec files' limits).
+
+    Returns
+    -------
+    dict of str to object
+        The parameters by name: the file's values as loaded, the pairs' as floats.
 
     Raises
     ------
     SpecError
         ``params`` for an unreadable file or one that is not a mapping; ``param`` for a pair
         without ``=``; ``parameters.NAME`` for a value that is not a number.
+    LimitError
+        For a file beyond the spec files' limits.
     """
     given: dict[str, object] = {}
     if file is not None:
@@ -168,7 +222,23 @@ def read_parameters(pairs: Sequence[str] = (), file: str | Path | None = None) -
 
 
 def check_time(t: object) -> float:
-    """``t`` (s) as a float; :class:`SpecError` naming ``t`` unless it is a finite number."""
+    """``t`` (s) as a float, checked to be a finite number.
+
+    Parameters
+    ----------
+    t : object
+        The time, in s.
+
+    Returns
+    -------
+    float
+        ``t``.
+
+    Raises
+    ------
+    SpecError
+        Naming ``t``, unless it is a finite real number (a ``bool`` is not).
+    """
     if isinstance(t, bool) or not isinstance(t, numbers.Real) or not math.isfinite(t):
         raise SpecError("t", t, "must be a finite number of seconds")
     return float(t)
@@ -179,9 +249,22 @@ def evaluate_over_time(
 ) -> list[np.ndarray]:
     """Evaluate ``fn(t, p)`` at every time of ``times: (K,)`` in one mapped call.
 
-    ``params`` is one vector ``(n_p,)`` for all times or one row per time ``(K, n_p)``;
-    ``cache`` keeps the compiled map per ``K``. Returns, per output of ``fn``, an array
-    ``(K, rows)``.
+    Parameters
+    ----------
+    fn : casadi.Function
+        A function ``(t, p) -> outputs`` (:meth:`World.function`).
+    times : (K,) ndarray
+        The times, in s (a scalar is one time).
+    params : (n_p,) or (K, n_p) ndarray
+        One parameter vector for all times, or one row per time.
+    cache : dict of int to object
+        Keeps the mapped function and its buffers per ``K``; pass the same dict on every call
+        with the same ``fn``.
+
+    Returns
+    -------
+    list of ndarray
+        Per output of ``fn``, an array ``(K, rows)`` (a copy).
     """
     times = np.atleast_1d(np.asarray(times, dtype=float))
     K = times.size
@@ -195,12 +278,15 @@ class Reference:
 
     Parameters
     ----------
-    world
+    world : World
         The symbols the expressions are written in.
-    target, input_ref
-        CasADi columns ``(n, 1)`` and ``(q, 1)`` of ``t`` and the parameters.
-    text
-        The entries as the user wrote them, for reports (default: CasADi's printout).
+    target : casadi.SX
+        The target, a CasADi column ``(n, 1)`` of ``t`` and the parameters.
+    input_ref : casadi.SX
+        The input reference, a CasADi column ``(q, 1)`` of ``t`` and the parameters.
+    text : Mapping[str, Sequence[object]] or None, optional
+        The entries as the user wrote them (keys ``target`` and ``input_ref``), for reports
+        (default: CasADi's printout).
     """
 
     def __init__(
@@ -224,7 +310,19 @@ class Reference:
         self._maps: dict[int, object] = {}
 
     def evaluate(self, times: np.ndarray, params: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``x_r: (K, n)`` and ``u_r: (K, q)`` at ``times: (K,)`` with parameters ``(n_p,)``
-        (for all times) or ``(K, n_p)`` (one row per time)."""
+        """``x_r: (K, n)`` and ``u_r: (K, q)`` at ``times: (K,)``.
+
+        Parameters
+        ----------
+        times : (K,) ndarray
+            The times, in s.
+        params : (n_p,) or (K, n_p) ndarray
+            One parameter vector for all times, or one row per time.
+
+        Returns
+        -------
+        tuple of ((K, n) ndarray, (K, q) ndarray)
+            The target and the input reference at each time.
+        """
         target, input_ref = evaluate_over_time(self.fn, times, params, self._maps)
         return target, input_ref

@@ -1,20 +1,14 @@
 """What every plugin's answer is checked against: finite data in, a feasible point out.
 
 :class:`CheckedSolver` wraps any persistent :class:`QPSolver`. It never hands NaN/inf data to
-the solver (OSQP raised out of ``IterativeMPC.step`` on it; others answered with misleading
-messages): such a QP is a ``solver_error`` naming the vector and the entry. And it tests
-every point a solver calls solved against the original rows ``l ≤ A z ≤ u``: a solver that
-transformed the QP (bounds from rows, a condensed QP) or simply erred cannot report success
-on a point that violates the QP (a condensed DAQP solve once did, by 32 on one row).
-
-A solve that ends less accurate than the tier asks — the solver's own ``solved_inaccurate``
-or iteration limit, or a claimed solution whose rows the test finds violated — is refined
-before any verdict, where the solver can (its ``refine``: OSQP warm-started again with
-polishing and a slower ρ schedule). What the refinement cannot make accurate is
-``solved_inaccurate`` (a point, less accurate than asked), never ``infeasible``; a claimed
-point that misses a row by more than :data:`INACCURATE_FACTOR` times the allowance is a
-wrong answer, ``solver_error``. Every checked solution carries its achieved worst row
-violation as ``info["primal_residual"]``, for verdicts that must scale with it.
+the solver: such a QP is a ``solver_error`` naming the vector and the entry. And it tests every
+point a solver calls solved against the original rows ``l ≤ A z ≤ u``, so a solver that
+transformed the QP (bounds from rows, a condensed QP) or simply erred cannot report success on
+a point that violates the QP. A solve that ends less accurate than the tier asks is refined
+first where the solver can; what stays short is ``solved_inaccurate``, and a claim that misses
+a row by more than :data:`INACCURATE_FACTOR` times the allowance is ``solver_error``
+(docs/choices.md, "Every answer checked"). :class:`CheckedPlugin` puts every solver of a
+plugin behind these checks.
 """
 
 from __future__ import annotations
@@ -60,8 +54,21 @@ _ALLOWED_INFINITY = {"l": -np.inf, "u": np.inf}
 def nonfinite(name: str, values: np.ndarray, *, infinite_ok: float = 0.0) -> str | None:
     """A one-line description of the first bad entry of ``values``, or ``None``.
 
-    ``infinite_ok``: ``-inf`` for lower bounds, ``+inf`` for upper bounds (an absent side),
-    ``0.0`` where every entry must be finite.
+    Parameters
+    ----------
+    name : str
+        The vector's name in the message (``l``, ``Ax``).
+    values : (k,) ndarray
+        The entries.
+    infinite_ok : float, optional
+        The one infinity allowed: ``-inf`` for lower bounds, ``+inf`` for upper bounds (an
+        absent side), ``0.0`` where every entry must be finite.
+
+    Returns
+    -------
+    str or None
+        ``"non-finite QP data: <count> entries of <name>, first <name>[i] = <value>"``, or
+        ``None`` when every entry is finite or the allowed infinity.
     """
     # The sum is finite (or the allowed infinity) unless an entry is NaN or a forbidden
     # infinity, or finite entries overflow: a scalar test without allocation for the common
@@ -83,23 +90,43 @@ def nonfinite(name: str, values: np.ndarray, *, infinite_ok: float = 0.0) -> str
 
 
 def primal_violation(Az: np.ndarray, l: np.ndarray, u: np.ndarray) -> np.ndarray:
-    """``max(l − A z, A z − u, 0)`` per row ``(m,)``; NaN where ``A z`` is NaN."""
+    """``max(l − A z, A z − u, 0)`` per row ``(m,)``; NaN where ``A z`` is NaN.
+
+    Parameters
+    ----------
+    Az : (m,) ndarray
+        The rows at the point, ``A z``.
+    l : (m,) ndarray
+        The rows' lower bounds.
+    u : (m,) ndarray
+        The rows' upper bounds.
+
+    Returns
+    -------
+    (m,) ndarray
+        Each row's violation, ≥ 0.
+    """
     return np.maximum(np.maximum(l - Az, Az - u), 0.0)
 
 
 class CheckedSolver:
-    """A persistent solver whose inputs are tested for finiteness and whose solved points are
-    tested against the original QP.
+    """A persistent solver whose inputs are checked to be finite and whose answers are checked.
+
+    Solved points are tested against the original QP. An exception of the wrapped solver
+    (other than ``ValueError``) becomes this solver's error: the next solve is a
+    ``solver_error`` naming it, and the next finite update sets the solver up again.
 
     Parameters
     ----------
-    build
-        Sets the wrapped solver up for a QP (the plugin's own set-up).
-    qp
-        The QP at set-up; its vectors are copied and followed through every update.
-    tolerance
+    build : callable
+        ``build(qp) -> QPSolver``: sets the wrapped solver up for a QP (the plugin's own
+        set-up).
+    qp : QPData
+        The QP at set-up; its vectors are copied and followed through every update. With
+        non-finite data nothing is set up until the first finite update.
+    tolerance : float
         The accuracy tier's tolerance (see :data:`RESIDUAL_FACTOR`).
-    name
+    name : str
         The solver's name, for messages.
     """
 
@@ -145,6 +172,25 @@ class CheckedSolver:
 
         After non-finite data the wrapped solver holds an older QP; the next finite update
         hands it every vector again (or sets it up, if it never was).
+
+        Parameters
+        ----------
+        q : (nz,) ndarray or None, optional
+            The linear cost; ``None`` keeps it.
+        l : (m,) ndarray or None, optional
+            The rows' lower bounds (``-inf`` allowed); ``None`` keeps them.
+        u : (m,) ndarray or None, optional
+            The rows' upper bounds (``+inf`` allowed); ``None`` keeps them.
+        Px : (nnz(P),) ndarray or None, optional
+            The nonzeros of ``P``'s upper triangle; ``None`` keeps them.
+        Ax : (nnz(A),) ndarray or None, optional
+            The nonzeros of ``A``; ``None`` keeps them.
+
+        Raises
+        ------
+        ValueError
+            When the wrapped solver refuses the data (when it held the previous data, the
+            refused data are not kept either).
         """
         self._error = self._scan(q=q, l=l, u=u, Px=Px, Ax=Ax)
         if self._error or self._inner is None or self._stale:
@@ -178,14 +224,48 @@ class CheckedSolver:
         return getattr(self._inner, "own_key", None)
 
     def own_data(self, Ax: Any, q: Any, l: Any, u: Any) -> dict[str, Any] | None:
-        """The wrapped solver's own arrays as expressions of the OSQP-form data, or ``None``
-        when it takes the OSQP form (:class:`~impc_framework.solvers.protocol.OwnData`)."""
+        """The wrapped solver's own arrays as expressions of the OSQP-form data.
+
+        See :class:`~impc_framework.solvers.protocol.OwnData`.
+
+        Parameters
+        ----------
+        Ax : casadi.SX
+            The nonzeros of ``A``, a column.
+        q : casadi.SX or None
+            The linear cost, a column; ``None`` when no parameter enters it.
+        l : casadi.SX
+            The rows' lower bounds, a column.
+        u : casadi.SX
+            The rows' upper bounds, a column.
+
+        Returns
+        -------
+        dict of str to casadi.SX or None
+            The solver's own arrays by name, or ``None`` when it takes the OSQP form (or
+            has no ``own_data``, or is not set up).
+        """
         own = getattr(self._inner, "own_data", None)
         return None if own is None else own(Ax, q, l, u)
 
     def update_own(self, arrays: dict[str, np.ndarray]) -> None:
-        """:meth:`update` for the OSQP-form entries of ``arrays``, handing the solver its own
-        arrays when it holds the previous data (else it gets the OSQP form, as there)."""
+        """:meth:`update` for the OSQP-form entries of ``arrays``, the solver fed its own arrays.
+
+        The solver gets its own arrays when it holds the previous data and the OSQP-form
+        entries are finite; otherwise this is :meth:`update` with the OSQP form.
+
+        Parameters
+        ----------
+        arrays : dict of str to ndarray
+            The solver's own arrays (see
+            :meth:`~impc_framework.solvers.protocol.OwnData.update_own`) with the OSQP-form
+            ``Ax``, ``l``, ``u`` and, when it varies, ``q``.
+
+        Raises
+        ------
+        ValueError
+            When the wrapped solver refuses the data.
+        """
         q, l, u, Ax = arrays.get("q"), arrays["l"], arrays["u"], arrays["Ax"]
         if self._inner is None or self._stale or self._scan(q=q, l=l, u=u, Ax=Ax):
             self.update(q=q, l=l, u=u, Ax=Ax)
@@ -196,8 +276,11 @@ class CheckedSolver:
         self._stale = self._inner is None
 
     def reset(self) -> None:
-        """Forget the solves so far (see :class:`QPSolver`): the wrapped solver's own
-        ``reset`` where it has one, else a new set-up from the kept data at the next update."""
+        """Forget the solves so far (see :class:`QPSolver`).
+
+        The wrapped solver's own ``reset`` where it has one, else a new set-up from the kept
+        data at the next update.
+        """
         restart = getattr(self._inner, "reset", None)
         if restart is None:
             self._inner = None
@@ -216,17 +299,33 @@ class CheckedSolver:
                 target[:] = values
 
     def data(self) -> QPData:
-        """The QP the caller last gave (copies)."""
+        """The QP the caller last gave (copies).
+
+        Returns
+        -------
+        QPData
+            The kept data; ``q``, ``A``, ``l``, ``u`` are copies, ``P`` is the kept matrix
+            itself.
+        """
         return QPData(
             self._P, self._q.copy(), self._A.copy(), self._l.copy(), self._u.copy(), self._n_eq
         )
 
     def solve(self) -> QPSolution:
-        """The wrapped solver's answer, refined where it fell short of the tier, or
-        ``solved_inaccurate`` / ``solver_error`` with the numbers (see the module's text).
+        """The wrapped solver's answer, refined where it fell short of the tier, then judged.
 
         The allowed violation is ``RESIDUAL_FACTOR · tolerance · max(1, ‖A z‖∞)``: at a
         feasible point the active bounds are of the size of ``A z``.
+
+        Returns
+        -------
+        QPSolution
+            The answer, with ``info["primal_residual"]`` (the worst row violation) when it is
+            solved, and ``info["refined"]`` when it was refined (iterations and time summed).
+            A ``solved`` answer that misses the allowance is ``solved_inaccurate``, or
+            ``solver_error`` (NaN iterates) beyond :data:`INACCURATE_FACTOR` times it; one at
+            the iteration limit stays ``max_iterations``. Non-finite data, a solver that is
+            not set up or one that raised give ``solver_error`` with the reason.
         """
         n, m = self._P.shape[0], self._A.shape[0]
         if self._error or self._inner is None:
@@ -304,6 +403,18 @@ def residual_tolerance(plugin: SolverPlugin, settings: SolverSettings) -> float:
     The plugin's own ``residual_tolerance(settings)`` where it has one (a named profile
     states its tolerances in the solver's options), else the accuracy tier's.
 
+    Parameters
+    ----------
+    plugin : SolverPlugin
+        The plugin.
+    settings : SolverSettings
+        Its resolved settings.
+
+    Returns
+    -------
+    float
+        The tolerance (1e-3, 1e-6 or 1e-9 for the tiers).
+
     Raises
     ------
     ValueError
@@ -328,7 +439,7 @@ class CheckedPlugin:
 
     Parameters
     ----------
-    plugin
+    plugin : SolverPlugin
         Any :class:`~impc_framework.solvers.protocol.SolverPlugin`.
     """
 
@@ -346,13 +457,42 @@ class CheckedPlugin:
         return f"CheckedPlugin({self.plugin!r})"
 
     def setup(self, qp: QPData, settings: SolverSettings) -> CheckedSolver:
-        """The plugin's persistent solver for ``qp``, wrapped in the checks at the tolerance of
-        ``settings`` (:func:`residual_tolerance`)."""
+        """The plugin's persistent solver for ``qp``, wrapped in the checks.
+
+        Parameters
+        ----------
+        qp : QPData
+            The first QP.
+        settings : SolverSettings
+            The plugin's resolved settings; they give the checks' tolerance
+            (:func:`residual_tolerance`).
+
+        Returns
+        -------
+        CheckedSolver
+            The wrapped solver.
+
+        Raises
+        ------
+        ValueError
+            For an accuracy that is neither a tier nor resolved by the plugin.
+        """
         plugin = self.plugin
         tolerance = residual_tolerance(plugin, settings)
         return CheckedSolver(lambda data: plugin.setup(data, settings), qp, tolerance, plugin.name)
 
 
 def checked(plugin: SolverPlugin) -> CheckedPlugin:
-    """``plugin`` behind :class:`CheckedPlugin` (unchanged when it is one already)."""
+    """``plugin`` behind :class:`CheckedPlugin` (unchanged when it is one already).
+
+    Parameters
+    ----------
+    plugin : SolverPlugin
+        The plugin.
+
+    Returns
+    -------
+    CheckedPlugin
+        The wrapped plugin.
+    """
     return plugin if isinstance(plugin, CheckedPlugin) else CheckedPlugin(plugin)

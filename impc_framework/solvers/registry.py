@@ -35,24 +35,45 @@ def _load(name: str) -> CheckedPlugin:
 
 
 def refresh() -> None:
-    """Forget discovered plugins (after installing one at run time)."""
+    """Forget discovered plugins (after installing one at run time).
+
+    The entry points are read again, and every plugin loaded again, on the next look-up.
+    """
     _entry_points.cache_clear()
     _load.cache_clear()
 
 
 def solver_names() -> list[str]:
-    """Names of every registered plugin, installed solver package or not."""
+    """Names of every registered plugin, installed solver package or not.
+
+    Returns
+    -------
+    list of str
+        The entry-point names of the group :data:`GROUP`, sorted.
+    """
     return sorted(_entry_points())
 
 
 def get_solver(name: str) -> CheckedPlugin:
-    """The plugin registered as ``name``, with its solver package importable, every answer of
-    its solvers checked (:class:`~impc_framework.solvers.checks.CheckedPlugin`).
+    """The plugin registered as ``name``, its solver package importable and every answer checked.
+
+    Parameters
+    ----------
+    name : str
+        The plugin's registry name (``piqp``).
+
+    Returns
+    -------
+    CheckedPlugin
+        The plugin behind the checks of every answer of its solvers
+        (:class:`~impc_framework.solvers.checks.CheckedPlugin`); loaded once, until
+        :func:`refresh`.
 
     Raises
     ------
     SolverNotFound
-        Naming the registered plugins, or what to install.
+        Naming the registered plugins, or what to install: no plugin of that name, an entry
+        point that does not implement ``SolverPlugin``, or a plugin whose package is missing.
     """
     if name not in _entry_points():
         hint = f"; install it with: {_KNOWN[name]}" if name in _KNOWN else ""
@@ -73,6 +94,19 @@ def describe(name: str) -> dict[str, Any]:
     """Name, version, capabilities and the options of every accuracy tier of a plugin.
 
     Works for any registered plugin, a broken one included (its error is reported).
+
+    Parameters
+    ----------
+    name : str
+        The plugin's registry name.
+
+    Returns
+    -------
+    dict of str to Any
+        ``name``, ``version``, ``available``, ``cvxpy_name``, ``supports_warm_start``,
+        ``supports_update``, ``install_hint`` and ``settings`` (the options per tier); for
+        a plugin that fails to load (or a name not registered), ``name``,
+        ``available: False`` and ``error``.
     """
     try:
         plugin = _load(name)

@@ -1,5 +1,10 @@
-"""The skeleton the plugins share: availability, version, accuracy tiers, recorded settings,
-and the one-time conversion of ``l ≤ A z ≤ u`` into the row blocks other solvers take."""
+"""The skeleton the plugins share: availability, version, tiers, settings and row blocks.
+
+:class:`PluginBase` answers the protocol's questions from class attributes (availability,
+version, accuracy tiers, recorded settings); :class:`RowPattern`, :class:`RowMap` and
+:class:`BoundRows` convert ``l ≤ A z ≤ u`` once at set-up into the row blocks and variable
+bounds other solvers take; :func:`finish` builds a solution.
+"""
 
 from __future__ import annotations
 
@@ -48,9 +53,17 @@ class PluginBase:
 
     @property
     def install_hint(self) -> str:
+        """What to ``pip install`` for the solver package (the ``impc-solvers`` extra)."""
         return f"pip install 'impc-solvers[{self.name}]'  (the {self.distribution} package)"
 
     def available(self) -> bool:
+        """Whether the solver package imports.
+
+        Returns
+        -------
+        bool
+            ``True`` when :attr:`module` can be imported.
+        """
         try:
             importlib.import_module(self.module)
         except ImportError:
@@ -58,21 +71,60 @@ class PluginBase:
         return True
 
     def version(self) -> str:
+        """The solver package's version.
+
+        Returns
+        -------
+        str
+            The installed version of :attr:`distribution`, or ``"not installed"``.
+        """
         try:
             return dist_version(self.distribution)
         except PackageNotFoundError:
             return "not installed"
 
     def tier_options(self, tolerance: float) -> dict[str, Any]:
+        """The solver's own options that set an accuracy tier's tolerance.
+
+        Parameters
+        ----------
+        tolerance : float
+            The tier's tolerance (:data:`~impc_framework.config.ACCURACY_TIERS`).
+
+        Returns
+        -------
+        dict of str to Any
+            Option name to value (``{"eps_abs": tolerance, "eps_rel": tolerance}``).
+        """
         raise NotImplementedError
 
     def native_options(self) -> Mapping[str, Any]:
-        """The solver's own settings, each with a value of its type (its default)."""
+        """The solver's own settings, each with a value of its type (its default).
+
+        Returns
+        -------
+        Mapping[str, Any]
+            Option name to default, used to check a spec's ``solver.options``; empty here.
+        """
         return {}
 
     def check_options(self, options: Mapping[str, Any]) -> None:
-        """Raise :class:`SpecError` naming ``solver.options.<key>`` for an option that is
-        neither the solver's nor the plugin's, or whose value has the wrong type."""
+        """Raise :class:`SpecError` for an option that is not the solver's or has the wrong type.
+
+        The known options are :meth:`native_options`, :attr:`defaults`, the profiles' and
+        :meth:`tier_options`'.
+
+        Parameters
+        ----------
+        options : Mapping[str, Any]
+            A spec's ``solver.options``.
+
+        Raises
+        ------
+        SpecError
+            Naming ``solver.options.<key>``, for an option that is neither the solver's nor
+            the plugin's (with the closest name as a hint), or whose value has the wrong type.
+        """
         known = dict(self.native_options())
         for owned in (self.defaults, *self.profiles.values()):
             known.update({k: v for k, v in owned.items() if k not in known})
@@ -88,6 +140,26 @@ class PluginBase:
                 raise SpecError(field, value, reason)
 
     def settings(self, accuracy: str, overrides: Mapping[str, Any] | None = None) -> SolverSettings:
+        """Resolved options for an accuracy tier or one of this plugin's profiles.
+
+        Parameters
+        ----------
+        accuracy : str
+            A tier (``low``, ``mid``, ``high``): :attr:`defaults` with :meth:`tier_options`;
+            or a profile of :attr:`profiles`, whose options replace both.
+        overrides : Mapping[str, Any] or None, optional
+            Options that replace those (checked by :meth:`check_options`).
+
+        Returns
+        -------
+        SolverSettings
+            The plugin's name, ``accuracy`` and the options.
+
+        Raises
+        ------
+        SpecError
+            For an unknown accuracy, a profile of another plugin, or a bad override.
+        """
         self.check_options(overrides or {})
         if accuracy in self.profiles:
             base = dict(self.profiles[accuracy])
@@ -106,17 +178,68 @@ class PluginBase:
         return SolverSettings(self.name, accuracy, {**base, **dict(overrides or {})})
 
     def cvxpy_options(self, settings: SolverSettings) -> dict[str, Any]:
+        """The settings as keyword arguments of CVXPY's ``problem.solve``.
+
+        Parameters
+        ----------
+        settings : SolverSettings
+            Settings from :meth:`settings`.
+
+        Returns
+        -------
+        dict of str to Any
+            The options; here all of them, unchanged (plugins drop their own).
+        """
         return dict(settings.options)
 
     def build(self, qp: QPData, settings: SolverSettings) -> QPSolver:
+        """A persistent solver for ``qp``'s sparsity (the plugin's own; see :meth:`setup`).
+
+        Parameters
+        ----------
+        qp : QPData
+            The first QP.
+        settings : SolverSettings
+            Settings from :meth:`settings`.
+
+        Returns
+        -------
+        QPSolver
+            The solver, set up on ``qp``.
+        """
         raise NotImplementedError
 
     def residual_tolerance(self, settings: SolverSettings) -> float:
-        """The loosest of the tier's tolerance options as resolved (overrides included)."""
+        """The loosest of the tier's tolerance options as resolved (overrides included).
+
+        Parameters
+        ----------
+        settings : SolverSettings
+            Settings from :meth:`settings`.
+
+        Returns
+        -------
+        float
+            The largest value among the options :meth:`tier_options` names.
+        """
         keys = self.tier_options(1.0)
         return max(float(settings.options[k]) for k in keys)
 
     def setup(self, qp: QPData, settings: SolverSettings) -> QPSolver:
+        """A persistent solver for this QP's sparsity pattern: :meth:`build`'s.
+
+        Parameters
+        ----------
+        qp : QPData
+            The first QP; later ones differ in values only.
+        settings : SolverSettings
+            Settings from :meth:`settings`.
+
+        Returns
+        -------
+        QPSolver
+            The solver, set up on ``qp``.
+        """
         return self.build(qp, settings)
 
 
@@ -141,13 +264,45 @@ def _type_error(example: Any, value: Any) -> str | None:
 
 
 def settings_of(target: Any) -> dict[str, Any]:
-    """The public data attributes of a solver's settings object, with their values."""
+    """The public data attributes of a solver's settings object, with their values.
+
+    Parameters
+    ----------
+    target : object
+        The solver's settings object (Clarabel's ``DefaultSettings()``, …).
+
+    Returns
+    -------
+    dict of str to Any
+        Each attribute not starting with ``_`` and not callable, with its value.
+    """
     names = (k for k in dir(target) if not k.startswith("_"))
     return {k: v for k in names if not callable(v := getattr(target, k))}
 
 
 def apply_options(target: Any, options: Mapping[str, Any], solver: str) -> Any:
-    """Set each option as an attribute of a solver's settings object, naming unknown ones."""
+    """Set each option as an attribute of a solver's settings object, naming unknown ones.
+
+    Parameters
+    ----------
+    target : object
+        The solver's settings object.
+    options : Mapping[str, Any]
+        Option name to value.
+    solver : str
+        The solver's name, for the error.
+
+    Returns
+    -------
+    object
+        ``target``, changed in place.
+
+    Raises
+    ------
+    SpecError
+        Naming ``solver.options.<key>``, for an option that is not an attribute of
+        ``target``.
+    """
     for key, value in options.items():
         if not hasattr(target, key):
             raise SpecError(f"solver.options.{key}", options[key], f"is not a {solver} setting")
@@ -160,6 +315,13 @@ class RowPattern:
 
     Fixed at set-up: solvers that split rows into blocks (Clarabel's cones, PIQP's ``A``/``G``)
     cannot move a row between blocks without a new set-up, so :meth:`check` refuses that.
+
+    Parameters
+    ----------
+    l : (m,) ndarray
+        The rows' lower bounds at set-up.
+    u : (m,) ndarray
+        The rows' upper bounds at set-up.
     """
 
     def __init__(self, l: np.ndarray, u: np.ndarray) -> None:
@@ -177,6 +339,19 @@ class RowPattern:
 
         Elementwise comparisons into one preallocated mask, counted with ``count_nonzero``
         (``ndarray.all`` allocates a buffer the size of the mask): this runs every iteration.
+
+        Parameters
+        ----------
+        l : (m,) ndarray
+            The new lower bounds.
+        u : (m,) ndarray
+            The new upper bounds.
+
+        Raises
+        ------
+        ValueError
+            When ``l ≤ u`` fails (also for NaN) or a row changes between equality, one- and
+            two-sided.
         """
         mask, m = self._mask, self._mask.size
         if np.count_nonzero(np.less_equal(l, u, out=mask)) < m:
@@ -207,10 +382,12 @@ class RowMap:
 
     Parameters
     ----------
-    A
-        ``(m, nz)`` CSC with sorted indices.
-    rows, signs
-        ``(r,)`` row indices of ``A`` (repeats allowed) and their factors ``±1``.
+    A : (m, nz) scipy.sparse.csc_matrix
+        The original rows, with sorted indices.
+    rows : (r,) ndarray of int
+        Row indices of ``A`` to pick (repeats allowed), in the order of the new rows.
+    signs : (r,) ndarray
+        Their factors, ``±1``.
     """
 
     def __init__(self, A: sp.csc_matrix, rows: np.ndarray, signs: np.ndarray) -> None:
@@ -232,11 +409,33 @@ class RowMap:
         )
 
     def values(self, Ax: np.ndarray) -> np.ndarray:
-        """Nonzeros of the picked matrix for nonzeros ``Ax`` of the original."""
+        """Nonzeros of the picked matrix for nonzeros ``Ax`` of the original.
+
+        Parameters
+        ----------
+        Ax : (nnz(A),) ndarray
+            The original matrix's nonzeros, in CSC order.
+
+        Returns
+        -------
+        ndarray
+            The picked matrix's nonzeros, in its CSC order (a new array).
+        """
         return self.sign * Ax[self.index]
 
     def set_values(self, Ax: np.ndarray) -> sp.csc_matrix:
-        """Write the nonzeros for ``Ax`` into :attr:`matrix` in place, and return it."""
+        """Write the nonzeros for ``Ax`` into :attr:`matrix` in place, and return it.
+
+        Parameters
+        ----------
+        Ax : (nnz(A),) ndarray
+            The original matrix's nonzeros, in CSC order.
+
+        Returns
+        -------
+        (r, nz) scipy.sparse.csc_matrix
+            :attr:`matrix`, its values updated.
+        """
         data = self.matrix.data
         np.take(Ax, self.index, out=data, mode="clip")
         np.multiply(data, self.sign, out=data)
@@ -247,6 +446,19 @@ class RowMap:
 
         OSQP's convention is ``P z + q + Aᵀ y = 0``; Clarabel and PIQP use the same sign for
         their own rows, so a row picked with sign −1 contributes ``−z``.
+
+        Parameters
+        ----------
+        z : (r,) ndarray
+            The multipliers of the picked rows.
+        m : int
+            The number of rows of the original matrix.
+
+        Returns
+        -------
+        (m,) ndarray
+            The multipliers of the original rows (summed over repeats; 0 for rows not
+            picked).
         """
         return np.bincount(self.rows, weights=self.signs * z, minlength=m)
 
@@ -262,13 +474,13 @@ class BoundRows:
 
     Parameters
     ----------
-    A
-        ``(m, nz)`` CSC with sorted indices; its structural nonzeros decide.
-    pattern
+    A : (m, nz) scipy.sparse.csc_matrix
+        The rows, with sorted indices; their structural nonzeros decide.
+    pattern : RowPattern
         The rows' blocks (only inequality rows move).
-    columns
-        ``(nz,)`` mask of the variables that may take bounds (all by default).
-    enabled
+    columns : (nz,) ndarray of bool or None, optional
+        Mask of the variables that may take bounds (all by default).
+    enabled : bool, optional
         ``False``: no row moves (the plain QP).
     """
 
@@ -303,7 +515,22 @@ class BoundRows:
         self._per_var = np.empty(self.vars.size)
 
     def update(self, Ax: np.ndarray, l: np.ndarray, u: np.ndarray) -> None:
-        """Recompute :attr:`lower`, :attr:`upper` ``(nz,)`` from the rows' current data."""
+        """Recompute :attr:`lower`, :attr:`upper` ``(nz,)`` from the rows' current data.
+
+        Parameters
+        ----------
+        Ax : (nnz(A),) ndarray
+            The nonzeros of ``A``, in CSC order.
+        l : (m,) ndarray
+            The rows' lower bounds.
+        u : (m,) ndarray
+            The rows' upper bounds.
+
+        Raises
+        ------
+        ValueError
+            When the only coefficient of a moved row has become 0.
+        """
         if not self.entries.size:
             return
         a, lo, hi, tmp, swap = self._a, self._lo, self._hi, self._tmp, self._swap
@@ -328,9 +555,23 @@ class BoundRows:
             )
 
     def expressions(self, Ax: ca.SX, l: ca.SX, u: ca.SX) -> dict[str, ca.SX]:
-        """What :meth:`update` computes, as CasADi expressions of the data (the compiled
-        path): ``x_l``, ``x_u`` ``(nz,)`` and the rows' ``lo``, ``hi``, ``a`` (after the swap
-        and the division), which :meth:`set_from` takes back."""
+        """What :meth:`update` computes, as CasADi expressions of the data (the compiled path).
+
+        Parameters
+        ----------
+        Ax : casadi.SX
+            The nonzeros of ``A``, a column.
+        l : casadi.SX
+            The rows' lower bounds, a column.
+        u : casadi.SX
+            The rows' upper bounds, a column.
+
+        Returns
+        -------
+        dict of str to casadi.SX
+            ``x_l``, ``x_u`` ``(nz, 1)`` and the moved rows' ``lo``, ``hi``, ``a`` ``(k, 1)``
+            (after the swap and the division), which :meth:`set_from` takes back.
+        """
         k, nz = self.entries.size, self.lower.size
         if not k:
             empty = ca.SX(0, 1)
@@ -351,7 +592,18 @@ class BoundRows:
         return {"x_l": ca.vertcat(*lower), "x_u": ca.vertcat(*upper), "lo": lo, "hi": hi, "a": a}
 
     def set_from(self, arrays: Mapping[str, np.ndarray]) -> None:
-        """Take :meth:`expressions`' values (as :meth:`update` would have computed them)."""
+        """Take :meth:`expressions`' values (as :meth:`update` would have computed them).
+
+        Parameters
+        ----------
+        arrays : Mapping[str, ndarray]
+            The evaluated ``x_l``, ``x_u``, ``lo``, ``hi`` and ``a``.
+
+        Raises
+        ------
+        ValueError
+            When the only coefficient of a moved row is 0.
+        """
         self._refuse_zero(arrays["a"])
         for target, key in (
             (self._lo, "lo"),
@@ -363,7 +615,13 @@ class BoundRows:
             np.copyto(target, arrays[key])
 
     def snapshot(self) -> tuple[np.ndarray, ...]:
-        """The rows' current bounds and coefficients, for :meth:`duals` after later updates."""
+        """The rows' current bounds and coefficients, for :meth:`duals` after later updates.
+
+        Returns
+        -------
+        tuple of ndarray
+            Copies of ``(lo, hi, a)`` of the moved rows and of :attr:`lower`, :attr:`upper`.
+        """
         return (
             self._lo.copy(),
             self._hi.copy(),
@@ -373,12 +631,25 @@ class BoundRows:
         )
 
     def duals(self, w: np.ndarray, m: int, state: tuple[np.ndarray, ...]) -> np.ndarray:
-        """Multipliers ``w: (nz,)`` of the variable bounds (``> 0`` on an active upper bound,
-        the sign of ``P z + q + … + w = 0``) as OSQP-form ``y: (m,)`` of the rows.
+        """Multipliers ``w: (nz,)`` of the variable bounds as OSQP-form ``y: (m,)`` of the rows.
 
         Each variable's multiplier goes to the rows that attain its bound (shared equally
-        among ties), divided by the row's coefficient. ``state``: :meth:`snapshot` taken when
-        the QP was solved.
+        among ties), divided by the row's coefficient.
+
+        Parameters
+        ----------
+        w : (nz,) ndarray
+            The bounds' multipliers: ``> 0`` on an active upper bound, the sign of
+            ``P z + q + … + w = 0``.
+        m : int
+            The number of rows.
+        state : tuple of ndarray
+            :meth:`snapshot` taken when the QP was solved.
+
+        Returns
+        -------
+        (m,) ndarray
+            The rows' multipliers (0 for rows that did not move).
         """
         lo, hi, a, lower, upper = state
         cols = self.cols
@@ -404,8 +675,37 @@ def finish(
     """A :class:`QPSolution`, NaN-filled unless the solver returned a (possibly inaccurate) point.
 
     The iterates are copied: PIQP's ``result.x`` is a view of the solver's memory, which the
-    next solve overwrites (and with it the controller's nominal trajectory). ``y`` may be a
-    function (see :class:`QPSolution`) that reads only copies.
+    next solve overwrites (and with it the controller's nominal trajectory).
+
+    Parameters
+    ----------
+    n : int
+        The number of variables.
+    m : int
+        The number of rows.
+    status : QPStatus
+        The outcome.
+    raw : str
+        The solver's own status text.
+    x : array_like
+        ``(n,)`` primal point.
+    y : array_like or callable
+        ``(m,)`` row multipliers, or a function computing them that reads only copies (see
+        :class:`QPSolution`).
+    objective : float
+        The objective at ``x``.
+    iterations : int
+        The solver's iterations.
+    reported_s : float
+        The solver's time, in s.
+    info : Mapping[str, Any]
+        Anything else to report (copied).
+
+    Returns
+    -------
+    QPSolution
+        The solution; for a status other than ``solved`` or ``solved_inaccurate``,
+        :func:`~impc_framework.solvers.protocol.nan_solution`'s.
     """
     if status is not QPStatus.SOLVED and status is not QPStatus.SOLVED_INACCURATE:
         return nan_solution(n, m, status, raw, reported_s, iterations, info)

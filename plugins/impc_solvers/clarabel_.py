@@ -36,20 +36,19 @@ _STATUS = {
 
 
 class ClarabelPlugin(PluginBase):
-    """Clarabel ≥ 0.9. Defaults: presolve off, explicit zeros kept, 200 iterations, otherwise
-    Clarabel's own.
+    """Clarabel ≥ 0.9 (interior point): presolve off, explicit zeros kept, 200 iterations.
 
-    Tiers set ``tol_gap_abs = tol_gap_rel = tol_feas`` to the tier's tolerance; infeasibility
-    tolerances stay at Clarabel's 1e-8. Clarabel refuses in-place data updates
-    (``is_data_update_allowed``) once presolve has removed rows or structural zeros were
-    dropped, and the CFTOC's ``A`` holds explicit zeros (entries that other parameter values
-    make nonzero). With either option turned on the plugin builds a new solver for every QP,
-    which costs one set-up per QP (equilibration, symbolic factorization; measured at N = 24:
-    0.90 instead of 0.74 ms for update + solve).
+    Otherwise Clarabel's own defaults. Tiers set ``tol_gap_abs = tol_gap_rel = tol_feas`` to
+    the tier's tolerance; infeasibility tolerances stay at Clarabel's 1e-8. Clarabel refuses
+    in-place data updates (``is_data_update_allowed``) once presolve has removed rows or
+    structural zeros were dropped, and the CFTOC's ``A`` holds explicit zeros (entries that
+    other parameter values make nonzero). With either option turned on the plugin builds a new
+    solver for every QP, which costs one set-up per QP (equilibration, symbolic factorization;
+    docs/choices.md, "Clarabel plugin").
+
     No warm start: Clarabel's interior point method starts from its own initial point; the
     persistent solver only saves the set-up. Reported time: the wall time of ``solve()``,
-    because Clarabel's ``solve_time`` adds the one-time set-up timer to every solve (at N = 24:
-    reported 0.90 ms for a 0.67 ms call, the 0.22 ms difference being its ``setup`` timer);
+    because Clarabel's ``solve_time`` adds the one-time set-up timer to every solve;
     Clarabel's figure is kept as ``info["clarabel_solve_time_s"]``. Clarabel does not time
     ``update`` (rescaling the new data), so that work counts as the framework's.
     """

@@ -1,40 +1,15 @@
-"""DAQP (dual active set, dense) on the condensed QP: the states eliminated through the
-equality rows, the slacks of single rows made soft constraints, with a persistent, hot-started
-DAQP workspace.
+"""DAQP (dual active set, dense) on the condensed QP, with a persistent, hot-started workspace.
 
-Generic from :class:`QPData`, checked at set-up: the equality rows come first and their
-block on the first ``n_eq`` variables (the states ``x``) is unit lower-triangular, ``E_x``.
-Then ``x = x̂ + S v`` for the kept variables ``v`` (the inputs, and any other variable that is
-not a soft slack), with ``[S | x̂] = E_x⁻¹ [−E_v | b]`` by one triangular solve, and with
-``z = T v + t``, ``T = [S; I]``, ``t = [x̂; 0]`` the QP becomes (Eq. (16) in the inputs alone)
+The states are eliminated through the equality rows (``z = T v + t`` with ``x = x̂ + S v`` for
+the kept variables ``v``, the inputs), so that the QP becomes Eq. (16) in the inputs alone,
 
     minimize ½ vᵀ H v + fᵀ v   s.t.   lo ≤ v ≤ hi,   l_I − A_I t ≤ A_I T v ≤ u_I − A_I t
 
-``H = Tᵀ P T``, ``f = Tᵀ (P t + q)``; single-entry rows on ``v`` become DAQP's simple
-bounds (:class:`BoundRows`), the other inequality rows ``I`` stay rows.
-
-**Soft slacks** (the plugin's option ``soft_slacks``, on by default). A variable that appears
-in one inequality row alone, with a cost ``½ p ω² + q_ω ω`` of its own (no other entry of
-``P`` in its column) and no bound, is a slack of that row: the ω of the relaxed DHOCBF rows
-(Eq. (14)). For the row ``l ≤ t(v) + κ ω ≤ u`` its optimal value given ``v`` is
-``ω_r = −q_ω/p`` moved just as far as the row needs, so ω leaves the QP and the row becomes
-the soft row ``l − κ ω_r ≤ t(v) ≤ u − κ ω_r`` whose violation ``d`` costs ``½ p d²/κ²``:
-DAQP's soft constraint with reciprocal weight ``ρ = κ²/p``. That is the same QP, not an
-approximation: the solution's ω is recovered from its row, and the objective is the full
-QP's at the full ``z``. A row whose ``ρ`` is (nearly) 0 at an update
-(``ψ_0(x_0) = 0``, or ``κ`` carrying ``(1 − γ)^k`` far along a long horizon) is a hard row
-for that QP. A QP with variables that have no curvature (the elastic box's L1 slacks) keeps
-its slacks as variables. On the paper's unicycle the soft rows halve the dense problem
-(95 → 48 variables at N = 24) and cut DAQP's time per QP 1.3–1.6× at N = 24 and 3× at
-N = 48 (``benchmarks/qp_path.py``).
-
-Every iteration rebuilds ``H``, ``f`` and the rows (dense; ``A_k``, ``B_k`` change ``S``):
-O(N³) work, the condensing and DAQP's refactorization of the new dense ``H`` dominating. What
-it buys is an exact active-set answer (cost within 1e-12 of a tight solve, at any tier).
-DAQP's answer is mapped back to ``z`` and, like every plugin's, tested against the original
-rows by :class:`CheckedSolver`: an updated DAQP workspace reports success on an infeasible QP
-(measured: exit flag 1 on ``5 ≤ z₁ + z₂ ≤ 1``), so a failed check here first asks a fresh
-DAQP solve for its status.
+and the slacks of single rows (the ω of the relaxed DHOCBF rows, Eq. (14)) become DAQP's soft
+constraints, which is the same QP, not an approximation (the option ``soft_slacks``). Every
+iteration rebuilds the dense problem, O(N³) work; what it buys is an exact active-set answer.
+:class:`_DAQPSolver` says how the condensing and the soft rows work; docs/choices.md, "DAQP
+plugin", what they cost and gain.
 """
 
 from __future__ import annotations
@@ -76,7 +51,7 @@ _STATUS = {
 
 
 class DAQPPlugin(PluginBase):
-    """DAQP ≥ 0.6 on the condensed QP. Defaults: 1000 iterations, otherwise DAQP's own.
+    """DAQP ≥ 0.6 on the condensed QP: 1000 iterations, otherwise DAQP's own defaults.
 
     Tiers set ``primal_tol`` to the tier's tolerance (DAQP's ``dual_tol`` stays 1e-12).
     ``max_iter`` is the plugin's name for DAQP's ``iter_limit`` (one name across plugins).
@@ -180,6 +155,55 @@ def _soft_slacks(
 
 
 class _DAQPSolver:
+    """The condensed QP of one sparsity pattern in a persistent DAQP workspace.
+
+    Generic from :class:`QPData`, checked at set-up: the equality rows come first and their
+    block on the first ``n_eq`` variables (the states ``x``) is unit lower-triangular, ``E_x``.
+    Then ``x = x̂ + S v`` for the kept variables ``v`` (the inputs, and any other variable that
+    is not a soft slack), with ``[S | x̂] = E_x⁻¹ [−E_v | b]`` by one triangular solve, and with
+    ``z = T v + t``, ``T = [S; I]``, ``t = [x̂; 0]`` the QP becomes (Eq. (16) in the inputs
+    alone)
+
+        minimize ½ vᵀ H v + fᵀ v   s.t.   lo ≤ v ≤ hi,   l_I − A_I t ≤ A_I T v ≤ u_I − A_I t
+
+    ``H = Tᵀ P T``, ``f = Tᵀ (P t + q)``; single-entry rows on ``v`` become DAQP's simple
+    bounds (:class:`BoundRows`), the other inequality rows ``I`` stay rows.
+
+    **Soft slacks** (the plugin's option ``soft_slacks``, on by default). A variable that
+    appears in one inequality row alone, with a cost ``½ p ω² + q_ω ω`` of its own (no other
+    entry of ``P`` in its column) and no bound, is a slack of that row: the ω of the relaxed
+    DHOCBF rows (Eq. (14)). For the row ``l ≤ t(v) + κ ω ≤ u`` its optimal value given ``v`` is
+    ``ω_r = −q_ω/p`` moved just as far as the row needs, so ω leaves the QP and the row becomes
+    the soft row ``l − κ ω_r ≤ t(v) ≤ u − κ ω_r`` whose violation ``d`` costs ``½ p d²/κ²``:
+    DAQP's soft constraint with reciprocal weight ``ρ = κ²/p``. That is the same QP, not an
+    approximation: the solution's ω is recovered from its row, and the objective is the full
+    QP's at the full ``z``. A row whose ``ρ`` is (nearly) 0 at an update (``ψ_0(x_0) = 0``, or
+    ``κ`` carrying ``(1 − γ)^k`` far along a long horizon) is a hard row for that QP. A QP with
+    variables that have no curvature (the elastic box's L1 slacks) keeps its slacks as
+    variables.
+
+    Every update rebuilds ``H``, ``f`` and the rows (dense; ``A_k``, ``B_k`` change ``S``):
+    O(N³) work, the condensing and DAQP's refactorization of the new dense ``H`` dominating.
+    What it buys is an exact active-set answer (cost within 1e-12 of a tight solve, at any
+    tier). DAQP's answer is mapped back to ``z`` and, like every plugin's, tested against the
+    original rows by :class:`CheckedSolver`; because an updated DAQP workspace can report
+    success on an infeasible QP, a failed check here first asks a fresh DAQP solve for its
+    status.
+
+    Parameters
+    ----------
+    qp : QPData
+        The first QP.
+    settings : SolverSettings
+        The plugin's settings (``max_iter`` is DAQP's ``iter_limit``).
+
+    Raises
+    ------
+    SpecError
+        When the QP cannot be condensed (equality rows not first, or their block on the
+        states not lower-triangular with a structural diagonal).
+    """
+
     def __init__(self, qp: QPData, settings: SolverSettings) -> None:
         import daqp
 
@@ -244,13 +268,11 @@ class _DAQPSolver:
         self._condense()
 
     def _condense(self) -> None:
-        """``H, f``, the condensed rows, their bounds and the soft rows' weights for the
-        current data.
+        """``H, f``, the condensed rows, their bounds and the soft rows' weights for the data.
 
-        BLAS runs on one thread: these matrices are ~100 × 100, and threaded OpenBLAS spent
-        78 ms instead of 1.5 ms on one triangular solve at N = 24 on a loaded 2-core machine.
-        The libraries' own setters, not ``ThreadpoolController.limit``: that context took 60 µs
-        of the 260 µs of a condensing at N = 24.
+        BLAS runs on one thread (these matrices are ~100 × 100), set through the libraries'
+        own setters rather than ``ThreadpoolController.limit``, whose context costs a large
+        share of a condensing (docs/choices.md, "DAQP plugin").
         """
         threads = [lib.get_num_threads() for lib in _BLAS]
         for lib in _BLAS:
@@ -391,17 +413,16 @@ class _DAQPSolver:
         return np.full(self._H.shape[0], np.nan), np.nan, flag, info
 
     def _full(self, v: np.ndarray, lam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``z: (n,)`` from the kept variables ``v`` and DAQP's multipliers ``lam``, and the
-        soft rows' multipliers in OSQP's form.
+        """``z: (n,)`` from the kept variables ``v`` and DAQP's ``lam``, and the soft rows' ``y``.
 
         A soft row's ω is the one its row needs (``ω_r`` where the row holds), computed as a
-        move from ``ω_r``, so that the row is met exactly and a row that holds gives
-        ``ω_r`` itself. Its multiplier, ``−p (ω − ω_r)/κ``, is DAQP's λ where that accounts
-        for the row's violation ``d = ρ |λ|`` to the tier's tolerance: with ρ ~ 1e-12, ``d/ρ``
-        is λ only to 1e-3 of itself (the agents' QPs), while on a row that DAQP left violated
-        it reported λ = 0 (a violation of 2.3e-3 at ρ = 1.4e-5, the deadlock example). A
-        hard row (ρ tiny) has DAQP's λ, and its ω from ω's own stationarity,
-        ``p (ω − ω_r) + κ λ = 0``, which moves the row by ρ |λ| into its feasible side.
+        move from ``ω_r``, so that the row is met exactly and a row that holds gives ``ω_r``
+        itself. Its multiplier is DAQP's λ where ``ρ |λ|`` accounts for the row's violation
+        ``d`` to the tier's tolerance, else ``−p (ω − ω_r)/κ = −d/ρ``: ``d/ρ`` is imprecise
+        when ρ is tiny, and DAQP may report λ = 0 on a row it left violated (docs/choices.md,
+        "DAQP plugin"). A hard row (ρ tiny) has DAQP's λ, and its ω from ω's own
+        stationarity, ``p (ω − ω_r) + κ λ = 0``, which moves the row by ρ |λ| into its
+        feasible side.
         """
         z = np.empty(self.n)
         z[: self._n_x] = self._S @ v + self._x_hat

@@ -34,19 +34,17 @@ _STATUS = {
 
 
 class OSQPPlugin(PluginBase):
-    """OSQP ≥ 1.0. Defaults: polish first, 50 000 iterations, adaptive-ρ every 25 iterations.
+    """OSQP ≥ 1.0 (ADMM): polish first, 50 000 iterations, adaptive ρ every 25 iterations.
 
-    The slack weight S = 1000 makes these QPs ill-conditioned for ADMM: at the mid tier (1e-6)
-    a step of the paper's closed loop needs 10 425 iterations, so 10 000 ends it inaccurate,
-    and a warm-started trust-region QP of that loop ran out of 50 000.
+    The iteration limit is high because the slack weight S = 1000 makes these QPs
+    ill-conditioned for ADMM (docs/choices.md, "OSQP plugin").
 
     ``polish_first`` (the plugin's own option, not OSQP's): solve first at this looser eps with
     polishing, which solves the KKT system of the active set the ADMM iterate guesses; keep
-    that solution when polishing succeeded and its residuals (OSQP's, unscaled) meet the tier's
-    tolerance, otherwise continue warm from the iterate to the tier's eps. On the QP above,
-    eps 1e-4 + polishing took 475 iterations to a solution 8e-8 from PIQP's at 1e-9, where
-    eps 1e-6 alone took 6 425 to one 1.2e-4 away. ``None``, or a value not looser than the
-    tier's, solves at the tier's eps directly (with ``polishing`` as given).
+    that solution when polishing succeeded and its residuals (OSQP's, unscaled) and duality
+    gap meet the tier's tolerance, otherwise continue warm from the iterate to the tier's eps
+    (the iteration limit holds for both solves together). ``None``, or a value not looser
+    than the tier's, solves at the tier's eps directly (with ``polishing`` as given).
 
     Tiers set ``eps_abs = eps_rel`` to the tier's tolerance. OSQP's own default adapts ρ on a
     wall-clock schedule, which makes iteration counts depend on the machine's load; a fixed
@@ -206,8 +204,7 @@ class _OSQPSolver:
                 raise ValueError(f"OSQP rejected the matrix update (code {code})")
 
     def _polished(self, result: Any) -> bool:
-        """Whether a polished solve meets the tier: polishing succeeded, and residuals and
-        duality gap are within the tolerance.
+        """Whether a polished solve meets the tier: polished, residuals and gap within tolerance.
 
         The gap because polishing solves the active set as equalities, whose multipliers may
         have the wrong sign (a row that should leave the set): residuals cannot see that, the
@@ -228,8 +225,11 @@ class _OSQPSolver:
         return self._run(self._solver, self._ladder)
 
     def _run(self, solver: Any, ladder: tuple[dict, dict] | None) -> QPSolution:
-        """Solve with ``solver`` (through ``ladder``: the loose polished solve, then the
-        tier's, when the first does not meet the tier) and keep the last iterate."""
+        """Solve with ``solver`` through ``ladder``, and keep the last iterate.
+
+        ``ladder``: the loose polished solve, then the tier's, when the first does not meet
+        the tier.
+        """
         start = time.perf_counter()
         result = solver.solve(raise_error=False)
         info = result.info
@@ -271,9 +271,22 @@ class _RefiningOSQPSolver(_OSQPSolver):
     """:class:`_OSQPSolver` with ``refine`` (the plugin's ``refine`` option)."""
 
     def refine(self, qp: QPData) -> QPSolution:
-        """Solve ``qp`` (the last solve's data) again: a new OSQP, warm from the last iterate,
-        polishing, ρ adapted :data:`_REFINE_RHO_SLOWER` times less often; the persistent
-        solver is then warm-started from the refined point."""
+        """Solve ``qp`` (the last solve's data) again, more accurately than the last solve ended.
+
+        A new OSQP, warm from the last iterate, polishing, ρ adapted
+        :data:`_REFINE_RHO_SLOWER` times less often; the persistent solver is then
+        warm-started from the refined point.
+
+        Parameters
+        ----------
+        qp : QPData
+            The data of the last solve.
+
+        Returns
+        -------
+        QPSolution
+            The refined solve's answer.
+        """
         import osqp
 
         last = self._last

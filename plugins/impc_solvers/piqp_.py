@@ -1,12 +1,11 @@
 """PIQP (proximal interior point) behind the plugin protocol, with a persistent solver.
 
 OSQP-form rows ``l ≤ A z ≤ u`` become PIQP's ``A_e z = b`` (rows with ``l = u``), variable
-bounds ``x_l ≤ z ≤ x_u`` (inequality rows with one structural nonzero, :class:`BoundRows`;
-about 20 % less of PIQP's own time on the CFTOC, whose input and state boxes are such rows,
-``benchmarks/lean_qp.py``) and
-``h_l ≤ G z ≤ h_u`` (the others, infinite sides kept as ±inf, which PIQP ≥ 0.6 accepts)
-once at set-up; an update gathers nonzeros into the two fixed CSC matrices in place and calls
-PIQP's ``update``, which keeps the symbolic factorization.
+bounds ``x_l ≤ z ≤ x_u`` (inequality rows with one structural nonzero, :class:`BoundRows`:
+the CFTOC's input and state boxes; docs/choices.md, "PIQP plugin") and ``h_l ≤ G z ≤ h_u``
+(the others, infinite sides kept as ±inf, which PIQP ≥ 0.6 accepts) once at set-up; an update
+gathers nonzeros into the two fixed CSC matrices in place and calls PIQP's ``update``, which
+keeps the symbolic factorization.
 """
 
 from __future__ import annotations
@@ -37,16 +36,16 @@ _STATUS = {
 
 
 class PIQPPlugin(PluginBase):
-    """PIQP ≥ 0.6 (sparse backend). Defaults: 250 iterations, timings on, the preconditioner
-    kept across updates, otherwise PIQP's own.
+    """PIQP ≥ 0.6 (sparse backend): 250 iterations, timings on, the preconditioner kept.
 
-    Tiers set ``eps_abs = eps_rel = eps_duality_gap_abs = eps_duality_gap_rel`` to the tier's
-    tolerance. ``compute_timings`` is on because without it PIQP reports 0.0 s (which is what
-    CVXPY's ``solver_stats.solve_time`` then shows). ``preconditioner_reuse_on_update`` keeps
-    the Ruiz scaling of the QP the solver was set up with: recomputing it made PIQP's update of
-    ``A``, ``G`` cost 87 µs at N = 24 instead of 26 µs, for the same closed loop at the mid
-    tier. No warm start: PIQP's Python API takes no initial iterate; the persistent solver
-    saves the set-up. Reported time: PIQP's ``update_time + solve_time``.
+    Otherwise PIQP's own defaults. Tiers set ``eps_abs = eps_rel = eps_duality_gap_abs =
+    eps_duality_gap_rel`` to the tier's tolerance. ``compute_timings`` is on because without
+    it PIQP reports 0.0 s (which is what CVXPY's ``solver_stats.solve_time`` then shows).
+    ``preconditioner_reuse_on_update`` keeps the Ruiz scaling of the QP the solver was set up
+    with, which makes an update of ``A``, ``G`` cheaper for the same closed loop at the mid
+    tier (docs/choices.md, "PIQP plugin"). No warm start: PIQP's Python API takes no initial
+    iterate; the persistent solver saves the set-up. Reported time: PIQP's ``update_time +
+    solve_time``.
 
     ``bounds_from_rows`` (the plugin's own option, not PIQP's): single-entry rows as
     variable bounds; ``False`` keeps every row in ``G`` (the plain QP, for comparisons).
@@ -122,9 +121,11 @@ class _PIQPSolver:
         self._fresh = False
 
     def reset(self) -> None:
-        """The next solve sets PIQP up anew on the data of then (``preconditioner_reuse_on_
-        update`` keeps the set-up QP's scaling otherwise); the row blocks and bound maps, the
-        costly part of a set-up, stay."""
+        """Forget the solves so far: the next solve sets PIQP up anew on the data of then.
+
+        ``preconditioner_reuse_on_update`` keeps the set-up QP's scaling otherwise; the row
+        blocks and bound maps, the costly part of a set-up, stay.
+        """
         self._fresh = True
 
     def update(self, *, q=None, l=None, u=None, Px=None, Ax=None) -> None:
@@ -161,8 +162,28 @@ class _PIQPSolver:
         return ("piqp", bool(self._bounds.entries.size))
 
     def own_data(self, Ax: ca.SX, q: ca.SX | None, l: ca.SX, u: ca.SX) -> dict[str, ca.SX]:
-        """PIQP's own arrays as expressions of the OSQP-form data: :meth:`update`'s gathers
-        and bounds, so that on the compiled path an update is PIQP's call alone."""
+        """PIQP's own arrays as expressions of the OSQP-form data (see ``OwnData``).
+
+        :meth:`update`'s gathers and bounds, so that on the compiled path an update is PIQP's
+        call alone.
+
+        Parameters
+        ----------
+        Ax : casadi.SX
+            The nonzeros of ``A``, a column.
+        q : casadi.SX or None
+            The linear cost; ``None`` when no parameter enters it.
+        l : casadi.SX
+            The rows' lower bounds.
+        u : casadi.SX
+            The rows' upper bounds.
+
+        Returns
+        -------
+        dict of str to casadi.SX
+            ``A``, ``G``, ``b``, ``h_l``, ``h_u``, the bound maps' ``x_l``, ``x_u``, ``lo``,
+            ``hi``, ``a``, and ``c`` when ``q`` is given.
+        """
         pat, kept = self._pattern, self._bounds.kept.tolist()
         own = {
             "A": Ax[self._eq.index.tolist()] * ca.DM(self._eq.sign),
@@ -175,7 +196,13 @@ class _PIQPSolver:
         return own if q is None else {**own, "c": q}
 
     def update_own(self, arrays: dict[str, np.ndarray]) -> None:
-        """PIQP's arrays from the compiled call (:meth:`own_data`) into PIQP."""
+        """PIQP's arrays from the compiled call (:meth:`own_data`) into PIQP.
+
+        Parameters
+        ----------
+        arrays : dict of str to ndarray
+            :meth:`own_data`'s arrays evaluated, with the OSQP-form ``Ax``, ``l``, ``u``.
+        """
         self._bounds.set_from(arrays)
         np.copyto(self._eq.matrix.data, arrays["A"])
         np.copyto(self._ineq.matrix.data, arrays["G"])
