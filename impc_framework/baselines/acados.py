@@ -1,38 +1,14 @@
 """acados as a contender: the stage-wise NMPC-DHOCBF NLP exported to a worker in acados' own env.
 
-acados (Verschueren et al.) solves an optimal control problem with one generic stage: the same
-state, control and constraint dimensions and the same CasADi expressions at every stage
-``0..N−1``, a terminal stage, and per-stage numeric parameters and bounds. This module makes
-that from the *one* definition of the NLP, the stage-wise form FATROP solves
-(:mod:`~impc_framework.baselines.stagewise`), without writing a second NLP:
-
-dynamics
-    ``s_{k+1} = F(s_k, c_k, p)`` with ``s = (x, z)`` (state and lifted barrier history) and
-    ``c = (u, ω)``: the gap-closing rows ``s_{k+1} − F`` of the generic stage ``j*`` with
-    ``s_{k+1} = 0`` substituted, negated.
-rows
-    The relaxed DHOCBF rows of stage ``j*`` (the next state substituted), ``≥ 0``.
-stage cost
-    The NMPC's cost ``f`` (with ``x(t)`` replaced by the variable ``x_0`` it is fixed to) is a
-    sum of stage terms, so ``ℓ(s, c) = f(v̄ | v_{j*} = (s, c)) − f(v̄)`` on the reference point
-    ``v̄`` (0, slacks at ``ω_r``); the terminal cost ``f(v̄ | v_N = s)`` carries ``f(v̄)``, so
-    that acados' total equals ``f`` (checked in the tests).
-time
-    ``j*`` is built at step ``j*``'s time ``t + j*·Δt``; stage ``k`` gets the parameter
-    ``(x(t), t + (k − j*)·Δt, world)``, which puts every barrier and reference at its own time.
-
-``j*`` is the first stage with the most DHOCBF rows. A stage with fewer rows (stage 0 lacks the
-orders ``i ≥ 2``: they read steps before ``t``) gets the missing rows with lower bound ``−BIG``
-(never active) and their slack controls with cost ``S_i (ω − ω_r)²``, which is 0 at their
-optimum ``ω_r``: the problem is unchanged. ``x_0`` and the lifted ``z_0 = 0`` are acados'
-initial-state bound.
-
-The functions travel as their SX instruction lists (:func:`sx_tape`): the acados
-environment's CasADi 3.6 cannot read what 3.8 serializes. The worker,
-``benchmarks/acados/worker.py``, is driven over JSON lines; :class:`AcadosNMPC` is its
-controller in this process (``.step(x)``/``.reset()`` like the NMPC). Its ``time_s`` is the
-worker's step (bounds, parameters, shifted warm start, solve calls, reading the solution),
-measured inside the worker; the pipe's round trip beyond it is kept in ``pipe_s``.
+acados solves an optimal control problem with one generic stage (the same dimensions and
+CasADi expressions at every stage ``0..N−1``, a terminal stage, per-stage parameters and
+bounds). :func:`acados_problem` makes that from the *one* definition of the NLP, the
+stage-wise form FATROP solves (:mod:`~impc_framework.baselines.stagewise`), with no second
+NLP; :func:`sx_tape` carries its functions as SX instruction lists. The worker,
+``benchmarks/acados/worker.py``, runs in the acados environment and is driven over JSON
+lines; :class:`AcadosNMPC` is its controller in this process (``.step(x)``/``.reset()``
+like the NMPC). How the export works: docs/choices.md ("acados in the speed benchmark",
+"The acados export").
 """
 
 from __future__ import annotations
@@ -98,7 +74,13 @@ _STATUS = {0: StepStatus.CONVERGED, 2: StepStatus.MAX_ITERATIONS}
 
 
 def repository_root() -> Path:
-    """The source checkout this package runs from (where ``benchmarks/`` is)."""
+    """The source checkout this package runs from (where ``benchmarks/`` is).
+
+    Returns
+    -------
+    Path
+        Two levels above this module's folder.
+    """
     return Path(__file__).resolve().parents[2]
 
 
@@ -108,6 +90,17 @@ def acados_env(root: Path | None = None) -> dict[str, str] | None:
     ``ACADOS_SOURCE_DIR`` is the link tree ``setup.sh`` makes; the libraries are found through
     ``LD_LIBRARY_PATH`` (read when the process starts, so the driver sets it), the template
     renderer through ``TERA_PATH``, ``cython`` through ``PATH``.
+
+    Parameters
+    ----------
+    root : Path or None
+        The repository root holding ``benchmarks/acados``; ``None``: :func:`repository_root`.
+
+    Returns
+    -------
+    dict of str to str, or None
+        This process's environment with those set and ``VIRTUAL_ENV``, ``PYTHONPATH``
+        removed; ``None`` if the environment's Python or acados' libraries are missing.
     """
     venv = (root or repository_root()) / ENV_DIR / ".venv"
     source = venv / "acados_source"
@@ -130,7 +123,18 @@ def acados_env(root: Path | None = None) -> dict[str, str] | None:
 
 
 def missing_reason(root: Path | None = None) -> str | None:
-    """Why acados cannot run here (with the command that fixes it), or ``None``."""
+    """Why acados cannot run here (with the command that fixes it), or ``None``.
+
+    Parameters
+    ----------
+    root : Path or None
+        The repository root; ``None``: :func:`repository_root`.
+
+    Returns
+    -------
+    str or None
+        The reason, naming :data:`SETUP_COMMAND`; ``None`` when the environment is built.
+    """
     if acados_env(root) is None:
         return f"the acados environment is not built: run `{SETUP_COMMAND}`"
     return None
@@ -146,6 +150,17 @@ def sx_tape(fn: ca.Function) -> dict[str, Any]:
     but can only read version 1...6"), while the instruction set of SX is the same: the
     worker replays the tape with ``SX.unary``/``SX.binary`` by name. Outputs are densified, so
     an output's nonzero ``j`` is its ``j``-th entry.
+
+    Parameters
+    ----------
+    fn : casadi.Function
+        An SX function.
+
+    Returns
+    -------
+    dict of str to Any
+        ``name``; ``inputs`` and ``outputs``, the nonzero count of each; ``ops``, one
+        ``[operation name, output slot, input slots, constant or None]`` per instruction.
     """
     dense = ca.Function(fn.name(), fn.sx_in(), [ca.densify(out) for out in fn.call(fn.sx_in())])
     ops = []
@@ -178,16 +193,41 @@ def _stage_slots(nmpc: NMPC) -> list[list[tuple[int, int, int]]]:
 
 
 def acados_problem(nmpc: NMPC) -> dict[str, Any]:
-    """The acados OCP of ``nmpc``'s stage-wise NLP (module docstring), JSON-ready.
+    """The acados OCP of an NMPC's stage-wise NLP, JSON-ready.
 
-    ``nmpc`` must be built with ``nlp_solver="fatrop"`` (it then holds the stage-wise form).
-    Keys: sizes ``N, nx, nu, np, nh``; ``functions`` (:func:`sx_tape` of ``dynamics(s, c, p)``,
-    ``stage_cost(s, c, p)``, ``rows(s, c, p)``, ``terminal_cost(s, p)``); the boxes
-    ``idxbu/lbu/ubu``, ``idxbx/lbx/ubx`` (stages 1..N−1), ``idxbx_e/lbx_e/ubx_e``;
-    ``lh: (N, nh)`` the rows' lower bounds, ``uh: (nh,)`` their upper ones (``BIG``);
-    ``time_shift: (N+1,)``; ``uses_parameters`` whether any function reads ``p``;
-    ``guess_u`` the controls of the first guess; ``slots`` per stage the positions of its own
-    rows among the ``nh``; ``j_star``, ``n``, ``q``.
+    The generic stage is ``j*``, the first stage with the most DHOCBF rows: its gap rows with
+    the next state set to 0, negated, are the dynamics ``s_{k+1} = F(s_k, c_k, p)``
+    (``s = (x, z)``, ``c = (u, ω)``); its DHOCBF rows (next state substituted) are the path
+    constraints, ``≥ 0``. The cost, with ``x(t)`` replaced by the variable ``x_0``, is split
+    into stage costs ``ℓ(s, c) = f(v̄ | v_{j*} = (s, c)) − f(v̄)`` around the point ``v̄``
+    (0, slacks at ``ω_r``) and a terminal cost ``f(v̄ | v_N = s)``, so that acados' total is
+    ``f``. Stage ``k`` gets the parameter ``(x(t), t + (k − j*)·Δt, world)``. A stage with
+    fewer rows gets the missing ones with lower bound ``−BIG`` and their slacks priced
+    ``S_i (ω − ω_r)²``, zero at their optimum; ``x_0`` and ``z_0 = 0`` are acados'
+    initial-state bound.
+
+    Parameters
+    ----------
+    nmpc : NMPC
+        Built with ``nlp_solver="fatrop"`` (it then holds the stage-wise form).
+
+    Returns
+    -------
+    dict of str to Any
+        Sizes ``N, nx, nu, np, nh``; ``functions`` (:func:`sx_tape` of ``dynamics(s, c, p)``,
+        ``stage_cost(s, c, p)``, ``rows(s, c, p)``, ``terminal_cost(s, p)``); the boxes
+        ``idxbu/lbu/ubu``, ``idxbx/lbx/ubx`` (stages 1..N−1), ``idxbx_e/lbx_e/ubx_e``;
+        ``lh: (N, nh)`` the rows' lower bounds, ``uh: (nh,)`` their upper ones (``BIG``);
+        ``time_shift: (N+1,)``; ``uses_parameters`` whether any function reads ``p``;
+        ``guess_u`` the controls of the first guess; ``slots`` per stage the positions of
+        its own rows among the ``nh``; ``j_star``, ``n``, ``q``.
+
+    Raises
+    ------
+    SpecError
+        If ``nmpc`` has no stage-wise form, a stage has DHOCBF rows the generic stage lacks,
+        stage ``j*``'s gap rows are not ``s_{k+1} − F(s_k, c_k)``, the stages' state or input
+        boxes differ, or a slack is bounded.
     """
     stage = nmpc.stagewise
     if stage is None:
@@ -297,7 +337,22 @@ def acados_problem(nmpc: NMPC) -> dict[str, Any]:
 
 
 def to_acados(problem: Mapping[str, Any], v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """acados' ``(X: (N+1, nx), U: (N, nu))`` of a stage-wise ``v`` (padded slacks at ``ω_r``)."""
+    """acados' states and controls of a stage-wise point.
+
+    Parameters
+    ----------
+    problem : Mapping
+        :func:`acados_problem`'s dict.
+    v : (n_v,) ndarray
+        A stage-wise decision.
+
+    Returns
+    -------
+    X : (N+1, nx) ndarray
+        States ``s_k = (x_k, z_k)``.
+    U : (N, nu) ndarray
+        Controls ``c_k = (u_k, ω)``, the padded slacks at ``ω_r``.
+    """
     N, nx, q = problem["N"], problem["nx"], problem["q"]
     X, U = np.empty((N + 1, nx)), np.tile(np.asarray(problem["guess_u"], float), (N, 1))
     at = 0
@@ -314,7 +369,22 @@ def to_acados(problem: Mapping[str, Any], v: np.ndarray) -> tuple[np.ndarray, np
 
 
 def from_acados(problem: Mapping[str, Any], X: np.ndarray, U: np.ndarray) -> np.ndarray:
-    """The stage-wise ``v`` of acados' ``X``, ``U`` (padded slacks dropped)."""
+    """The stage-wise point of acados' states and controls (padded slacks dropped).
+
+    Parameters
+    ----------
+    problem : Mapping
+        :func:`acados_problem`'s dict.
+    X : (N+1, nx) ndarray
+        acados' states.
+    U : (N, nu) ndarray
+        acados' controls.
+
+    Returns
+    -------
+    v : (n_v,) ndarray
+        The stage-wise decision.
+    """
     q = problem["q"]
     parts = []
     for k, own in enumerate(problem["slots"]):
@@ -325,21 +395,27 @@ def from_acados(problem: Mapping[str, Any], X: np.ndarray, U: np.ndarray) -> np.
 class AcadosNMPC:
     """acados on the NMPC-DHOCBF NLP, in a worker process; ``.step(x)``/``.reset()`` as NMPC.
 
+    A step's ``time_s`` is the worker's step (bounds, parameters, shifted warm start, solve
+    calls, reading the solution), measured inside the worker; the pipe's round trip beyond it
+    is kept in ``pipe_s``.
+
     Parameters
     ----------
-    spec
+    spec : Spec
         Model and MPC configuration (the NMPC's ``clean`` variant is exported).
-    variant
+    variant : str
         A key of :data:`ACADOS_VARIANTS`: ``sqp`` (SQP to tol 1e-6, exact Hessian), ``rti-1`` or
         ``rti-3`` (SQP-RTI, Gauss–Newton, 1 or 3 QPs per step).
-    root
+    root : Path or None
         The repository root holding ``benchmarks/acados`` (default: this checkout).
 
     Raises
     ------
     SpecError
-        For an unknown variant, or when the acados environment is not built (naming the
-        command that builds it).
+        For an unknown variant, when the acados environment is not built (naming the
+        command that builds it), or a problem acados cannot take (:func:`acados_problem`).
+    RuntimeError
+        If the worker fails to build the solver.
     """
 
     method = "acados"
@@ -384,6 +460,7 @@ class AcadosNMPC:
 
     @property
     def solver_name(self) -> str:
+        """``acados <variant>``."""
         return f"acados {self.variant}"
 
     def _ask(self, cmd: str, **request: Any) -> dict[str, Any]:
@@ -412,11 +489,37 @@ class AcadosNMPC:
             process.kill()
 
     def reset(self) -> None:
-        """Forget the warm start (the next step starts from ``u = 0`` rolled out)."""
+        """Forget the warm start (the next step starts from ``u = 0`` rolled out).
+
+        Raises
+        ------
+        RuntimeError
+            If the worker is not running or answers with an error.
+        """
         self._ask("reset")
 
     def acados_cost(self, v: np.ndarray, t: float = 0.0, parameters: Any = None) -> float:
-        """acados' own cost at the stage-wise point ``v`` (``x_0`` read from it)."""
+        """acados' own cost at a stage-wise point, evaluated by the worker.
+
+        Parameters
+        ----------
+        v : (n_v,) ndarray
+            A stage-wise decision; ``x_0`` is read from it.
+        t : float
+            Time of the step (s).
+        parameters : Mapping of str to float, or None
+            Run-time parameters.
+
+        Returns
+        -------
+        float
+            The cost acados' solver would report at ``v``.
+
+        Raises
+        ------
+        RuntimeError
+            If the worker is not running or answers with an error.
+        """
         X, U = to_acados(self.problem, v)
         world = self.model.world.resolve(parameters)
         x0 = v[self._stage.state0_index]
@@ -431,7 +534,32 @@ class AcadosNMPC:
         t: float = 0.0,
         parameters: Mapping[str, float] | None = None,
     ) -> StepResult:
-        """One MPC step from state ``x: (n,)`` at time ``t`` (s): the worker's solve."""
+        """One MPC step from state ``x`` at time ``t``: the worker's solve.
+
+        An answer is applied only when finite, no DHOCBF row comes within a tenth of
+        :data:`BIG`, and (``sqp``) it satisfies the original constraints as the NMPC's must.
+
+        Parameters
+        ----------
+        x : (n,) ndarray
+            The measured state ``x(t)``.
+        t : float
+            Time of the step (s).
+        parameters : Mapping of str to float, or None
+            Run-time parameters of the spec; the rest keep their defaults.
+
+        Returns
+        -------
+        StepResult
+            The input ``u`` (NaN unless ``status.applied``), the plan and the step's record.
+
+        Raises
+        ------
+        SpecError
+            If ``x``, ``t`` or ``parameters`` are not valid.
+        RuntimeError
+            If the worker is not running or answers with an error.
+        """
         system = self.model.system
         x = validate.state(x, system.n)
         t = check_time(t)

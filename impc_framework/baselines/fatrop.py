@@ -64,7 +64,23 @@ _STATUS = {
 
 
 def fatrop_outcome(stats: Mapping[str, Any]) -> tuple[str, StepStatus, float]:
-    """FATROP's return flag by name, its status (unknown flags → solver_error), its time (s)."""
+    """FATROP's outcome of a solve, read from CasADi's solver statistics.
+
+    Parameters
+    ----------
+    stats : Mapping
+        ``nlpsol.stats()`` after a FATROP solve (``stats["fatrop"]["return_flag"]`` and
+        ``["time_total"]``).
+
+    Returns
+    -------
+    raw : str
+        The return flag by name (:data:`FATROP_FLAGS`), or ``flag <int>`` if out of range.
+    status : StepStatus
+        Its status; unknown flags → solver_error.
+    time_s : float
+        FATROP's own total time (s; NaN when not reported).
+    """
     own = stats.get("fatrop", {})
     flag = int(own.get("return_flag", len(FATROP_FLAGS) - 1))
     raw = FATROP_FLAGS[flag] if 0 <= flag < len(FATROP_FLAGS) else f"flag {flag}"
@@ -72,10 +88,20 @@ def fatrop_outcome(stats: Mapping[str, Any]) -> tuple[str, StepStatus, float]:
 
 
 def check_fatrop_options(options: Mapping[str, Any]) -> None:
-    """Raise ``RuntimeError`` if FATROP rejects one of ``options``' ``fatrop.*`` entries.
+    """Check ``options``' ``fatrop.*`` entries on a one-stage problem.
 
     FATROP reads its options only when a solve starts, so an unknown name would otherwise
     surface as a failed first step; a one-stage problem with the same options finds it at build.
+
+    Parameters
+    ----------
+    options : Mapping
+        CasADi ``nlpsol`` options; only the ``fatrop.*`` entries are tried.
+
+    Raises
+    ------
+    RuntimeError
+        If FATROP rejects one of them (CasADi's error).
     """
     x, u = ca.SX.sym("x"), ca.SX.sym("u")
     x1 = ca.SX.sym("x1")
@@ -112,6 +138,17 @@ def jit_build(options: Mapping[str, Any]) -> Iterator[dict[str, Any]]:
     directory whatever its ``directory`` option says (only an empty placeholder of the same
     name goes there), so the source of each placeholder is removed from the working directory
     too. The compiled library is loaded when the solver is built, so nothing is needed after.
+
+    Parameters
+    ----------
+    options : Mapping
+        CasADi ``nlpsol`` options with JIT on (:data:`JIT_OPTIONS`).
+
+    Yields
+    ------
+    dict of str to Any
+        ``options`` with ``jit_cleanup`` off and ``jit_options.directory`` the temporary
+        directory; build the solver inside the ``with`` block.
     """
     directory = tempfile.mkdtemp(prefix="impc_nmpc_jit_")
     jit = dict(options.get("jit_options", {}))

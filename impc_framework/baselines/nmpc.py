@@ -1,68 +1,12 @@
 """NMPC-DHOCBF, the paper's baseline: Eq. (8), relaxed DHOCBF rows, CasADi + IPOPT or FATROP.
 
-Built from the same :class:`~impc_framework.model.spec.Spec` as :class:`IterativeMPC`: the
-nonlinear dynamics ``x_{k+1} = f(x_k, u_k)``, the nonlinear barriers, the same costs and
-bounds. The nonlinear program is compiled once per configuration into one CasADi ``nlpsol``
-whose parameter is the current state ``x(t)``; a time step only assembles numeric arguments
-(state, initial guess, bounds) and calls it. Nothing is built inside a step, unlike the
-released YALMIP baseline, whose model build sat inside the timed region.
-
-Two formulations (``variant``):
-
-``clean``
-    Eq. (8) generalized to DHOCBFs, mirroring the CFTOC of Eq. (16) term by term. With
-    ``ψ_0 = h`` and the chain of Eq. (7) ``ψ_i(x_k) = ψ_{i−1}(x_{k+1}) − (1 − γ_i) ψ_{i−1}(x_k)``,
-    order ``i`` imposes ``ψ_{i−1}(x_{k+1}) ≥ ω_{k,i} (1 − γ_i) ψ_{i−1}(x_k)`` for
-    ``k = 0..N−i`` (every step whose terms lie inside the horizon: ``N − i + 1`` slacks, as
-    many as the CFTOC has), the state box on ``x_1..x_N``, the input box on ``u_0..u_{N−1}``.
-``paper``
-    The released baseline's details (``NMPCDCBF2.m``): every order on ``k = 0..N−2`` (clipped
-    to ``N − i`` for ``m_cbf ≥ 3``, which that code never ran), no box on ``x_N``, and each
-    ``ψ_i`` (``i ≥ 1``) divided by ``Δt``: ``(ψ_{i−1}(x_{k+1}) − ψ_{i−1}(x_k))/Δt +
-    γ_i ψ_{i−1}(x_k)/Δt``. The scaling is homogeneous, so it leaves the feasible set of the
-    order-``i+1`` row unchanged and only rescales that row for IPOPT. The released code also
-    carries slacks ``ω_{N−1,i}`` that no constraint uses (they sit at ``ω_ref`` at zero cost);
-    they are left out here. Its box on ``x_0`` constrains the data, not the decision, and
-    is left out too.
-
-Time and run-time parameters are parameters of the NLP beside ``x(t)``: step ``k`` of the
-step taken at time ``t`` uses the barriers and references at ``t + k·Δt``. A polygon
-obstacle enters through its smooth conservative barrier (:attr:`Polygon.nlp_expr`), the
-exact signed distance being non-smooth.
-
-Both use the cost ``Σ_{k<N} ‖x_k − x_r‖²_Q + ‖u_k − u_r‖²_R + ‖x_N − x_r‖²_P +
-Σ S_i (ω_{k,i} − ω_r)²`` and free slacks.
-
-Initial guess (``initial_guess``): ``rollout`` does what iMPC does (``Ū = 0`` rolled out from
-``x(t)`` at the first step, then the previous solution shifted by one step, with the last
-input and slack repeated, and rolled out again); ``zeros`` starts IPOPT at zero every time,
-as the paper's baseline did (YALMIP without ``usex0``). Only the primal point is warm started.
-
-Statuses: ``Solve_Succeeded`` and ``Solved_To_Acceptable_Level`` → converged;
-``Infeasible_Problem_Detected`` (IPOPT's "converged to a point of local infeasibility") and
-``Restoration_Failed`` → infeasible; ``Maximum_Iterations_Exceeded`` → max_iterations;
-everything else → solver_error.
-
-NLP solver (``nlp_solver``): ``ipopt`` solves the NLP as written; ``fatrop`` solves the same NLP
-in the stage-wise form of :mod:`~impc_framework.baselines.stagewise` (FATROP's Riccati-based
-interior point needs it). FATROP's return flags map the same way: ``Success`` and
-``StopAtAcceptablePoint`` → converged, ``LocalInfeasibility`` → infeasible,
-``MaxIterExceeded`` → max_iterations, everything else → solver_error. Its solution is mapped back
-to ``[x_1..x_N, u, ω]`` and checked on the *original* constraints with the same tolerance.
-``jit=True`` compiles the NLP's functions with the C compiler when the solver is built; that
-time is part of ``compile_time_s``, never of a step.
-
-An iterate is not a solution just because it exists: a converged or max-iterations outcome
-is applied only if its point satisfies every original constraint within
-``ipopt.constr_viol_tol`` (``fatrop.constr_viol_tol``: the tolerance the solver itself uses to
-call a point feasible); otherwise the step is a solver_error whose message says by how much it
-failed. So max_iterations here means "feasible but not proven optimal", the counterpart of iMPC
-reaching ``j_max``. The paper counted every non-solved status as infeasible; ``qp_status``
-keeps the solver's own word for anyone who wants that count.
-
-Escape (``mpc.escape``, :mod:`impc_framework.control.escape`): on a step whose plan is stalled
-the NLP is solved again from each seed (its rollout, slacks at ``ω_r``) and the feasible point
-of least cost is applied; every solve counts in the step's times and iterations.
+:class:`NMPC` is built from the same :class:`~impc_framework.model.spec.Spec` as
+:class:`IterativeMPC` (nonlinear dynamics and barriers, the same costs and bounds) and
+compiled once into one CasADi ``nlpsol`` whose parameter is ``(x(t), t, run-time
+parameters)``; a step only assembles numbers and calls it. :func:`cbf_steps` says where each
+order's rows sit in the two formulations (``clean``, ``paper``); :data:`IPOPT_DEFAULTS` are
+the pinned IPOPT options. The formulations, statuses and the acceptance check are described
+on :class:`NMPC`; their history in docs/choices.md ("The NMPC baseline").
 """
 
 from __future__ import annotations
@@ -147,7 +91,25 @@ class _Solve:
 
 
 def cbf_steps(variant: str, horizon: int, order: int) -> range:
-    """Steps ``k`` at which the order-``i`` relaxed condition is imposed (see the module doc)."""
+    """Steps ``k`` at which the order-``i`` relaxed condition is imposed.
+
+    ``clean``: ``k = 0..N−i`` (every step whose terms lie inside the horizon); ``paper``:
+    ``k = 0..N−2``, clipped to ``N−i`` for ``m_cbf ≥ 3``.
+
+    Parameters
+    ----------
+    variant : str
+        ``clean`` or ``paper``.
+    horizon : int
+        The horizon ``N``.
+    order : int
+        The order ``i ≥ 1``.
+
+    Returns
+    -------
+    range
+        The steps ``k``, one slack ``ω_{k,i}`` each.
+    """
     last = horizon - order if variant == "clean" else min(horizon - 2, horizon - order)
     return range(0, last + 1)
 
@@ -155,23 +117,60 @@ def cbf_steps(variant: str, horizon: int, order: int) -> range:
 class NMPC:
     """NMPC-DHOCBF on CasADi + IPOPT or FATROP, compiled once; ``.step(x)``/``.reset()`` as iMPC.
 
+    The cost is ``Σ_{k<N} ‖x_k − x_r‖²_Q + ‖u_k − u_r‖²_R + ‖x_N − x_r‖²_P +
+    Σ S_i (ω_{k,i} − ω_r)²`` with free slacks; step ``k`` of the step taken at time ``t`` uses
+    the barriers and references at ``t + k·Δt``. A polygon enters through its smooth
+    conservative barrier (:attr:`Polygon.nlp_expr`).
+
     Parameters
     ----------
-    spec
+    spec : Spec
         Model and MPC configuration (:func:`load_spec`); the iteration settings of
         ``spec.mpc`` (convergence, linearization, accuracy, path) do not apply.
-    variant
-        ``clean`` or ``paper`` (module docstring).
-    initial_guess
-        ``rollout`` or ``zeros`` (module docstring).
-    nlp_solver
-        ``ipopt`` or ``fatrop`` (module docstring).
-    ipopt_options
+    variant : str
+        ``clean``: Eq. (8) generalized to DHOCBFs, term by term as the CFTOC of Eq. (16):
+        order ``i`` imposes ``ψ_{i−1}(x_{k+1}) ≥ ω_{k,i} (1 − γ_i) ψ_{i−1}(x_k)`` for
+        ``k = 0..N−i``, the state box on ``x_1..x_N``, the input box on ``u_0..u_{N−1}``.
+        ``paper``: the released baseline's details (``NMPCDCBF2.m``): every order on
+        ``k = 0..N−2`` (:func:`cbf_steps`), no box on ``x_N``, each ``ψ_i`` (``i ≥ 1``) divided
+        by ``Δt``.
+    initial_guess : str
+        ``rollout``: as iMPC, ``Ū = 0`` rolled out from ``x(t)`` at the first step, then the
+        previous solution shifted by one step (last input and slack repeated) and rolled out
+        again. ``zeros``: zero every time, as the paper's baseline. Only the primal point is
+        warm started.
+    nlp_solver : str
+        ``ipopt`` solves the NLP as written; ``fatrop`` the same NLP in the stage-wise form of
+        :mod:`~impc_framework.baselines.stagewise`, its solution mapped back to
+        ``[x_1..x_N, u, ω]``.
+    ipopt_options : Mapping or None
         Overrides of :data:`IPOPT_DEFAULTS` (CasADi ``nlpsol`` option names, ``ipopt.*``).
-    fatrop_options
+    fatrop_options : Mapping or None
         Overrides of :data:`FATROP_DEFAULTS` (``fatrop.*`` and CasADi ``nlpsol`` options).
-    jit
-        Compile the NLP's functions to C at build time (:data:`JIT_OPTIONS`).
+    jit : bool
+        Compile the NLP's functions to C when the solver is built (:data:`JIT_OPTIONS`); the
+        time counts in ``compile_time_s``, never in a step.
+
+    Raises
+    ------
+    SpecError
+        For an unknown keyword, variant, initial guess or NLP solver, options of the other NLP
+        solver, ``mpc.mcbf`` above a barrier's relative degree, or options CasADi or the
+        solver rejects.
+
+    Notes
+    -----
+    Statuses: IPOPT's ``Solve_Succeeded`` and ``Solved_To_Acceptable_Level`` → converged,
+    ``Infeasible_Problem_Detected`` and ``Restoration_Failed`` → infeasible,
+    ``Maximum_Iterations_Exceeded`` → max_iterations; FATROP's ``Success`` and
+    ``StopAtAcceptablePoint`` → converged, ``LocalInfeasibility`` → infeasible,
+    ``MaxIterExceeded`` → max_iterations; anything else → solver_error. A converged or
+    max-iterations point is applied only if it satisfies every original constraint within the
+    solver's ``constr_viol_tol``, else the step is a solver_error saying by how much it failed:
+    max_iterations means "feasible but not proven optimal". ``qp_status`` keeps the solver's
+    own word. With ``mpc.escape``, a stalled plan's NLP is solved again from each seed (its
+    rollout, slacks at ``ω_r``) and the feasible point of least cost is applied; every solve
+    counts in the step's times and iterations.
     """
 
     method = "nmpc"
@@ -375,7 +374,18 @@ class NMPC:
         return X, U, omega
 
     def initial_guess(self, x: np.ndarray) -> np.ndarray:
-        """The decision vector IPOPT starts from, ``[x_1..x_N, u_0..u_{N−1}, ω]``."""
+        """The decision vector the NLP solver starts from (``initial_guess``).
+
+        Parameters
+        ----------
+        x : (n,) ndarray
+            The measured state ``x(t)``.
+
+        Returns
+        -------
+        w : (N·n + N·q + n_ω,) ndarray
+            ``[x_1..x_N, u_0..u_{N−1}, ω]`` (``ω`` by barrier, order, step).
+        """
         N, q = self.config.horizon, self.model.system.q
         if self.initial_guess_mode == "zeros":
             return np.zeros(self._n_x + self._n_u + self._n_w)
@@ -390,7 +400,20 @@ class NMPC:
         return self._pack(self.model.system.rollout(x, U), U, omega)
 
     def violation(self, w: np.ndarray, g: np.ndarray) -> float:
-        """Largest violation of the bounds and constraints at decision ``w`` with values ``g``."""
+        """Largest violation of the original bounds and constraints at a decision vector.
+
+        Parameters
+        ----------
+        w : (N·n + N·q + n_ω,) ndarray
+            The decision ``[x_1..x_N, u, ω]``.
+        g : (n_g,) ndarray
+            The original constraints' values at ``w`` (dynamics, then DHOCBF rows).
+
+        Returns
+        -------
+        float
+            The worst violation (0 when feasible; ``inf`` if ``w`` or ``g`` is not finite).
+        """
         parts = [self._lbx - w, w - self._ubx, self._lbg - g, g - self._ubg]
         worst = max(float(np.max(p, initial=0.0)) for p in parts)
         return worst if np.all(np.isfinite(w)) and np.all(np.isfinite(g)) else float("inf")
@@ -401,13 +424,32 @@ class NMPC:
         t: float = 0.0,
         parameters: Mapping[str, float] | None = None,
     ) -> StepResult:
-        """Solve Eq. (8) from state ``x: (n,)`` at time ``t`` (s), with run-time
-        ``parameters``, and return the input to apply.
+        """Solve Eq. (8) from state ``x`` at time ``t`` and return the input to apply.
 
         A FATROP step that ends on a flag of :data:`FALLBACK_FLAGS` is solved again by IPOPT
         on the same NLP from the same guess (built on first need, IPOPT's defaults): status
         ``fallback`` when IPOPT answers, FATROP's failure otherwise; FATROP continues warm from
         IPOPT's solution.
+
+        Parameters
+        ----------
+        x : (n,) ndarray
+            The measured state ``x(t)``.
+        t : float
+            Time of the step (s).
+        parameters : Mapping of str to float, or None
+            Run-time parameters of the spec; the rest keep their defaults.
+
+        Returns
+        -------
+        StepResult
+            The input ``u`` (NaN unless ``status.applied``), the plan and the step's record.
+
+        Raises
+        ------
+        SpecError
+            If ``x`` is not ``n`` finite numbers, ``t`` is not a finite number, a parameter is
+            not declared by the spec, or the references or barriers are not finite there.
         """
         prev = self._prev
         result = self._step(x, t, parameters)
@@ -578,8 +620,22 @@ class NMPC:
         t: float = 0.0,
         parameters: Mapping[str, float] | None = None,
     ) -> float:
-        """The cost of Eq. (8) at a step's plan taken at time ``t`` with run-time
-        ``parameters`` (``nan`` where the plan is not finite)."""
+        """The cost of Eq. (8) at a step's plan.
+
+        Parameters
+        ----------
+        result : StepResult
+            A step of any controller on the same spec (its ``X``, ``U`` and ``omega``).
+        t : float
+            Time of the step (s).
+        parameters : Mapping of str to float, or None
+            Run-time parameters of the step.
+
+        Returns
+        -------
+        float
+            The NLP's cost at the plan (NaN where the plan is not finite).
+        """
         w = self._pack(result.X, result.U, self._slack_vector(result.omega))
         if not np.all(np.isfinite(w)):
             return float("nan")
@@ -595,7 +651,15 @@ class NMPC:
         return np.concatenate(parts) if parts else np.zeros(0)
 
     def describe(self) -> dict[str, Any]:
-        """What was built: variant, guess, NLP solver, sizes, options (JSON-ready, for reports)."""
+        """What was built: variant, guess, NLP solver, sizes, options (for reports).
+
+        Returns
+        -------
+        dict of str to Any
+            JSON-ready: ``method``, ``solver``, ``nlp_solver``, ``jit``, ``variant``,
+            ``initial_guess``, ``variables``, ``constraints``, ``compile_time_s``,
+            ``solver_build_time_s``, ``options``.
+        """
         return {
             "method": self.method,
             "solver": self.solver_name,

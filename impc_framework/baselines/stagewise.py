@@ -1,25 +1,15 @@
 """The NMPC-DHOCBF NLP in stage-wise form, as FATROP's ``structure_detection: 'auto'`` wants it.
 
-FATROP exploits the optimal-control structure: stage ``k`` holds states ``s_k`` and controls
-``c_k``, a gap-closing equality ``s_{k+1} − F(s_k, c_k) = 0`` links stage ``k`` to ``k+1``, and
-every other constraint of stage ``k`` may depend on ``(s_k, c_k)`` alone. CasADi finds the
-stages from the sparsity of the constraint Jacobian when the decision vector is ordered
-``[s_0, c_0, s_1, c_1, …, s_N]`` and the rows ``[gap_0, path_0, gap_1, path_1, …, path_N]``.
-
-The relaxed DHOCBF condition of order ``i`` at step ``k`` (Eq. (8) with the chain of Eq. (7))
-
-    ψ_{i−1}(x_{k+1}) − ω_{k,i} (1 − γ_i) ψ_{i−1}(x_k) ≥ 0
-
-involves ``h(x_k), …, h(x_{k+i})``: ``i + 1`` consecutive steps, not one stage. It is moved to
-stage ``j = k + i − 1``, where ``x_{j+1} = f(x_j, u_j)`` is substituted for the next state and
-the earlier values ``h(x_{j−1}), …, h(x_{j−m_cbf+1})`` are carried by lifted states
-(``m_cbf − 1`` per barrier, one for the paper's ``m_cbf = 2``) with the dynamics
-``z_{j+1} = (h(x_j), z_j[:−1])``. The slack ``ω_{k,i}`` becomes a control of stage ``j``.
-``x_0`` is a variable fixed to the parameter ``x(t)`` by an equality of stage 0; the lifted
-states of stage 0 stand for steps before ``t``, which no row reads, and are fixed to 0.
-
-On every point that satisfies the dynamics the rows equal the original ones (checked row by
-row in the tests); the original constraints stay the ones a solution is accepted on.
+Stage ``k`` holds states ``s_k`` and controls ``c_k``; a gap-closing equality
+``s_{k+1} − F(s_k, c_k) = 0`` links it to stage ``k+1``, and its other rows depend on
+``(s_k, c_k)`` alone. CasADi finds the stages from the Jacobian's sparsity, with the decision
+ordered ``[s_0, c_0, s_1, c_1, …, s_N]`` and the rows ``[gap_0, path_0, gap_1, …, path_N]``.
+The relaxed DHOCBF row of order ``i`` at step ``k`` (Eq. (8), chain of Eq. (7)) reads
+``h(x_k), …, h(x_{k+i})``; it moves to stage ``j = k + i − 1``, with ``x_{j+1} = f(x_j, u_j)``
+substituted and the earlier values of ``h`` carried by lifted states (``m_cbf − 1`` per
+barrier), and its slack becomes a control of stage ``j``. ``x_0`` is a variable fixed to
+``x(t)``. Where the dynamics hold the rows equal the original ones; a solution is accepted
+on the original constraints. Derivation: docs/choices.md ("FATROP's stage-wise form").
 """
 
 from __future__ import annotations
@@ -37,10 +27,26 @@ from impc_framework.model.spec import Spec
 def relaxed_row(
     h_values: Sequence[ca.SX], gammas: Sequence[float], omega: ca.SX, scale: float
 ) -> ca.SX:
-    """The order-``i`` relaxed DHOCBF row from ``h(x_k), …, h(x_{k+i})`` (``i + 1`` values).
+    """The order-``i`` relaxed DHOCBF row from ``h(x_k), …, h(x_{k+i})``.
 
     ``ψ_s`` is built by Eq. (7), each order multiplied by ``scale`` (``1/Δt`` in the paper
     variant, else 1); the row is ``ψ_{i−1}(x_{k+1}) − ω (1 − γ_i) ψ_{i−1}(x_k)`` (Eq. (8)).
+
+    Parameters
+    ----------
+    h_values : sequence of casadi.SX
+        ``h(x_k), …, h(x_{k+i})``: ``i + 1`` scalars, which set the order ``i``.
+    gammas : sequence of float
+        The rates ``γ_1..γ_i`` (at least ``i``).
+    omega : casadi.SX
+        The slack ``ω_{k,i}``.
+    scale : float
+        Factor of each order of the chain.
+
+    Returns
+    -------
+    casadi.SX
+        The row's left-hand side, ``≥ 0`` when the condition holds.
     """
     psi = list(h_values)
     order = len(psi) - 1
@@ -57,24 +63,33 @@ class StagewiseNLP:
     The original decision is ``w = [x_1..x_N, u_0..u_{N−1}, ω]`` (``NMPC``'s layout, ``ω`` by
     barrier, order, step); the stage-wise one ``v = [x_0, z_0, u_0, ω|_0, x_1, z_1, …]``.
 
-    Attributes
+    Parameters
     ----------
-    nlp
+    nlp : dict of str to casadi.SX
         CasADi NLP ``{"x": v, "p": (x(t), t, parameters), "f": cost, "g": rows}``.
-    equality
+    equality : tuple of bool
         One flag per row of ``g`` (FATROP's ``equality`` option).
-    lbv, ubv, lbg, ubg
-        Bounds of ``v`` and of ``g``.
-    original_index
-        ``(len(w),)``: where each entry of ``w`` sits in ``v``.
-    state0_index
-        ``(n,)``: where ``x_0`` sits in ``v``.
-    lifted_index
-        ``(N+1, n_z)``: where the lifted states ``z_k`` sit in ``v``.
-    dynamics_rows, cbf_rows
-        Rows of ``g`` that are the original dynamics rows and the original DHOCBF rows, in the
-        original order (``NMPC``'s ``g``).
-    stage_sizes
+    lbv : (n_v,) ndarray
+        Lower bounds of ``v``.
+    ubv : (n_v,) ndarray
+        Upper bounds of ``v``.
+    lbg : (n_g,) ndarray
+        Lower bounds of ``g`` (zeros).
+    ubg : (n_g,) ndarray
+        Upper bounds of ``g`` (0 on the equalities, ``+inf`` on the DHOCBF rows).
+    original_index : (len(w),) ndarray
+        Where each entry of ``w`` sits in ``v``.
+    state0_index : (n,) ndarray
+        Where ``x_0`` sits in ``v``.
+    lifted_index : (N+1, n_z) ndarray
+        Where the lifted states ``z_k`` sit in ``v``.
+    dynamics_rows : (N·n,) ndarray
+        Rows of ``g`` that are the original dynamics rows, in the original order
+        (``NMPC``'s ``g``).
+    cbf_rows : (n_ω,) ndarray
+        Rows of ``g`` that are the original DHOCBF rows, in the original order (one per
+        slack).
+    stage_sizes : tuple of tuple of int
         ``(states, controls)`` of each stage ``k = 0..N``, as FATROP should detect them.
     """
 
@@ -92,7 +107,22 @@ class StagewiseNLP:
     stage_sizes: tuple[tuple[int, int], ...]
 
     def to_stagewise(self, x: np.ndarray, w: np.ndarray, lifted: np.ndarray) -> np.ndarray:
-        """``v`` from ``x(t): (n,)``, the original ``w`` and the lifted states ``(N+1, n_z)``."""
+        """The stage-wise point of an original one.
+
+        Parameters
+        ----------
+        x : (n,) ndarray
+            The measured state ``x(t)``, for ``x_0``.
+        w : (len(w),) ndarray
+            The original decision ``[x_1..x_N, u, ω]``.
+        lifted : (N+1, n_z) ndarray
+            The lifted states ``z_k`` (:func:`lifted_states`).
+
+        Returns
+        -------
+        v : (n_v,) ndarray
+            The stage-wise decision.
+        """
         v = np.zeros(self.lbv.size)
         v[self.original_index] = w
         v[self.state0_index] = x
@@ -100,7 +130,18 @@ class StagewiseNLP:
         return v
 
     def to_original(self, v: np.ndarray) -> np.ndarray:
-        """The original ``w`` from a stage-wise ``v``."""
+        """The original decision of a stage-wise point.
+
+        Parameters
+        ----------
+        v : (n_v,) ndarray
+            A stage-wise decision.
+
+        Returns
+        -------
+        w : (len(w),) ndarray
+            ``[x_1..x_N, u, ω]``.
+        """
         return v[self.original_index]
 
 
@@ -111,10 +152,27 @@ def lifted_states(
     times: np.ndarray | None = None,
     params: np.ndarray | None = None,
 ) -> np.ndarray:
-    """``z_k = [h_b(x_{k−1}), …, h_b(x_{k−m_cbf+1})]`` per barrier ``b`` for ``X: (N+1, n)``,
-    each ``h`` at its state's time ``times: (N+1,)`` (default 0) and parameters ``params``.
+    """The lifted states ``z_k = [h_b(x_{k−1}), …, h_b(x_{k−m_cbf+1})]`` of a trajectory.
 
-    Steps before ``k = 0`` are 0 (no row reads them). Returns ``(N+1, len(barriers)·(m_cbf−1))``.
+    Steps before ``k = 0`` are 0 (no row reads them).
+
+    Parameters
+    ----------
+    barriers : sequence of Barrier
+        The barriers with DHOCBF rows, in order.
+    X : (N+1, n) ndarray
+        States ``x_0..x_N``.
+    mcbf : int
+        The DHOCBF order ``m_cbf``.
+    times : (N+1,) ndarray or None
+        Time of each state (s); ``None``: 0.
+    params : (n_p,) ndarray or None
+        Run-time parameters; ``None``: the defaults.
+
+    Returns
+    -------
+    Z : (N+1, n_barriers·(m_cbf−1)) ndarray
+        ``z_k`` row by row, barrier by barrier, most recent value first.
     """
     depth = max(mcbf - 1, 0)
     Z = np.zeros((X.shape[0], len(barriers) * depth))
@@ -156,6 +214,12 @@ def build_stagewise(
         Factor of each order of the chain (``relaxed_row``).
     objective
         ``NMPC``'s cost ``J(w, params)`` on the original decision vector.
+
+    Returns
+    -------
+    StagewiseNLP
+        The stage-wise NLP (cost ``J`` of the original decision, ``x_0`` priced through
+        ``params``) and its index maps.
     """
     system, cfg = spec.model.system, spec.mpc
     n, q, N, m = system.n, system.q, cfg.horizon, cfg.mcbf

@@ -1,19 +1,12 @@
 """Eq. (16)'s QP data for one iteration from one compiled call (``mpc.path: compiled``).
 
-:class:`CompiledCFTOC` is a :class:`CFTOC`: the CVXPY problem is built, canonicalized and
-kept exactly as there, and stays the definition of the QP (its sparsity, row order and
-CVXPY's affine map ``theta → (A, q, l, u)``). What changes is how an iteration gets from
-``(x(t), X̄, Ū)``, the input bounds and the step's world to the solver's data: instead of
-Python writing ``theta`` piece by piece (a mapped CasADi call for the dynamics, NumPy for
-``ψ̃_0(x_0)``) and one sparse product, one expanded CasADi SX function computes ``theta``
-symbolically, step for step as :class:`CFTOC` builds its rows (dynamics, DHOCBF rows,
-boxes, cost), and multiplies it by CVXPY's map, writing ``(A.data, q, l, u)`` through fixed
-buffers into :class:`ParametricQP`'s own buffer. The barrier half-planes (Eq. (19)) stay the
-barriers' own :meth:`Barrier.linearize`, whose results are the function's inputs.
-
-Solvers see the same :meth:`CFTOC.qp_updates` as on the ``fast`` path; a solver that can
-take its own data from the same call (:class:`OwnData`) gets them instead and skips its
-conversion of the rows.
+:class:`CompiledCFTOC` is a :class:`CFTOC` with the same CVXPY problem, sparsity, row order
+and affine map ``theta → (A, q, l, u)``; one expanded CasADi SX function computes ``theta``
+from ``(x(t), X̄, Ū)``, the input bounds and the step's world, times that map, and writes
+``(A.data, q, l, u)`` into :class:`ParametricQP`'s buffer. The barrier half-planes (Eq. (19))
+stay :meth:`Barrier.linearize`'s, inputs of the function. Solvers see the same
+:meth:`CFTOC.qp_updates` as on the ``fast`` path, or their own data from the same call
+(:class:`OwnData`). How and why: docs/choices.md, "The compiled path".
 """
 
 from __future__ import annotations
@@ -35,11 +28,26 @@ __all__ = ["CompiledCFTOC"]
 class CompiledCFTOC(CFTOC):
     """:class:`CFTOC` whose iteration data come from one buffered CasADi call.
 
-    Parameters are those of :class:`CFTOC`. The function's inputs are ``x(t) (n,)``,
-    ``X̄ (N+1, n)``, ``Ū (N, q)``, every barrier's ``G``, ``e`` and the parameters that
-    :meth:`set_input_bounds` and :meth:`set_time` write (``u_lo``, ``u_hi``, ``zr``); its
-    output is :class:`ParametricQP`'s buffer of ``A.data, q, l, u``. ``theta`` is not
-    maintained: :meth:`push_to_cvxpy` is for the ``cvxpy`` path, which uses :class:`CFTOC`.
+    The function's inputs are ``x(t) (n,)``, ``X̄ (N+1, n)``, ``Ū (N, q)``, every barrier's
+    ``G``, ``e`` and the parameters that :meth:`set_input_bounds` and :meth:`set_time` write
+    (``u_lo``, ``u_hi``, ``zr``); its output is :class:`ParametricQP`'s buffer of
+    ``A.data, q, l, u``. ``theta`` is not maintained: :meth:`push_to_cvxpy` is for the
+    ``cvxpy`` path, which uses :class:`CFTOC`.
+
+    Parameters
+    ----------
+    model : Model
+        System and barriers.
+    config : MPCConfig
+        Horizon, DHOCBF order and rates, weights, references.
+    reference : Reference or None
+        Target and input reference as functions of time and the run-time parameters
+        (:class:`CFTOC`); ``None``: ``config``'s constants.
+
+    Raises
+    ------
+    SpecError
+        As :class:`CFTOC`.
     """
 
     def __init__(self, model: Model, config: MPCConfig, reference: Reference | None = None) -> None:
@@ -181,9 +189,20 @@ class CompiledCFTOC(CFTOC):
 
     # ------------------------------------------------------------------ hot loop
     def set_parameters(self, x0: np.ndarray, Xbar: np.ndarray, Ubar: np.ndarray) -> None:
-        """Take the nominal ``Xbar: (N+1, n)``, ``Ubar: (N, q)``, the state ``x0`` and the
-        barriers' half-planes at ``Xbar`` (:meth:`CFTOC.set_parameters`, whose Jacobians and
-        ``ψ̃_0(x_0)`` the compiled call computes)."""
+        """Take the nominal trajectory, the state and the barriers' half-planes at ``Xbar``.
+
+        As :meth:`CFTOC.set_parameters`, except that the Jacobians, residuals and ``ψ̃_0(x_0)``
+        are left to the compiled call (:meth:`qp_updates`, :meth:`feed`).
+
+        Parameters
+        ----------
+        x0 : (n,) ndarray
+            The measured state ``x(t)``.
+        Xbar : (N+1, n) ndarray
+            Nominal states ``x̄_0..x̄_N``.
+        Ubar : (N, q) ndarray
+            Nominal inputs ``ū_0..ū_{N−1}``.
+        """
         self._X[:] = Xbar
         self._U[:] = Ubar
         self._views["x0"][:] = x0
@@ -193,22 +212,56 @@ class CompiledCFTOC(CFTOC):
             e_view[:] = e
 
     def qp_updates(self) -> dict[str, np.ndarray]:
-        """``A.data, q, l, u`` for the current inputs: one compiled call (same views as
-        :meth:`ParametricQP.updates`)."""
+        """``A.data, q, l, u`` for the current inputs: one compiled call.
+
+        Returns
+        -------
+        dict of str to ndarray
+            ``Ax``, ``l``, ``u`` (and ``q`` when it varies): the same views as
+            :meth:`ParametricQP.updates`, overwritten by the next call.
+        """
         self._evaluate()
         return self.qp.current_updates()
 
     def qp_vectors(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The parameter-dependent vectors of the QP for the current inputs (copies).
+
+        Returns
+        -------
+        q : (n_var,) ndarray
+            Linear cost.
+        A_data : (A_nnz,) ndarray
+            Nonzeros of ``A`` in its fixed CSC pattern.
+        l : (n_con,) ndarray
+            Row lower bounds.
+        u : (n_con,) ndarray
+            Row upper bounds (``+inf`` on the inequality rows).
+        """
         self._evaluate()
         return self.qp.current_vectors()
 
     def qp_data(self) -> QPData:
+        """The QP for the current inputs (one compiled call).
+
+        Returns
+        -------
+        QPData
+            ``P, q, A, l, u`` with the equality rows first (``n_eq``).
+        """
         self._evaluate()
         return self.qp.current_data()
 
     def feed(self, solver: QPSolver) -> None:
-        """Hand the current data to ``solver``: its own arrays when it takes them
-        (:class:`OwnData`), else :meth:`qp_updates`."""
+        """Hand the current data to a persistent solver: its own arrays, or :meth:`qp_updates`.
+
+        Parameters
+        ----------
+        solver : QPSolver
+            A solver set up on :meth:`qp_data`. One with an ``own_key`` (:class:`OwnData`)
+            whose ``own_data`` returns expressions receives ``update_own`` with those arrays,
+            computed by the same call (built on first use per key); any other gets
+            ``update(**qp_updates())``.
+        """
         # The key, not ``isinstance(solver, OwnData)``: the runtime Protocol check took 12.6 µs
         # of this call's 79 µs per QP (N = 24), the key 0.2 µs.
         call = None if getattr(solver, "own_key", None) is None else self._own_call(solver)
@@ -220,4 +273,11 @@ class CompiledCFTOC(CFTOC):
         solver.update_own(arrays)
 
     def push_to_cvxpy(self) -> None:
+        """Not available: the compiled path keeps no ``theta``.
+
+        Raises
+        ------
+        NotImplementedError
+            Always; the ``cvxpy`` path uses :class:`CFTOC`.
+        """
         raise NotImplementedError("the compiled path keeps no theta; the cvxpy path uses CFTOC")

@@ -21,6 +21,17 @@ class ParametricQP:
     it), ``l = −b`` and ``u = l`` on the equality rows: the data of a new ``theta`` is one
     sparse product written into a preallocated buffer, whose slices are ``Ax, q, l, u``
     (the inequality rows' ``u = +inf`` sits past the product's rows and is never touched).
+
+    Parameters
+    ----------
+    problem : cvxpy.Problem
+        A DPP-compliant QP (the CFTOC's), canonicalized here once for OSQP's form.
+
+    Raises
+    ------
+    RuntimeError
+        If the quadratic cost depends on a parameter (``P(theta)``): only ``q``, ``A``, ``l``
+        and ``u`` may change.
     """
 
     def __init__(self, problem: cp.Problem) -> None:
@@ -81,7 +92,13 @@ class ParametricQP:
             self._updates["q"] = self._q
 
     def theta_template(self) -> np.ndarray:
-        """A parameter vector of zeros with its trailing constant 1."""
+        """A parameter vector of zeros with its trailing constant 1.
+
+        Returns
+        -------
+        theta : (param_size + 1,) ndarray
+            Zeros, and 1 in CVXPY's constant column.
+        """
         theta = np.zeros(self.param_size + 1)
         theta[self.param_cols[-1]] = 1.0
         return theta
@@ -97,21 +114,60 @@ class ParametricQP:
         csr_matvec(M.shape[0], M.shape[1], M.indptr, M.indices, M.data, theta, self._mapped)
 
     def data(self, theta: np.ndarray) -> QPData:
-        """QP data for parameter vector ``theta``; ``A`` shares one fixed sparsity pattern."""
+        """QP data for a parameter vector; ``A`` shares one fixed sparsity pattern.
+
+        Parameters
+        ----------
+        theta : (param_size + 1,) ndarray
+            Parameter values in CVXPY's column layout, trailing 1 included.
+
+        Returns
+        -------
+        QPData
+            ``P, q, A, l, u`` (new vectors; ``P`` shared), the ``n_eq`` equality rows first.
+        """
         self._evaluate(theta)
         return self.current_data()
 
     def vectors(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """``(q, A.data, l, u)`` for ``theta`` (copies)."""
+        """The parameter-dependent vectors for a parameter vector (copies).
+
+        Parameters
+        ----------
+        theta : (param_size + 1,) ndarray
+            Parameter values in CVXPY's column layout, trailing 1 included.
+
+        Returns
+        -------
+        q : (n_var,) ndarray
+            Linear cost.
+        A_data : (A_nnz,) ndarray
+            Nonzeros of ``A`` in its fixed CSC pattern.
+        l : (n_con,) ndarray
+            Row lower bounds.
+        u : (n_con,) ndarray
+            Row upper bounds (``+inf`` on the inequality rows).
+        """
         self._evaluate(theta)
         return self.current_vectors()
 
     def updates(self, theta: np.ndarray) -> dict[str, np.ndarray]:
-        """What changes with ``theta``, as keywords of :meth:`QPSolver.update`: the only work
-        of an iteration's update.
+        """What changes with ``theta``, as keywords of :meth:`QPSolver.update`.
 
-        The same dict of views into one buffer on every call (no allocation): the next call
-        overwrites them, so a solver must copy what it keeps (every plugin does).
+        The only work of an iteration's update. The same dict of views into one buffer on
+        every call (no allocation): the next call overwrites them, so a solver must copy what
+        it keeps (every plugin does).
+
+        Parameters
+        ----------
+        theta : (param_size + 1,) ndarray
+            Parameter values in CVXPY's column layout, trailing 1 included.
+
+        Returns
+        -------
+        dict of str to ndarray
+            ``Ax`` ``(A_nnz,)``, ``l`` and ``u`` ``(n_con,)``, and ``q`` ``(n_var,)`` when a
+            parameter enters it.
         """
         self._evaluate(theta)
         return self._updates
@@ -129,6 +185,7 @@ class ParametricQP:
 
     @property
     def A_nnz(self) -> int:
+        """Number of structural nonzeros of ``A``."""
         return self._Ax.size
 
     @property
@@ -137,15 +194,39 @@ class ParametricQP:
         return self._q_fixed
 
     def current_updates(self) -> dict[str, np.ndarray]:
-        """:meth:`updates`' views, for what :attr:`mapped` holds now."""
+        """:meth:`updates`' views, for what :attr:`mapped` holds now.
+
+        Returns
+        -------
+        dict of str to ndarray
+            ``Ax``, ``l``, ``u`` (and ``q`` when it varies), views into the buffer.
+        """
         return self._updates
 
     def current_vectors(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """``(q, A.data, l, u)`` (copies) for what :attr:`mapped` holds now."""
+        """The parameter-dependent vectors (copies) for what :attr:`mapped` holds now.
+
+        Returns
+        -------
+        q : (n_var,) ndarray
+            Linear cost.
+        A_data : (A_nnz,) ndarray
+            Nonzeros of ``A`` in its fixed CSC pattern.
+        l : (n_con,) ndarray
+            Row lower bounds.
+        u : (n_con,) ndarray
+            Row upper bounds.
+        """
         return self._q.copy(), self._Ax.copy(), self._l.copy(), self._u.copy()
 
     def current_data(self) -> QPData:
-        """The QP for what :attr:`mapped` holds now."""
+        """The QP for what :attr:`mapped` holds now.
+
+        Returns
+        -------
+        QPData
+            ``P, q, A, l, u`` (new vectors; ``P`` shared), the ``n_eq`` equality rows first.
+        """
         q, A_data, l, u = self.current_vectors()
         A = sp.csc_matrix(
             (A_data, self._A_pattern.indices, self._A_pattern.indptr), shape=self._A_pattern.shape

@@ -32,6 +32,18 @@ def shift_coefficients(gamma: tuple[float, ...] | list[float], order: int) -> np
 
     ``ψ_{i−1}(x_k) = Σ_ν c_{ν,i} ψ_0(x_{k+ν})`` (the DCBF chain, Eq. (7), unrolled);
     ``c_{i−1,i} = 1``.
+
+    Parameters
+    ----------
+    gamma : sequence of float
+        The DHOCBF rates ``γ_1, γ_2, …`` (at least ``order − 1`` of them are read).
+    order : int
+        The order ``i ≥ 1``.
+
+    Returns
+    -------
+    c : (order,) ndarray
+        ``c_{0,i}, …, c_{i−1,i}``, by power of the shift ``E``.
     """
     coeffs = np.array([1.0])  # highest power first
     for s in range(order - 1):
@@ -40,10 +52,21 @@ def shift_coefficients(gamma: tuple[float, ...] | list[float], order: int) -> np
 
 
 def z_coefficients(gamma: tuple[float, ...] | list[float]) -> np.ndarray:
-    """The paper's ``Z_{ν,i}`` (Eq. (15)) as a matrix ``(m_cbf, m_cbf)``, row ``i−1``, column ``ν``.
+    """The paper's ``Z_{ν,i}`` (Eq. (15)) as a matrix, row ``i−1``, column ``ν``.
 
-    ``Z_{0,i} = c_{0,i}``, ``Z_{ν,i} = −c_{ν,i}`` for ``1 ≤ ν ≤ i−1``. Eq. (15) as printed has
-    ``+c_{ν,i}`` for ``1 ≤ ν ≤ i−2``; the signs here follow from the polynomial.
+    ``Z_{0,i} = c_{0,i}``, ``Z_{ν,i} = −c_{ν,i}`` for ``1 ≤ ν ≤ i−1`` (:func:`shift_coefficients`).
+    Eq. (15) as printed has ``+c_{ν,i}`` for ``1 ≤ ν ≤ i−2``; the signs here follow from the
+    polynomial (docs/choices.md, "DHOCBF coefficients").
+
+    Parameters
+    ----------
+    gamma : sequence of float
+        The DHOCBF rates ``γ_1..γ_{m_cbf}``.
+
+    Returns
+    -------
+    Z : (m_cbf, m_cbf) ndarray
+        Lower triangular; zero above the diagonal.
     """
     m = len(gamma)
     Z = np.zeros((m, m))
@@ -56,10 +79,24 @@ def z_coefficients(gamma: tuple[float, ...] | list[float]) -> np.ndarray:
 
 @dataclass(frozen=True)
 class Layout:
-    """Where each block lives in ``z``; ``slack[b][i−1]``: the ``ω`` of barrier b, order i.
+    """Where each block lives in the decision vector ``z = [x_0..x_N, u_0..u_{N−1}, ω]``.
 
     Slack ``ω_{k,i}`` of a barrier exists for ``k = 1..N−i+1``: the steps at which every term
     of the order-i condition lies in the horizon.
+
+    Parameters
+    ----------
+    n : int
+        State dimension.
+    q : int
+        Input dimension.
+    horizon : int
+        The horizon ``N``.
+    n_slack : int
+        Number of slack variables ``ω`` in ``z``.
+    slack : tuple of tuple of slice
+        ``slack[b][i−1]``: where the ``ω`` of barrier ``b``, order ``i``, sit in the slack
+        block (offsets after the states and inputs).
     """
 
     n: int
@@ -70,14 +107,17 @@ class Layout:
 
     @property
     def n_state_vars(self) -> int:
+        """Number of state variables in ``z``, ``(N+1)·n``."""
         return (self.horizon + 1) * self.n
 
     @property
     def n_input_vars(self) -> int:
+        """Number of input variables in ``z``, ``N·q``."""
         return self.horizon * self.q
 
     @property
     def size(self) -> int:
+        """Length of ``z``: states, inputs and slacks."""
         return self.n_state_vars + self.n_input_vars + self.n_slack
 
     @cached_property
@@ -96,7 +136,23 @@ class Layout:
         return shape, np.array(dest, dtype=np.intp), np.array(src, dtype=np.intp)
 
     def unpack(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``X: (N+1, n)``, ``U: (N, q)``, ``omega: (n_barriers, m_cbf, N)`` (NaN where absent)."""
+        """Split ``z`` into states, inputs and slacks.
+
+        Parameters
+        ----------
+        z : (size,) ndarray
+            A decision vector laid out as this :class:`Layout`.
+
+        Returns
+        -------
+        X : (N+1, n) ndarray
+            States ``x_0..x_N`` (a view of ``z``).
+        U : (N, q) ndarray
+            Inputs ``u_0..u_{N−1}`` (a view of ``z``).
+        omega : (n_barriers, m_cbf, N) ndarray
+            Slacks ``ω``: ``omega[b, i−1, k−1]`` is ``ω_{k,i}`` of barrier ``b``; NaN where a
+            slack does not exist (``k > N−i+1``).
+        """
         X = z[: self.n_state_vars].reshape(self.horizon + 1, self.n)
         U = z[self.n_state_vars : self.n_state_vars + self.n_input_vars].reshape(
             self.horizon, self.q
@@ -112,14 +168,20 @@ class CFTOC:
 
     Parameters
     ----------
-    model
+    model : Model
         System and barriers.
-    config
+    config : MPCConfig
         Horizon, DHOCBF order and rates, weights, references.
-    reference
+    reference : Reference or None
         Target and input reference as functions of time and the run-time parameters; when
         they vary, the references of every step become the parameter ``zr`` (only the linear
         cost term changes, so the problem stays DPP). ``None``: ``config``'s constants.
+
+    Raises
+    ------
+    SpecError
+        If ``config.mcbf`` exceeds the relative degree of a barrier, or ``config.target``
+        (``config.input_ref``) does not have ``n`` (``q``) entries.
 
     Notes
     -----
@@ -319,7 +381,7 @@ class CFTOC:
     def _bind_stage_linearization(self) -> None:
         """The whole horizon's Jacobians and residuals in one CasADi call that reads the
         nominal trajectory from, and writes into theta through, fixed buffers: no per-call
-        conversion (0.10 → 0.02 ms per iteration at N = 24)."""
+        conversion (docs/choices.md, "Buffered CasADi calls")."""
         system, N = self.model.system, self.config.horizon
         stages = system.stage_linearization(self.config.linearization).map(N)
         self._stage_fn = stages
@@ -358,11 +420,18 @@ class CFTOC:
         return W, reference
 
     def set_time(self, t: float, params: np.ndarray | None = None) -> None:
-        """The world of the step taken at time ``t`` (s) with run-time parameters ``params``
-        ``(n_p,)`` (default: the model's defaults): prediction step ``k`` sees ``t + k·Δt``.
+        """Set the step's time and run-time parameters: prediction step ``k`` sees ``t + k·Δt``.
 
         Writes the references of every step when they vary; the barriers read the times at
         every :meth:`set_parameters`.
+
+        Parameters
+        ----------
+        t : float
+            Time of the step (s).
+        params : (n_p,) ndarray or None
+            The run-time parameters, resolved (``World.resolve``); ``None``: the model's
+            defaults.
         """
         world = self.model.world
         self._times = float(t) + self.model.system.dt * np.arange(self.config.horizon + 1)
@@ -386,9 +455,17 @@ class CFTOC:
         return self._world_params
 
     def step_references(self) -> tuple[np.ndarray, np.ndarray]:
-        """Targets ``(N+1, n)`` of ``x_0..x_N`` and input references ``(N, q)`` of
-        ``u_0..u_{N−1}`` for the current time (:meth:`set_time`), for costs evaluated
-        outside the QP."""
+        """The references of every prediction step at the current time (:meth:`set_time`).
+
+        For costs evaluated outside the QP.
+
+        Returns
+        -------
+        targets : (N+1, n) ndarray
+            Targets of ``x_0..x_N``.
+        input_refs : (N, q) ndarray
+            Input references of ``u_0..u_{N−1}``.
+        """
         N, n, q = self.config.horizon, self.model.system.n, self.model.system.q
         if self._moving is None:
             return np.tile(self.config.target, (N + 1, 1)), np.tile(self.config.input_ref, (N, 1))
@@ -397,12 +474,21 @@ class CFTOC:
 
     # ------------------------------------------------------------------ hot loop
     def set_parameters(self, x0: np.ndarray, Xbar: np.ndarray, Ubar: np.ndarray) -> None:
-        """Linearize at the nominal ``Xbar: (N+1, n)``, ``Ubar: (N, q)`` and write ``theta``.
+        """Linearize at the nominal ``(Xbar, Ubar)`` and write ``theta``.
 
         ``previous-iterate``: ``x_{k+1} − x̄_{k+1} = A_k (x_k − x̄_k) + B_k (u_k − ū_k)``, Eq. (16b)
         as printed. ``sqp``: ``x_{k+1} = f(x̄_k, ū_k) + A_k δx_k + B_k δu_k`` (dynamically
         consistent; a deviation from the paper). Barriers: Eq. (19) or their Taylor expansion,
         each step's with the world at its time (:meth:`set_time`).
+
+        Parameters
+        ----------
+        x0 : (n,) ndarray
+            The measured state ``x(t)``, the fixed ``x_0``.
+        Xbar : (N+1, n) ndarray
+            Nominal states ``x̄_0..x̄_N``.
+        Ubar : (N, q) ndarray
+            Nominal inputs ``ū_0..ū_{N−1}``.
         """
         N = self.config.horizon
         X_in, U_in, X_next = self._stage_in
@@ -418,10 +504,17 @@ class CFTOC:
             h0_view[:] = G[0] @ x0[barrier.index] + e[0]
 
     def set_input_bounds(self, lower: np.ndarray | None, upper: np.ndarray | None = None) -> None:
-        """Bound the inputs by ``lower, upper: (N, q)`` (a trust region), or by the box (None).
+        """Bound the inputs by ``lower, upper`` (a trust region), or by the input box.
 
         Only entries with a row are read: every entry under a trust region, else those whose
         box bound is finite.
+
+        Parameters
+        ----------
+        lower : (N, q) ndarray or None
+            Lower bounds of ``u_0..u_{N−1}``; ``None``: the input box (``upper`` is ignored).
+        upper : (N, q) ndarray or None
+            Upper bounds of ``u_0..u_{N−1}`` (required with ``lower``).
         """
         # The paper's scheme asks for the box at every iteration: written once.
         if lower is None:
@@ -436,8 +529,18 @@ class CFTOC:
                 self._views[key][:] = values[:, rows].ravel()
 
     def cost(self, z: np.ndarray) -> float:
-        """The tracking and slack cost of Eq. (16a), ``(z − z_r)ᵀ W (z − z_r)``, at ``z: (size,)``
-        laid out as :class:`Layout` (no elastic term)."""
+        """The tracking and slack cost of Eq. (16a), ``(z − z_r)ᵀ W (z − z_r)`` (no elastic term).
+
+        Parameters
+        ----------
+        z : (size,) ndarray
+            A decision vector laid out as :attr:`layout`.
+
+        Returns
+        -------
+        float
+            The cost, with the references of the current time (:meth:`set_time`).
+        """
         d, Wd, W = self._deviation, self._weighted, self.weights
         np.subtract(z, self.z_ref, out=d)
         Wd.fill(0.0)
@@ -445,19 +548,49 @@ class CFTOC:
         return float(d @ Wd)
 
     def objective_value(self, solution: np.ndarray) -> float:
-        """The QP's objective at a solver's solution: :meth:`cost` plus the elastic penalty."""
+        """The QP's objective at a solver's solution: :meth:`cost` plus the elastic penalty.
+
+        Parameters
+        ----------
+        solution : (n_var,) ndarray
+            A solver's primal solution, in the solver-vector layout (``qp.n_var`` entries:
+            ``z`` and, in elastic mode, ``s``).
+
+        Returns
+        -------
+        float
+            ``cost(z) + μ Σ s`` (``μ`` the elastic weight, 0 without the elastic box).
+        """
         z = solution[self._z_col : self._z_col + self.layout.size]
         return self.cost(z) + self.elastic_weight * float(self.elastic_slack(solution).sum())
 
     def elastic_slack(self, solution: np.ndarray) -> np.ndarray:
-        """The elastic slacks ``s: (N, boxed states)`` in a solver's solution (empty if off)."""
+        """The elastic slacks ``s`` in a solver's solution.
+
+        Parameters
+        ----------
+        solution : (n_var,) ndarray
+            A solver's primal solution, in the solver-vector layout.
+
+        Returns
+        -------
+        s : (N, n_boxed) ndarray
+            One slack per step ``x_1..x_N`` and boxed state (a state with a finite bound);
+            shape ``(N, 0)`` without the elastic box.
+        """
         if self.elastic is None:
             return self._no_elastic
         s = solution[self._e_col : self._e_col + self.elastic.size]
         return s.reshape(self.config.horizon, -1)
 
     def cvxpy_solution(self) -> np.ndarray:
-        """The solver-vector layout of the CVXPY variables' values (NaN where none)."""
+        """The CVXPY variables' values in the solver-vector layout (the ``cvxpy`` path).
+
+        Returns
+        -------
+        (n_var,) ndarray
+            ``z`` and ``s`` where CVXPY holds a value, NaN elsewhere.
+        """
         full = np.full(self.qp.n_var, np.nan)
         for var, col in ((self.z, self._z_col), (self.elastic, self._e_col)):
             if var is not None and var.value is not None:
@@ -465,20 +598,51 @@ class CFTOC:
         return full
 
     def qp_data(self) -> QPData:
-        """The QP for the current parameters (for set-up and for the reference checks)."""
+        """The QP for the current parameters (for set-up and for the reference checks).
+
+        Returns
+        -------
+        QPData
+            ``P, q, A, l, u`` with the equality rows first (``n_eq``).
+        """
         return self.qp.data(self.theta)
 
     def qp_vectors(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """``(q, A.data, l, u)`` for the current parameters."""
+        """The parameter-dependent vectors of the QP for the current parameters (copies).
+
+        Returns
+        -------
+        q : (n_var,) ndarray
+            Linear cost.
+        A_data : (A_nnz,) ndarray
+            Nonzeros of ``A`` in its fixed CSC pattern.
+        l : (n_con,) ndarray
+            Row lower bounds.
+        u : (n_con,) ndarray
+            Row upper bounds (``+inf`` on the inequality rows).
+        """
         return self.qp.vectors(self.theta)
 
     def qp_updates(self) -> dict[str, np.ndarray]:
-        """The parameter-dependent QP data for the current parameters (see
-        :meth:`ParametricQP.updates`)."""
+        """The parameter-dependent QP data for the current parameters.
+
+        Returns
+        -------
+        dict of str to ndarray
+            Keywords of :meth:`QPSolver.update` (``Ax``, ``l``, ``u``, and ``q`` when a
+            parameter enters it): views that the next call overwrites
+            (:meth:`ParametricQP.updates`).
+        """
         return self.qp.updates(self.theta)
 
     def feed(self, solver: QPSolver) -> None:
-        """Hand the current parameters' data to a persistent ``solver`` (its update)."""
+        """Hand the current parameters' data to a persistent solver (its update).
+
+        Parameters
+        ----------
+        solver : QPSolver
+            A solver set up on :meth:`qp_data`; receives :meth:`qp_updates`.
+        """
         solver.update(**self.qp_updates())
 
     def push_to_cvxpy(self) -> None:
@@ -487,11 +651,37 @@ class CFTOC:
             param.value = self._views[name].reshape(param.shape).copy()
 
     def unpack(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Split the solver's solution vector; see :meth:`Layout.unpack`."""
+        """Split a solver's solution vector into states, inputs and slacks.
+
+        Parameters
+        ----------
+        z : (n_var,) ndarray
+            A solver's primal solution, in the solver-vector layout.
+
+        Returns
+        -------
+        X : (N+1, n) ndarray
+            States ``x_0..x_N``.
+        U : (N, q) ndarray
+            Inputs ``u_0..u_{N−1}``.
+        omega : (n_barriers, m_cbf, N) ndarray
+            Slacks, NaN where absent (:meth:`Layout.unpack`).
+        """
         return self.layout.unpack(z[self._z_col : self._z_col + self.layout.size])
 
     def analytic_size(self) -> tuple[int, int, int]:
-        """``(variables, equality rows, inequality rows)`` counted from the formulation."""
+        """The QP's size counted from the formulation, not from CVXPY's canonicalization.
+
+        Returns
+        -------
+        n_variables : int
+            ``z`` and the elastic slacks.
+        n_equality : int
+            ``x_0 = x(t)`` and the dynamics, ``(N+1)·n``.
+        n_inequality : int
+            DHOCBF rows (one per slack), finite box sides (every input side under a trust
+            region) and the elastic slacks' signs.
+        """
         system, N = self.model.system, self.config.horizon
         finite = (np.isfinite(system.x_lower).sum() + np.isfinite(system.x_upper).sum()) * N + (
             np.isfinite(system.u_lower).sum() + np.isfinite(system.u_upper).sum()
@@ -527,8 +717,23 @@ def order_rows(gamma: tuple[float, ...], i: int, N: int) -> tuple[np.ndarray, np
     """Rows of the order-i condition (Eq. (14)) for ``k = 1..N−i+1``.
 
     ``Σ_ν c_ν ψ̃_0(x_{k+ν}) − ρ^k Σ_{ν≥1} c_ν ψ̃_0(x_ν) ≥ ω_{k,i} c_0 ρ^k ψ̃_0(x_0)``,
-    ``ρ = 1 − γ_i``. Returns ``T: (N−i+1, N+1)`` acting on ``ψ̃_0`` and the factors
-    ``c_0 ρ^k`` of ``ω_{k,i} ψ̃_0(x_0)``.
+    ``ρ = 1 − γ_i``, ``c_ν = c_{ν,i}`` of :func:`shift_coefficients`.
+
+    Parameters
+    ----------
+    gamma : tuple of float
+        The DHOCBF rates ``γ_1..γ_{m_cbf}``.
+    i : int
+        The order, ``1 ≤ i ≤ m_cbf``.
+    N : int
+        The horizon.
+
+    Returns
+    -------
+    T : (N−i+1, N+1) ndarray
+        The left-hand sides, acting on ``(ψ̃_0(x_0), …, ψ̃_0(x_N))``.
+    w_coef : (N−i+1,) ndarray
+        The factors ``c_0 ρ^k`` of ``ω_{k,i} ψ̃_0(x_0)``.
     """
     c = shift_coefficients(gamma, i)
     rho = 1.0 - gamma[i - 1]

@@ -19,6 +19,29 @@ def make_controller(
     """A controller for ``spec``: ``impc`` uses a QP solver plugin, ``nmpc`` CasADi + IPOPT.
 
     ``nmpc`` takes ``nlp_solver="fatrop"`` (or the method name ``nmpc-fatrop``) for FATROP.
+
+    Parameters
+    ----------
+    spec : Spec
+        Model and MPC configuration.
+    method : str
+        ``impc`` (:class:`IterativeMPC`), or ``nmpc``, ``nmpc-ipopt``, ``nmpc-fatrop``
+        (:class:`NMPC`; see :data:`NMPC_METHODS`).
+    solver : str or None
+        The QP solver plugin of ``impc`` (default: the spec's); not read by ``nmpc``.
+    **options
+        Keywords of the controller's constructor (``IterativeMPC``'s ``solver_options``,
+        ``record_iterates``, ``iteration``; ``NMPC``'s ``variant``, ``nlp_solver``, …).
+
+    Returns
+    -------
+    Controller
+        The controller, built (its problem compiled).
+
+    Raises
+    ------
+    SpecError
+        For an unknown method, or what the controller's constructor raises.
     """
     if method == "impc":
         from impc_framework.control.controller import IterativeMPC

@@ -22,23 +22,60 @@ class Controller(Protocol):
 
     def step(
         self, x: np.ndarray, t: float = 0.0, parameters: Mapping[str, float] | None = None
-    ) -> StepResult: ...
+    ) -> StepResult:
+        """One MPC step from state ``x`` at time ``t``.
 
-    def reset(self) -> None: ...
+        Parameters
+        ----------
+        x : (n,) ndarray
+            The measured state.
+        t : float
+            Time of the step (s).
+        parameters : Mapping of str to float, or None
+            Run-time parameters of the spec; the rest keep their defaults.
+
+        Returns
+        -------
+        StepResult
+            The input to apply (NaN unless ``status.applied``) and the step's record.
+        """
+        ...
+
+    def reset(self) -> None:
+        """Forget everything from previous steps: the next step starts a new run."""
+        ...
 
     @property
-    def solver_name(self) -> str: ...
+    def solver_name(self) -> str:
+        """The solver's name, as :attr:`StepResult.solver` and the summary show it."""
+        ...
 
 
 @dataclass(frozen=True)
 class Trajectory:
-    """A closed-loop run.
+    """A closed-loop run of ``T`` applied steps.
 
-    ``states: (T+1, n)`` on the plant, ``inputs: (T, q)`` applied, ``h: (T+1, n_barriers)`` the
-    true barrier values ``h(x_t, t)`` at every state, ``results`` one :class:`StepResult` per
-    attempted step. ``status`` is ``completed`` or the status of the step that ended the run.
-    ``times: (T+1,)`` the time of every state (s), ``parameters: (T+1, n_p)`` the run-time
-    parameters in force there.
+    Parameters
+    ----------
+    states : (T+1, n) ndarray
+        The plant's states, ``x_0`` first.
+    inputs : (T, q) ndarray
+        The inputs applied.
+    h : (T+1, n_barriers) ndarray
+        The true barrier values ``h(x_t, t)`` at every state.
+    results : tuple of StepResult
+        One per attempted step (``T``, or ``T + 1`` when a step ended the run).
+    status : str
+        ``completed``, or the status of the step that ended the run (``solver_error`` for
+        an input that is not finite or of the wrong shape).
+    method : str
+        The controller's ``method`` (``impc``, ``nmpc``, ``acados``).
+    solver : str
+        The controller's ``solver_name``.
+    times : (T+1,) ndarray
+        The time of every state (s).
+    parameters : (T+1, n_p) ndarray
+        The run-time parameters in force at every state.
     """
 
     states: np.ndarray
@@ -62,8 +99,22 @@ class Trajectory:
         return [t for t, r in enumerate(self.results) if not r.status.applied]
 
     def distance(self, target: np.ndarray, states: tuple[int, ...] = (), step: int = -1) -> float:
-        """``‖x_step − target‖`` (the final state by default) over the selected state indices
-        (all when empty)."""
+        """Distance of one state of the run to a target, ``‖x_step − target‖``.
+
+        Parameters
+        ----------
+        target : (n,) ndarray
+            The target state.
+        states : tuple of int
+            The state indices compared (all when empty).
+        step : int
+            Index into :attr:`states` (default: the final state).
+
+        Returns
+        -------
+        float
+            The Euclidean distance over the selected indices.
+        """
         idx = list(states) or list(range(self.states.shape[1]))
         return float(np.linalg.norm(self.states[step, idx] - np.asarray(target)[idx]))
 
@@ -77,13 +128,36 @@ def simulate(
     steps: int | None = None,
     parameters: ParameterSource | None = None,
 ) -> Trajectory:
-    """Run ``steps`` time steps from ``x0`` (defaults: the spec's), applying ``u_0`` each time.
+    """Run ``steps`` time steps on the true plant, applying each step's ``u_0``.
 
-    Step ``k`` is taken at time ``t = k·Δt``. ``parameters`` gives the spec's run-time
-    parameters: a fixed mapping, or a callable ``(t, x) -> mapping`` asked at every state
-    (a perception system's estimate, say); undeclared names are errors, missing ones keep
-    their defaults. A step that yields no input (infeasible or failed) ends the run with its
-    status; an input with NaN, or of the wrong shape, is never applied.
+    Step ``k`` is taken at time ``t = k·Δt``; the controller is reset first. A step that yields
+    no input (infeasible or failed) ends the run with its status; an input with NaN, or of the
+    wrong shape, is never applied.
+
+    Parameters
+    ----------
+    controller : Controller
+        :class:`IterativeMPC`, :class:`NMPC`, :class:`AcadosNMPC` or any object of the
+        :class:`Controller` protocol.
+    x0 : (n,) ndarray or None
+        The initial state; ``None``: the spec's ``initial_state``.
+    steps : int or None
+        Number of steps (≥ 1); ``None``: the spec's ``steps``.
+    parameters : Mapping of str to float, or callable, or None
+        The spec's run-time parameters: a fixed mapping, or a callable ``(t, x) -> mapping``
+        asked at every state (a perception system's estimate, say); missing names keep
+        their defaults.
+
+    Returns
+    -------
+    impc_framework.Trajectory
+        States, inputs, true barrier values and every step's result.
+
+    Raises
+    ------
+    SpecError
+        For an invalid ``x0`` or ``steps``, an undeclared parameter name, or a callable that
+        returns None; and what the controller's step raises.
     """
     spec = controller.spec
     system = spec.model.system

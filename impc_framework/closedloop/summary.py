@@ -24,7 +24,17 @@ from impc_framework.model.spec import Spec
 
 @dataclass(frozen=True)
 class SolverError:
-    """A step whose QP (or NLP) the solver did not solve: ``t``, its status and own message."""
+    """A step whose QP (or NLP) the solver did not solve.
+
+    Parameters
+    ----------
+    t : int
+        The step's time index.
+    status : str
+        The solver's own status word (:attr:`StepResult.qp_status`).
+    message : str
+        The step's message.
+    """
 
     t: int
     status: str
@@ -35,19 +45,70 @@ class SolverError:
 class RunSummary:
     """Counts of everything a closed loop did wrong, plus what it reached.
 
-    ``unsafe_steps`` are the time indices ``t`` of the plant states with some true
-    ``h(x_t) < 0``; ``max_iterations_steps`` the steps that stopped at ``j_max`` (their input
-    was applied, as in Algorithm 1); ``infeasible_steps`` the steps the solver declared
-    infeasible; ``inaccurate_steps`` those whose QP was solved (and refined) less accurately
-    than the tier asks; ``fallback_steps`` those another NLP solver answered (FATROP's
-    StopAtTinyStep solved by IPOPT; applied); ``solver_errors`` every other failed step, with
-    the solver's own message; ``max_input_projection`` the largest distance of a plan's first
-    input from the input box (the applied input is its projection).
-    ``nonfinite_steps`` the time indices of the plant states where some ``h`` is NaN or ±inf:
-    nothing is known of their safety, so they are never counted safe.
-    A spec of several agents adds the least distance between two agents over the run,
-    recomputed from the states (``min_pairwise_distance``, ``None`` for one robot), and each
-    agent's final distance to its target (``agent_final_distances``).
+    Time indices ``t`` count steps (``t·Δt`` s). Distances are over ``mpc.distance_states``,
+    each to the target of its own time.
+
+    Parameters
+    ----------
+    name : str
+        The spec's name.
+    method : str
+        The controller's method.
+    solver : str
+        The controller's solver name.
+    status : str
+        The run's status (:attr:`Trajectory.status`).
+    steps_run : int
+        Steps attempted.
+    min_h : float
+        Minimum over barriers and time of the true ``h`` (``inf`` without barriers).
+    min_h_per_barrier : dict of str to float
+        The same per barrier, by name.
+    unsafe_steps : tuple of int
+        Time indices of the plant states with some true ``h(x_t) < 0``.
+    max_iterations_steps : tuple of int
+        Steps that stopped at ``j_max`` (their input was applied, as in Algorithm 1).
+    infeasible_steps : tuple of int
+        Steps the solver declared infeasible.
+    inaccurate_steps : tuple of int
+        Steps whose QP was solved (and refined) less accurately than the tier asks.
+    fallback_steps : tuple of int
+        Steps another NLP solver answered (FATROP's StopAtTinyStep solved by IPOPT; applied).
+    solver_errors : tuple of SolverError
+        Every other failed step, with the solver's own message.
+    stalled : bool
+        The stall rule (:class:`StallTest`) holds for the applied inputs and the final
+        distance.
+    initial_distance : float
+        Distance of ``x_0`` to the target.
+    final_distance : float
+        Distance of the final state to the target.
+    final_time : float
+        Time of the final state (s).
+    final_state : tuple of float
+        The final state, ``n`` entries.
+    total_iterations : int
+        :attr:`StepResult.iterations` summed over the steps.
+    mean_iterations : float
+        Their mean per step.
+    max_iterations : int
+        Their maximum.
+    mean_step_time_s : float
+        Mean wall time of a step (s; NaN without steps).
+    nonfinite_steps : tuple of int
+        Time indices of the plant states where some ``h`` is NaN or ±inf: nothing is known of
+        their safety, so they are never counted safe.
+    max_input_projection : float
+        The largest distance of a plan's first input from the input box (the applied input
+        is its projection).
+    input_tolerance : float
+        What the solvers may leave outside the input box: the tier's tolerance times
+        ``max(1, max |input bound|)``; the table shows a projection only above it.
+    min_pairwise_distance : float or None
+        Least distance between two agents over the run, recomputed from the states (``None``
+        for one robot).
+    agent_final_distances : tuple of float
+        Each agent's final distance to its target (empty for one robot).
     """
 
     name: str
@@ -128,7 +189,13 @@ class RunSummary:
         return lines
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-ready fields (the ``impc simulate --json`` record's top level)."""
+        """JSON-ready fields (the ``impc simulate --json`` record's top level).
+
+        Returns
+        -------
+        dict of str to Any
+            Every field, plus ``safe`` and ``problems``.
+        """
         d = asdict(self)
         d["safe"] = self.safe
         d["problems"] = self.problems
@@ -142,7 +209,22 @@ def _stalled(spec: Spec, traj: Trajectory, test: StallTest, initial: float, fina
 
 
 def summarize_run(spec: Spec, traj: Trajectory, stall: StallTest | None = None) -> RunSummary:
-    """Count unsafe, ``j_max``, infeasible, failed and stalled steps of ``traj`` (see above)."""
+    """Count unsafe, ``j_max``, infeasible, failed and stalled steps of a closed loop.
+
+    Parameters
+    ----------
+    spec : Spec
+        The spec the run was made from (targets, barriers' names, input box, agents).
+    traj : impc_framework.Trajectory
+        The run.
+    stall : StallTest or None
+        The stall rule; ``None``: its defaults.
+
+    Returns
+    -------
+    RunSummary
+        Every count, with the time indices of the steps concerned.
+    """
     stall = stall or StallTest()
     states = spec.mpc.distance_states
     # A reference may move: each distance is to the target of its own time.
@@ -205,8 +287,25 @@ def _input_tolerance(spec: Spec) -> float:
 
 
 def trajectory_record(spec: Spec, traj: Trajectory, summary: RunSummary) -> dict[str, Any]:
-    """The JSON record of a closed loop (``impc simulate --json``): the summary's fields, every
-    step, the resolved configuration, package versions and machine."""
+    """The JSON record of a closed loop (``impc simulate --json``).
+
+    Parameters
+    ----------
+    spec : Spec
+        The spec the run was made from.
+    traj : impc_framework.Trajectory
+        The run.
+    summary : RunSummary
+        Its summary (:func:`summarize_run`).
+
+    Returns
+    -------
+    dict of str to Any
+        The summary's fields, ``steps`` (one dict per attempted step: ``t``, ``time``, the
+        parameters if the spec has any, ``x``, ``u``, ``iterations``, ``status``,
+        ``qp_status``, ``input_projection``, ``time_s``, ``message``), ``config`` (the
+        resolved spec), ``versions``, ``machine`` and ``created_at``.
+    """
     from impc_framework.provenance import machine, now, versions
 
     dt = spec.model.system.dt
@@ -249,7 +348,20 @@ def _steps(ts: tuple[int, ...]) -> str:
 
 
 def summary_table(summary: RunSummary, title: str):
-    """A rich table of the summary, trouble first (what ``impc simulate`` prints)."""
+    """A rich table of the summary, trouble first (what ``impc simulate`` prints).
+
+    Parameters
+    ----------
+    summary : RunSummary
+        The summary.
+    title : str
+        The table's title.
+
+    Returns
+    -------
+    rich.table.Table
+        Two columns, ``quantity`` and ``value``.
+    """
     from rich.table import Table
 
     table = Table(title=title)

@@ -54,18 +54,26 @@ class IterativeMPC:
 
     Parameters
     ----------
-    spec
+    spec : Spec
         Model and MPC configuration (:func:`load_spec`).
-    solver
+    solver : str or SolverPlugin or None
         Plugin name or object; defaults to the spec's solver.
-    solver_options
+    solver_options : Mapping or None
         Overrides of the plugin's options for the configured accuracy tier (over the spec's
         ``solver.options``).
-    record_iterates
+    record_iterates : bool
         Keep ``X`` of every iteration in :attr:`StepResult.iterates` (for convergence plots).
-    iteration
+    iteration : IterationScheme or None
         The iteration scheme (:mod:`impc_framework.control.iteration`); defaults to the one
         the spec's ``mpc.globalization`` and ``mpc.damping`` ask for.
+
+    Raises
+    ------
+    SolverNotFound
+        If no installed plugin provides ``solver``.
+    SpecError
+        If the plugin refuses an option, or the CFTOC cannot be built for the spec
+        (:class:`CFTOC`).
     """
 
     method = "impc"
@@ -113,6 +121,7 @@ class IterativeMPC:
 
     @property
     def solver_name(self) -> str:
+        """Name of the QP solver plugin."""
         return self.plugin.name
 
     @property
@@ -125,10 +134,12 @@ class IterativeMPC:
         return float(self.plugin.residual_tolerance(self.settings))
 
     def reset(self) -> None:
-        """Forget the previous solution, and everything the solvers kept from their solves:
-        the next step is the one a new controller would take. A solver that can (PIQP's)
-        keeps what depends on the sparsity alone, which a new set-up costs 0.45 ms at
-        N = 24."""
+        """Forget the previous solution and what the solvers kept from their solves.
+
+        The next step is the one a new controller would take. A solver that can (PIQP's)
+        keeps what depends on the sparsity alone (docs/choices.md, "Reset keeps the
+        sparsity"); any other is dropped and set up again.
+        """
         self._U_prev = None
         if self.escape is not None:
             self.escape.reset()
@@ -140,7 +151,21 @@ class IterativeMPC:
                 restart()
 
     def initial_guess(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``(X̄, Ū)``: ``Ū = 0`` at the first step, else the shifted previous inputs, rolled out."""
+        """The first nominal trajectory of a step: ``Ū`` rolled out from ``x``.
+
+        Parameters
+        ----------
+        x : (n,) ndarray
+            The measured state.
+
+        Returns
+        -------
+        Xbar : (N+1, n) ndarray
+            The rollout of ``Ubar`` from ``x`` on the nonlinear model.
+        Ubar : (N, q) ndarray
+            Zeros at the first step (after :meth:`reset`), else the previous step's inputs
+            shifted by one (:func:`shift_guess`).
+        """
         N, q = self.config.horizon, self.model.system.q
         U = np.zeros((N, q)) if self._U_prev is None else shift_guess(self._U_prev)
         return self.model.system.rollout(x, U), U
@@ -154,12 +179,35 @@ class IterativeMPC:
         upper: np.ndarray | None = None,
         elastic: bool = False,
     ) -> QPOutcome:
-        """Linearize Eq. (16) at ``Xbar: (N+1, n)``, ``Ubar: (N, q)`` from state ``x``, bound the
-        inputs by ``lower, upper: (N, q)`` (the box when None), solve with the hard or the
-        elastic state box; see :class:`QPOutcome`.
+        """Linearize Eq. (16) at ``(Xbar, Ubar)`` from state ``x`` and solve it.
 
         A QP that is not solved drops its persistent solver: its warm start is not to be
-        trusted.
+        trusted. A plugin's exception becomes a ``solver_error`` outcome, never a traceback.
+
+        Parameters
+        ----------
+        x : (n,) ndarray
+            The measured state ``x(t)``.
+        Xbar : (N+1, n) ndarray
+            Nominal states.
+        Ubar : (N, q) ndarray
+            Nominal inputs.
+        lower : (N, q) ndarray or None
+            Lower input bounds (a trust region); ``None``: the input box.
+        upper : (N, q) ndarray or None
+            Upper input bounds, with ``lower``.
+        elastic : bool
+            Solve with the elastic (L1-penalized) state box instead of the hard one.
+
+        Returns
+        -------
+        QPOutcome
+            The QP's plan, slacks, objective, status and times (NaN plan unless solved).
+
+        Raises
+        ------
+        SpecError
+            If ``elastic`` is asked for without ``mpc.elastic``.
         """
         if elastic not in self._cftocs:
             raise SpecError("mpc.elastic", None, "the elastic mode needs mpc.elastic")
@@ -256,8 +304,21 @@ class IterativeMPC:
         return sol, status, str(problem.status), float("nan"), int(iters), t_update, float("nan")
 
     def merit(self, x: np.ndarray, U: np.ndarray) -> float:
-        """The trust region's merit :class:`~impc_framework.control.iteration.Merit` of a plan
-        ``U: (N, q)`` from ``x: (n,)`` at the current step (built once, on first use)."""
+        """The trust region's merit of a plan at the current step (built once, on first use).
+
+        Parameters
+        ----------
+        x : (n,) ndarray
+            The measured state.
+        U : (N, q) ndarray
+            The plan's inputs.
+
+        Returns
+        -------
+        float
+            ``φ(U)`` of :class:`~impc_framework.control.iteration.Merit` (with the elastic
+            weight of ``mpc.elastic``, or its default, as the penalty).
+        """
         if self._merit is None:
             if isinstance(self.scheme, TrustRegion):
                 self._merit = self.scheme.merit(self.cftoc)
@@ -293,9 +354,32 @@ class IterativeMPC:
         t: float = 0.0,
         parameters: Mapping[str, float] | None = None,
     ) -> StepResult:
-        """Run Algorithm 1 from state ``x: (n,)`` at time ``t`` (s) and return the input to
-        apply. ``parameters`` sets run-time parameters of the spec (the rest keep their
-        defaults); time and parameters only change values of the compiled CFTOC."""
+        """Run Algorithm 1 from state ``x`` at time ``t`` and return the input to apply.
+
+        Time and parameters only change values of the compiled CFTOC. With ``mpc.escape``, a
+        stalled plan is solved again from the escape's seeds
+        (:mod:`impc_framework.control.escape`).
+
+        Parameters
+        ----------
+        x : (n,) ndarray
+            The measured state ``x(t)``.
+        t : float
+            Time of the step (s).
+        parameters : Mapping of str to float, or None
+            Run-time parameters of the spec; the rest keep their defaults.
+
+        Returns
+        -------
+        StepResult
+            The input ``u`` (NaN unless ``status.applied``), the plan and the step's record.
+
+        Raises
+        ------
+        SpecError
+            If ``x`` is not ``n`` finite numbers, ``t`` is not a finite number, a parameter is
+            not declared by the spec, or the references or barriers are not finite there.
+        """
         x = validate.state(x, self.model.system.n)
         t, params = check_time(t), self.model.world.resolve(parameters)
         check_numbers(

@@ -1,24 +1,12 @@
 """Escape from deadlocks: multi-start on a stalled step, the plan of least merit applied.
 
-A barrier square to the path with the target behind it makes the plan converge to "stop at
-the barrier", a local optimum of Eq. (16) (and of the NMPC's NLP) although a detour of lower
-cost exists within the horizon (DESIGN.md §6). The iteration is local; what it converges to
-depends on where it starts. So, on a step whose plan is *stalled* (the summary's rule of
-:mod:`impc_framework.control.stall`, applied to the planned inputs and the planned terminal state) —
-or on every step with ``trigger: always`` — the controller solves the same problem again
-from ``seeds`` other initial input sequences and applies the plan of least merit, its own
-plan included (multi-start local search; docs/choices.md). Every candidate is a solution of
-the same constraints, so the escape never trades safety for progress; a candidate whose
-solve fails is dropped.
-
-The seeds live in input space, so they fit any system: first the corners of the half input
-box (every sign pattern of ``u_r ± ½ · scale``, held for the first third of the horizon —
-turn and push, or push diagonally), then sequences sampled uniformly from the half box,
-piecewise constant over thirds of the horizon, from a generator seeded with ``seed``.
-They are drawn once per controller, so a run is deterministic. The next step starts from
-the shifted chosen plan, which keeps the detour.
-
-A step that is not stalled costs the test only: no QP, no NLP.
+On a step whose plan is *stalled* (the rule of :mod:`impc_framework.control.stall` applied to
+the planned inputs and terminal state), or on every step with ``trigger: always``, the
+controller solves the same problem again from ``seeds`` other initial input sequences
+(:func:`seed_inputs`) and applies the plan of least merit, its own plan included. Every
+candidate satisfies the same constraints; one whose solve fails is dropped. A step that is not
+stalled costs the test only. Why and how: docs/deadlocks.md and docs/choices.md ("Deadlocks:
+multi-start, opt-in", "The escape's seeds").
 """
 
 from __future__ import annotations
@@ -39,8 +27,21 @@ Plan = TypeVar("Plan")
 
 @dataclass(frozen=True)
 class EscapeChoice(Generic[Plan]):
-    """What an escape chose: ``plan`` (the step's own when ``seed`` is None), its ``merit``,
-    the merit of the step's own plan and of every seed (``inf`` where its solve failed)."""
+    """What an escape chose, and the merits it compared.
+
+    Parameters
+    ----------
+    plan : Plan
+        The plan applied: the step's own when ``seed`` is None.
+    seed : int or None
+        Index of the seed whose plan was chosen, or None.
+    merit : float
+        The chosen plan's merit.
+    own_merit : float
+        The merit of the step's own plan.
+    seed_merits : tuple of float
+        The merit of every seed's plan (``inf`` where its solve failed).
+    """
 
     plan: Plan
     seed: int | None
@@ -61,7 +62,29 @@ class EscapeChoice(Generic[Plan]):
 
 
 def seed_inputs(spec: Spec, count: int, seed: int) -> tuple[np.ndarray, ...]:
-    """``count`` initial input sequences ``(N, q)`` inside the input box (module docstring)."""
+    """Initial input sequences for the escape, inside the input box.
+
+    The seeds live in input space, so they fit any system. First the corners of the half
+    input box: every sign pattern of ``u_r ± ½ · scale`` (``scale`` of :func:`input_scale`,
+    ``u_r`` the input reference clipped to the box), held for the first ``⌊N/3⌋`` steps (at
+    least 1) and ``u_r`` after; then sequences sampled uniformly from the half box around
+    ``u_r``, piecewise constant over blocks of ``⌊N/3⌋`` steps, from a generator seeded with
+    ``seed``. Every sequence is clipped to the box.
+
+    Parameters
+    ----------
+    spec : Spec
+        The controller's spec (horizon, input box, input reference).
+    count : int
+        Number of sequences (``mpc.escape.seeds``).
+    seed : int
+        Seed of the generator of the sampled sequences (``mpc.escape.seed``).
+
+    Returns
+    -------
+    tuple of (N, q) ndarray
+        ``count`` input sequences, the ``min(count, 2^q)`` corners first.
+    """
     system, cfg = spec.model.system, spec.mpc
     N, q = cfg.horizon, system.q
     ref = np.clip(cfg.input_ref, system.u_lower, system.u_upper)
@@ -83,12 +106,19 @@ def seed_inputs(spec: Spec, count: int, seed: int) -> tuple[np.ndarray, ...]:
 class Escape:
     """The escape of one controller: its seeds, its trigger, and the run's initial distance.
 
+    The seeds are drawn once, at construction, so a run is deterministic.
+
     Parameters
     ----------
-    spec
+    spec : Spec
         The controller's spec; ``spec.mpc.escape`` must be set.
-    test
-        The stall rule (the summary's defaults).
+    test : StallTest or None
+        The stall rule; ``None``: the summary's defaults.
+
+    Raises
+    ------
+    ValueError
+        If ``spec.mpc.escape`` is not set.
     """
 
     def __init__(self, spec: Spec, test: StallTest | None = None) -> None:
@@ -107,9 +137,28 @@ class Escape:
         self._initial = None
 
     def wanted(self, X: np.ndarray, U: np.ndarray, t: float, parameters: np.ndarray) -> bool:
-        """Whether a step at time ``t`` (s) whose plan is ``X: (N+1, n)``, ``U: (N, q)`` runs the
-        escape: ``always``, or the plan is stalled — its last ``window`` inputs ≈ ``u_r`` and its
-        terminal state far from the target, relative to the run's initial distance."""
+        """Whether a step runs the escape: ``trigger: always``, or its plan is stalled.
+
+        Stalled: the plan's last ``window`` inputs ≈ ``u_r`` and its terminal state far from
+        the target, relative to the run's initial distance (the distance of the first step's
+        ``X[0]`` since :meth:`reset`, which this call records).
+
+        Parameters
+        ----------
+        X : (N+1, n) ndarray
+            The plan's states, ``X[0]`` the measured state.
+        U : (N, q) ndarray
+            The plan's inputs.
+        t : float
+            Time of the step (s).
+        parameters : (n_p,) ndarray
+            The step's run-time parameters, resolved.
+
+        Returns
+        -------
+        bool
+            True if the step should be solved again from the seeds.
+        """
         spec = self.spec
         if self._initial is None:
             self._initial = self._distance(X[0], t, parameters)
@@ -131,8 +180,23 @@ class Escape:
         own_merit: float,
         solve: Callable[[np.ndarray], tuple[Plan, float]],
     ) -> EscapeChoice[Plan]:
-        """Solve from every seed with ``solve(U) → (plan, merit)`` (``inf`` when it failed) and
-        keep the plan of least merit; ties keep the step's own plan."""
+        """Solve from every seed and keep the plan of least merit; ties keep the step's own plan.
+
+        Parameters
+        ----------
+        own : Plan
+            The step's own plan.
+        own_merit : float
+            Its merit.
+        solve : callable
+            ``solve(U) → (plan, merit)`` from a seed ``U: (N, q)``; the merit is ``inf`` when
+            the solve failed.
+
+        Returns
+        -------
+        EscapeChoice
+            The plan chosen, its seed and every merit compared.
+        """
         best, best_merit, best_seed, merits = own, own_merit, None, []
         for k, U in enumerate(self.seeds):
             plan, merit = solve(U)

@@ -1,20 +1,18 @@
 """Iteration schemes of Algorithm 1: how one time step turns QP solutions into a plan.
 
-A scheme is a strategy the controller is given (as it is given a convergence policy), not a
-branch inside :meth:`IterativeMPC.step`. It sees the controller only through
-:class:`QPOracle` — "linearize at ``(X̄, Ū)`` with these input bounds and solve Eq. (16)" — so
-a new scheme is a new class here.
+A scheme is given to the controller, as a convergence policy is, and sees it only through
+:class:`QPOracle`: "linearize at ``(X̄, Ū)`` with these input bounds and solve Eq. (16)".
 
 ``FullStep``
     Algorithm 1 as published: take every QP solution, optionally damped
-    (``(X̄, Ū) ← (X̄, Ū) + α (X* − X̄, U* − Ū)``). With ``linearization: previous-iterate`` this is
+    (``(X̄, Ū) ← (X̄, Ū) + α (X* − X̄, U* − Ū)``); with ``linearization: previous-iterate``
     the paper's scheme exactly.
 ``TrustRegion``
     The consistent (``sqp``) linearization globalized by an input trust region
     ``|u_k − ū_k|∞ ≤ Δ`` and a ratio test on the merit of :class:`Merit`.
 
-Real-time iteration (``convergence.qps_per_step``) is a budget the controller passes to either
-scheme: after the first step, a fixed small number of QPs per step.
+Real-time iteration (``convergence.qps_per_step``) is a budget the controller passes to
+either scheme: after the first step, a fixed small number of QPs per step.
 """
 
 from __future__ import annotations
@@ -37,11 +35,30 @@ from impc_framework.solvers import QPStatus
 class QPOutcome:
     """One linearize-and-solve of Eq. (16).
 
-    ``X: (N+1, n)``, ``U: (N, q)``, ``omega: (n_barriers, m_cbf, N)``, ``elastic: (N, boxed
-    states)`` (NaN unless solved); ``model_value`` the QP's objective at its solution (Eq. (16a)
-    plus the elastic penalty); ``times`` ``(linearize, update, solve, solver, total)`` in s;
-    ``residual`` the solution's achieved worst row violation (NaN where the path does not
-    measure it: CVXPY's).
+    Parameters
+    ----------
+    X : (N+1, n) ndarray
+        The QP's states ``X*`` (NaN unless solved).
+    U : (N, q) ndarray
+        The QP's inputs ``U*`` (NaN unless solved).
+    omega : (n_barriers, m_cbf, N) ndarray
+        The QP's slacks (NaN where absent or unless solved).
+    elastic : (N, n_boxed) ndarray
+        The elastic box slacks (no columns without the elastic box; empty unless solved).
+    model_value : float
+        The QP's objective at its solution (Eq. (16a) plus the elastic penalty; NaN unless
+        solved).
+    status : QPStatus
+        The solver's status, mapped.
+    raw : str
+        The solver's own status word, or the exception's message.
+    qp_iterations : int
+        The solver's iterations.
+    times : tuple of float
+        ``(linearize, update, solve, solver, total)`` in s (:class:`Timings`).
+    residual : float
+        The solution's achieved worst row violation (NaN where the path does not measure it:
+        CVXPY's).
     """
 
     X: np.ndarray
@@ -57,6 +74,7 @@ class QPOutcome:
 
     @property
     def solved(self) -> bool:
+        """Whether the QP was solved to the tier (status ``SOLVED``)."""
         return self.status is QPStatus.SOLVED
 
 
@@ -67,7 +85,9 @@ class QPOracle(Protocol):
     config: MPCConfig
 
     @property
-    def solver_name(self) -> str: ...
+    def solver_name(self) -> str:
+        """Name of the QP solver, for messages."""
+        ...
 
     @property
     def tolerance(self) -> float:
@@ -83,14 +103,58 @@ class QPOracle(Protocol):
         upper: np.ndarray | None = None,
         elastic: bool = False,
     ) -> QPOutcome:
-        """Linearize at ``(Xbar, Ubar)``, bound the inputs by ``lower, upper: (N, q)`` (the box
-        when None) and solve, with the hard or (``elastic``) the elastic state box."""
+        """Linearize Eq. (16) at ``(Xbar, Ubar)``, bound the inputs and solve.
+
+        Parameters
+        ----------
+        x : (n,) ndarray
+            The measured state ``x(t)``.
+        Xbar : (N+1, n) ndarray
+            Nominal states.
+        Ubar : (N, q) ndarray
+            Nominal inputs.
+        lower : (N, q) ndarray or None
+            Lower input bounds; ``None``: the input box.
+        upper : (N, q) ndarray or None
+            Upper input bounds, with ``lower``.
+        elastic : bool
+            Solve with the elastic state box instead of the hard one.
+
+        Returns
+        -------
+        QPOutcome
+            The QP's solution and status.
+        """
         ...
 
 
 @dataclass
 class IterationRun:
-    """What a scheme hands back: the plan, its status and one row per QP solved."""
+    """What a scheme hands back: the plan, its status and one row per QP solved.
+
+    Parameters
+    ----------
+    X : (N+1, n) ndarray
+        The plan's states (the last nominal trajectory).
+    U : (N, q) ndarray
+        The plan's inputs.
+    omega : (n_barriers, m_cbf, N) ndarray
+        The plan's slacks (NaN where absent or before a QP was solved).
+    status : StepStatus
+        The step's outcome so far.
+    raw : str
+        The last QP's own status word.
+    message : str
+        Why the step ended as it did, when that needs saying.
+    rows : list of tuple of float
+        One ``(linearize, update, solve, solver, total)`` per QP, in s (:class:`Timings`).
+    qp_iterations : list of int
+        The solver's iterations of each QP.
+    errors : list of float
+        ``‖X* − X̄‖`` of each solved QP.
+    iterates : list of (N+1, n) ndarray
+        The nominal states after each accepted QP solution, when recorded.
+    """
 
     X: np.ndarray
     U: np.ndarray
@@ -104,16 +168,33 @@ class IterationRun:
     iterates: list[np.ndarray] = field(default_factory=list)
 
     def record(self, outcome: QPOutcome, extra_s: float = 0.0) -> None:
-        """Keep one QP's times (``extra_s``, the scheme's own work, counts in its total)."""
+        """Keep one QP's times, iterations and status word.
+
+        Parameters
+        ----------
+        outcome : QPOutcome
+            The QP.
+        extra_s : float
+            The scheme's own work around it (s), added to its total.
+        """
         times = outcome.times
         self.rows.append((*times[:4], times[4] + extra_s))
         self.qp_iterations.append(outcome.qp_iterations)
         self.raw = outcome.raw
 
     def fail(self, outcome: QPOutcome, solver: str) -> None:
-        """End the step on a QP that was not solved: infeasible (the solver's certificate),
-        inaccurate (solved, refined where possible, less accurately than asked) or a solver
-        error."""
+        """End the step on a QP that was not solved.
+
+        The status becomes infeasible (the solver's certificate), inaccurate (solved, refined
+        where possible, less accurately than asked) or a solver error.
+
+        Parameters
+        ----------
+        outcome : QPOutcome
+            The QP that was not solved.
+        solver : str
+            The solver's name, for the message.
+        """
         self.status = _FAILED.get(outcome.status, StepStatus.SOLVER_ERROR)
         self.message = f"{solver} reported {outcome.status.value} ({outcome.raw})"
 
@@ -144,7 +225,30 @@ class IterationScheme(Protocol):
         Ubar: np.ndarray,
         budget: int,
         record_iterates: bool,
-    ) -> IterationRun: ...
+    ) -> IterationRun:
+        """Iterate one time step.
+
+        Parameters
+        ----------
+        oracle : QPOracle
+            The controller: its CFTOC, configuration and QP solves.
+        x : (n,) ndarray
+            The measured state ``x(t)``.
+        Xbar : (N+1, n) ndarray
+            The initial nominal states (the rollout of ``Ubar`` from ``x``).
+        Ubar : (N, q) ndarray
+            The initial nominal inputs.
+        budget : int
+            The most QPs the step may solve.
+        record_iterates : bool
+            Keep the nominal states after each accepted QP in :attr:`IterationRun.iterates`.
+
+        Returns
+        -------
+        IterationRun
+            The plan, its status and one row per QP.
+        """
+        ...
 
 
 def _no_slacks(cftoc: CFTOC) -> np.ndarray:
@@ -156,6 +260,11 @@ class FullStep:
 
     Stops when the convergence policy holds for ``‖X* − X̄‖`` (before damping) or after
     ``budget`` QPs; the first QP that is not solved ends the step.
+
+    Parameters
+    ----------
+    damping : float
+        The step ``α ∈ (0, 1]`` towards each QP solution (``mpc.damping``; 1: undamped).
     """
 
     name = "none"
@@ -172,6 +281,28 @@ class FullStep:
         budget: int,
         record_iterates: bool,
     ) -> IterationRun:
+        """Iterate one time step (:meth:`IterationScheme.run`).
+
+        Parameters
+        ----------
+        oracle : QPOracle
+            The controller: its CFTOC, configuration and QP solves.
+        x : (n,) ndarray
+            The measured state ``x(t)``.
+        Xbar : (N+1, n) ndarray
+            The initial nominal states (the rollout of ``Ubar`` from ``x``).
+        Ubar : (N, q) ndarray
+            The initial nominal inputs.
+        budget : int
+            The most QPs the step may solve.
+        record_iterates : bool
+            Keep the nominal states after each accepted QP in :attr:`IterationRun.iterates`.
+
+        Returns
+        -------
+        IterationRun
+            The plan, its status and one row per QP.
+        """
         conv = oracle.config.convergence
         run = IterationRun(Xbar, Ubar, _no_slacks(oracle.cftoc))
         for _ in range(budget):
@@ -213,9 +344,16 @@ class Merit:
     the QP's optimum predicts a decrease ``φ(Ū) − m* ≥ 0``.
 
     All of it is one expanded CasADi function of ``(x, U, times, world parameters, z_r)``,
-    built once per CFTOC and called through fixed buffers: one merit is one C call (9 µs for
-    the paper's spec at N = 24; a NumPy rollout, per-barrier linearizations, projections
-    and the cost took 53 µs).
+    built once per CFTOC and called through fixed buffers (docs/choices.md, "Buffered CasADi
+    calls").
+
+    Parameters
+    ----------
+    cftoc : CFTOC
+        The problem whose cost, barriers, rates and current step (:meth:`CFTOC.set_time`)
+        define the merit.
+    penalty : float
+        ``μ``, the price of a unit of state-box violation (the elastic weight).
     """
 
     def __init__(self, cftoc: CFTOC, penalty: float) -> None:
@@ -236,8 +374,22 @@ class Merit:
         self._buffer.set_res(1, memoryview(self._X))
 
     def __call__(self, x: np.ndarray, U: np.ndarray) -> tuple[float, np.ndarray]:
-        """``(φ(U), X(U): (N+1, n))`` from the state ``x: (n,)``, with the world and the
-        references of the CFTOC's current step (:meth:`CFTOC.set_time`)."""
+        """The merit of a plan, with the world and references of the CFTOC's current step.
+
+        Parameters
+        ----------
+        x : (n,) ndarray
+            The measured state ``x(t)``.
+        U : (N, q) ndarray
+            The plan's inputs.
+
+        Returns
+        -------
+        phi : float
+            ``φ(U)``.
+        X : (N+1, n) ndarray
+            The rollout ``X(U)`` on the nonlinear model (a copy).
+        """
         cftoc = self.cftoc
         self._x0[:] = x
         self._U[:] = U
@@ -319,6 +471,15 @@ class TrustRegion:
     times that QP's accuracy ``max(ε (1 + max |bound|), achieved residual)`` (``ε`` the
     tier's or the profile's tolerance, scaled as the solvers test a row); a step that never
     needed it was solved with the hard box, which no verdict overrides.
+
+    Parameters
+    ----------
+    config : GlobalizationConfig
+        ``radius`` (the first Δ), ``max_radius``, ``accept``, ``expand``, ``shrink``, ``grow``,
+        ``decrease`` and ``backtracks`` (``mpc.globalization``).
+    elastic : ElasticConfig or None
+        The elastic box (``mpc.elastic``); its weight is the merit's penalty (the default
+        weight without it), and without it an infeasible QP is not retried elastically.
     """
 
     name = "trust-region"
@@ -330,7 +491,18 @@ class TrustRegion:
         self._merits: dict[int, Merit] = {}
 
     def merit(self, cftoc: CFTOC) -> Merit:
-        """The merit of the CFTOC's plans (built once per CFTOC)."""
+        """The merit of the CFTOC's plans (built once per CFTOC).
+
+        Parameters
+        ----------
+        cftoc : CFTOC
+            The problem.
+
+        Returns
+        -------
+        Merit
+            With this scheme's penalty.
+        """
         if id(cftoc) not in self._merits:
             self._merits[id(cftoc)] = Merit(cftoc, self.penalty)
         return self._merits[id(cftoc)]
@@ -344,6 +516,28 @@ class TrustRegion:
         budget: int,
         record_iterates: bool,
     ) -> IterationRun:
+        """Iterate one time step (:meth:`IterationScheme.run`).
+
+        Parameters
+        ----------
+        oracle : QPOracle
+            The controller: its CFTOC, configuration and QP solves.
+        x : (n,) ndarray
+            The measured state ``x(t)``.
+        Xbar : (N+1, n) ndarray
+            The initial nominal states (the rollout of ``Ubar`` from ``x``).
+        Ubar : (N, q) ndarray
+            The initial nominal inputs.
+        budget : int
+            The most QPs the step may solve.
+        record_iterates : bool
+            Keep the nominal states after each accepted QP in :attr:`IterationRun.iterates`.
+
+        Returns
+        -------
+        IterationRun
+            The plan, its status and one row per QP.
+        """
         cfg, conv = self.config, oracle.config.convergence
         cftoc = oracle.cftoc
         system = cftoc.model.system
@@ -444,7 +638,7 @@ class TrustRegion:
 def _boxes(cftoc: CFTOC) -> tuple[np.ndarray, np.ndarray, float]:
     """The input box ``(N, q)`` twice (lower, upper; read-only) and ``1 + max |finite state
     bound|``, the scale of the solvers' own feasibility test (residual ≤ eps_abs + eps_rel ·
-    |row|); every step of a trust region needs them, and building them took 30 µs of it."""
+    |row|); every step of a trust region needs them, so they are cached per CFTOC."""
     system, N = cftoc.model.system, cftoc.config.horizon
     lower, upper = np.tile(system.u_lower, (N, 1)), np.tile(system.u_upper, (N, 1))
     lower.flags.writeable = upper.flags.writeable = False
@@ -453,7 +647,19 @@ def _boxes(cftoc: CFTOC) -> tuple[np.ndarray, np.ndarray, float]:
 
 
 def scheme_for(config: MPCConfig) -> IterationScheme:
-    """The scheme a configuration asks for (``mpc.globalization``, ``mpc.damping``)."""
+    """The scheme a configuration asks for (``mpc.globalization``, ``mpc.damping``).
+
+    Parameters
+    ----------
+    config : MPCConfig
+        The MPC configuration.
+
+    Returns
+    -------
+    IterationScheme
+        :class:`TrustRegion` when ``config.scheme`` is ``trust-region``, else
+        :class:`FullStep` with ``config.damping``.
+    """
     if config.scheme == "trust-region":
         return TrustRegion(config.globalization, config.elastic_box)
     return FullStep(config.damping)

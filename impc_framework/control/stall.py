@@ -22,6 +22,17 @@ class StallTest:
     1 where the input is unbounded), and the final distance to the target (over
     ``mpc.distance_states``) is at least ``far`` times the initial distance, and at least
     ``far_abs``.
+
+    Parameters
+    ----------
+    window : int
+        Number of last applied (or planned) steps whose inputs are tested.
+    input_tol : float
+        Tolerance on ``|u − u_r|``, relative to each input's ``scale``.
+    far : float
+        Least final distance, relative to the initial distance.
+    far_abs : float
+        Least final distance, absolute (in the units of ``mpc.distance_states``).
     """
 
     window: int = 10
@@ -31,14 +42,43 @@ class StallTest:
 
 
 def input_scale(u_lower: np.ndarray, u_upper: np.ndarray) -> np.ndarray:
-    """``(q,)``: the largest magnitude of each input's box, 1 where it is unbounded or zero."""
+    """The largest magnitude of each input's box, 1 where it is unbounded or zero.
+
+    Parameters
+    ----------
+    u_lower : (q,) ndarray
+        Lower input bounds.
+    u_upper : (q,) ndarray
+        Upper input bounds.
+
+    Returns
+    -------
+    scale : (q,) ndarray
+        ``max(|u_lower|, |u_upper|)``, or 1.
+    """
     bound = np.maximum(np.abs(u_lower), np.abs(u_upper))
     return np.where(np.isfinite(bound) & (bound > 0), bound, 1.0)
 
 
 def at_rest(inputs: np.ndarray, input_ref: np.ndarray, scale: np.ndarray, test: StallTest) -> bool:
-    """Whether the last ``window`` rows of ``inputs: (T, q)`` are within ``input_tol · scale`` of
-    ``input_ref`` (False for no inputs)."""
+    """Whether the last ``window`` inputs are within ``input_tol · scale`` of the reference.
+
+    Parameters
+    ----------
+    inputs : (T, q) ndarray
+        Inputs, applied or planned, oldest first.
+    input_ref : (q,) ndarray
+        The input reference ``u_r``.
+    scale : (q,) ndarray
+        Each input's scale (:func:`input_scale`).
+    test : StallTest
+        The rule's ``window`` and ``input_tol``.
+
+    Returns
+    -------
+    bool
+        True if every entry of the last ``window`` rows is that close; False for no inputs.
+    """
     if len(inputs) == 0:
         return False
     recent = inputs[-test.window :] - input_ref
@@ -46,7 +86,22 @@ def at_rest(inputs: np.ndarray, input_ref: np.ndarray, scale: np.ndarray, test: 
 
 
 def far_from_target(initial: float, final: float, test: StallTest) -> bool:
-    """Whether the ``final`` distance is at least ``far · initial`` and ``far_abs``."""
+    """Whether the ``final`` distance is at least ``far · initial`` and at least ``far_abs``.
+
+    Parameters
+    ----------
+    initial : float
+        Distance to the target at the start of the run.
+    final : float
+        Distance to the target at the end (of the run, or of a plan).
+    test : StallTest
+        The rule's ``far`` and ``far_abs``.
+
+    Returns
+    -------
+    bool
+        True when still far from the target.
+    """
     return final >= max(test.far * initial, test.far_abs)
 
 
@@ -58,6 +113,26 @@ def stalled(
     final: float,
     test: StallTest,
 ) -> bool:
-    """The rule of :class:`StallTest` for ``inputs: (T, q)`` (their last ``window`` rows), the
-    ``initial`` and the ``final`` distance to the target."""
+    """The rule of :class:`StallTest`: far from the target while the inputs are at rest.
+
+    Parameters
+    ----------
+    inputs : (T, q) ndarray
+        Inputs, oldest first; their last ``window`` rows are tested (:func:`at_rest`).
+    input_ref : (q,) ndarray
+        The input reference ``u_r``.
+    scale : (q,) ndarray
+        Each input's scale (:func:`input_scale`).
+    initial : float
+        Initial distance to the target.
+    final : float
+        Final distance to the target (:func:`far_from_target`).
+    test : StallTest
+        The thresholds.
+
+    Returns
+    -------
+    bool
+        True when stalled.
+    """
     return far_from_target(initial, final, test) and at_rest(inputs, input_ref, scale, test)
