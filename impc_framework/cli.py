@@ -1,4 +1,10 @@
-"""The ``impc`` command line: simulate, solvers (and bench, report)."""
+"""The ``impc`` command line: its commands, built with Typer, and :func:`main`, its entry point.
+
+Commands: ``simulate``, ``solvers``, ``bench`` (``run``, ``summary``, ``export``,
+``import``), ``bench-overhead``, ``bench-speed``, ``report`` and ``study``. Each command's
+docstring is its ``--help`` text; :func:`main` is the one error boundary, turning the
+framework's errors into one line and an exit status.
+"""
 
 from __future__ import annotations
 

@@ -36,11 +36,26 @@ QUICK_GAMMA = (0.4,)
 class BenchConfig:
     """One cell of the sweep; ``gamma`` is used for every order (the paper's γ₁ = γ₂).
 
-    ``solver``, ``policy`` and ``accuracy`` are the iMPC's; an NMPC cell holds its NLP solver
-    (``ipopt`` or ``fatrop``), ``-`` and ``-``, and its formulation in ``variant``. An iMPC cell
-    holds its dynamics linearization in ``variant``: ``None`` for Eq. (16b) as printed
-    (``previous-iterate``, which every store written before the default became ``sqp`` holds),
-    else the linearization's name.
+    Parameters
+    ----------
+    method : str
+        ``impc`` or ``nmpc``.
+    solver : str
+        The iMPC's QP solver plugin; an NMPC cell's NLP solver (``ipopt`` or ``fatrop``).
+    horizon : int
+        Horizon N.
+    mcbf : int
+        Order m_cbf of the DHOCBF constraints.
+    gamma : float
+        Decay rate of every order.
+    policy : str
+        The iMPC's convergence policy; ``-`` for an NMPC cell.
+    accuracy : str
+        The iMPC's accuracy tier or profile; ``-`` for an NMPC cell.
+    variant : str, optional
+        An NMPC cell's formulation. An iMPC cell's dynamics linearization: ``None`` for
+        Eq. (16b) as printed (``previous-iterate``, which every store written before the
+        default became ``sqp`` holds), else the linearization's name.
     """
 
     method: str
@@ -65,13 +80,26 @@ class BenchConfig:
         return self.variant or IMPC_PAPER_LINEARIZATION
 
     def controller_options(self) -> dict[str, Any]:
-        """Keyword arguments of :func:`make_controller` beyond the method and QP solver."""
+        """Give the keyword arguments of :func:`make_controller` beyond the method and QP solver.
+
+        Returns
+        -------
+        dict
+            ``nlp_solver`` and ``variant`` (default ``clean``) for an NMPC cell; empty for iMPC.
+        """
         if self.method != "nmpc":
             return {}
         return {"nlp_solver": self.solver, "variant": self.variant or NMPC_VARIANT}
 
     def overrides(self) -> dict[str, Any]:
-        """Keyword arguments of :func:`load_spec` that make the spec this cell."""
+        """Give the keyword arguments of :func:`load_spec` that make the spec this cell.
+
+        Returns
+        -------
+        dict
+            ``horizon``, ``mcbf``, ``gamma``; for an iMPC cell also ``convergence``
+            (its policy), ``accuracy``, ``solver`` and ``linearization``.
+        """
         cell: dict[str, Any] = {"horizon": self.horizon, "mcbf": self.mcbf, "gamma": self.gamma}
         if self.method == "impc":
             cell |= {
@@ -83,7 +111,20 @@ class BenchConfig:
         return cell
 
     def config_id(self, spec_hash: str) -> str:
-        """A readable id, unique per spec content: ``impc-osqp/N24/m2/g0.4/paper/low/<hash>``."""
+        """Make the cell's readable id, unique per spec content.
+
+        Parameters
+        ----------
+        spec_hash : str
+            :attr:`SpecSource.hash` of the swept spec.
+
+        Returns
+        -------
+        str
+            ``<method>-<solver>/N<horizon>/m<mcbf>/g<gamma>/<policy>/<accuracy>[/<variant>]/
+            <hash>``, e.g. ``impc-osqp/N24/m2/g0.4/paper/low/<hash>``; the variant only when it
+            is set and not the NMPC's default ``clean``.
+        """
         # The default variant adds nothing, so ids of stores written before it was recorded hold.
         variant = f"/{self.variant}" if self.variant not in (None, NMPC_VARIANT) else ""
         return (
@@ -94,14 +135,40 @@ class BenchConfig:
 
 @dataclass(frozen=True)
 class SpecSource:
-    """A spec as plain data, shipped to workers (local or remote) and hashed into config ids."""
+    """A spec as plain data, shipped to workers (local or remote) and hashed into config ids.
+
+    Parameters
+    ----------
+    document : mapping
+        The spec's document, as read from its file (before overrides).
+    origin : str
+        Where it came from: the file's path (a built-in's too), or ``<mapping>``.
+    """
 
     document: Mapping[str, Any]
     origin: str
 
     @classmethod
     def read(cls, source: str | Mapping[str, Any]) -> SpecSource:
-        """From a .yaml/.toml path, a built-in name or a mapping (as :func:`load_spec`)."""
+        """Read a spec from a .yaml/.toml path, a built-in name or a mapping (as :func:`load_spec`).
+
+        Parameters
+        ----------
+        source : str or mapping
+            The spec file, built-in name or document.
+
+        Returns
+        -------
+        SpecSource
+            Its document and origin.
+
+        Raises
+        ------
+        SpecError
+            For a spec that cannot be read (as :func:`read_spec`).
+        LimitError
+            For a file over a resource limit (:mod:`impc_framework.limits`).
+        """
         document, origin = read_spec(source)
         return cls(document, origin)
 
@@ -112,7 +179,23 @@ class SpecSource:
         return hashlib.sha256(text.encode()).hexdigest()[:10]
 
     def load(self, config: BenchConfig | None = None) -> Spec:
-        """The spec, made into ``config``'s cell when one is given."""
+        """Load the spec, made into ``config``'s cell when one is given.
+
+        Parameters
+        ----------
+        config : BenchConfig, optional
+            The cell whose :meth:`BenchConfig.overrides` apply.
+
+        Returns
+        -------
+        Spec
+            The validated spec.
+
+        Raises
+        ------
+        SpecError
+            For a document or cell that is not a valid spec.
+        """
         return load_spec(self.document, **(config.overrides() if config else {}))
 
 
@@ -120,10 +203,25 @@ class SpecSource:
 class Grid:
     """The cross product of a sweep; ``solvers`` apply to ``impc`` only.
 
-    ``methods`` among :data:`BENCH_METHODS`: ``nmpc`` and ``nmpc-ipopt`` are the NMPC baseline
-    on IPOPT (one cell), ``nmpc-fatrop`` on FATROP.
-
-    ``policy``, ``accuracy`` and the iMPC's ``linearization`` default to the spec's (``None``).
+    Parameters
+    ----------
+    methods : sequence of str
+        Among :data:`BENCH_METHODS`: ``nmpc`` and ``nmpc-ipopt`` are the NMPC baseline on
+        IPOPT (one cell), ``nmpc-fatrop`` on FATROP.
+    solvers : sequence of str
+        The iMPC's QP solver plugins.
+    horizons : sequence of int
+        Horizons N.
+    mcbfs : sequence of int
+        Orders m_cbf.
+    gammas : sequence of float
+        Decay rates (each used for every order).
+    policy : str, optional
+        The iMPC's convergence policy; the spec's when ``None``.
+    accuracy : str, optional
+        The iMPC's accuracy tier or profile; the spec's when ``None``.
+    linearization : str, optional
+        The iMPC's dynamics linearization; the spec's when ``None``.
     """
 
     methods: Sequence[str] = METHODS
@@ -136,10 +234,23 @@ class Grid:
     linearization: str | None = None
 
     def configs(self, spec: Spec) -> list[BenchConfig]:
-        """Every cell, in a fixed order, with the spec's policy and accuracy filled in (iMPC).
+        """List every cell, in a fixed order, with the spec's policy and accuracy filled in (iMPC).
 
-        Raises :class:`SpecError` for an unknown method or policy and for empty lists; the
-        cells themselves are validated when :func:`load_spec` builds them.
+        Parameters
+        ----------
+        spec : Spec
+            The swept spec, whose policy, accuracy and linearization fill in the defaults.
+
+        Returns
+        -------
+        list of BenchConfig
+            Method by method, then solver × horizon × order × decay rate; duplicates dropped.
+
+        Raises
+        ------
+        SpecError
+            For an empty list, an unknown method, policy or linearization; the cells
+            themselves are validated when :func:`load_spec` builds them.
         """
         for field, values in (
             ("methods", self.methods),

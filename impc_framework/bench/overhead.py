@@ -1,19 +1,11 @@
-"""What the framework adds per iteration of Algorithm 1, next to the solver's own time and
-the CVXPY reference path, measured side by side in one run.
+"""The overhead benchmark: what the framework adds per iteration of Algorithm 1.
 
-For each horizon N and solver plugin, two controllers of the same spec run the same closed
-loop in lockstep (one time step of each in turn, so that machine load falls on both alike):
-the fast path (persistent solver, Timings of :class:`IterativeMPC`) and the ``cvxpy`` path
-(``problem.solve(warm_start=True)`` with the same settings). Per iteration we report
-
-- ``framework``: linearize + update + solve wall (``Timings.total``), the fast path;
-- ``step``: the whole time step's wall time divided by its iterations (adds the rollout of
-  the initial guess, unpacking and the convergence test);
-- ``solver``: the time the solver itself reports for that QP (see each plugin's docstring);
-- ``cvxpy``: ``Timings.total`` of the cvxpy path (CVXPY's ``solve_time`` is never used).
-
-The first time step of every run is left out: it holds the one-time set-up. Each run is
-repeated and the least disturbed (minimum) value of each quantity is kept.
+For each horizon N and solver plugin, the fast path (persistent solver) and the ``cvxpy``
+path of the same spec run the same closed loop in lockstep. :func:`measure` reports per QP
+iteration the framework's time, the whole step's, the solver's own and the cvxpy path's,
+each the minimum over repeated runs with the first (set-up) step left out; its
+:class:`OverheadReport` checks the issue's targets (docs/choices.md, "The overhead
+benchmark").
 """
 
 from __future__ import annotations
@@ -44,7 +36,34 @@ GROWTH_FROM, GROWTH_TO = 24, 96
 
 @dataclass(frozen=True)
 class OverheadRow:
-    """One (horizon, solver) cell; every time in ms per QP iteration."""
+    """One (horizon, solver) cell; every time in ms per QP iteration.
+
+    Parameters
+    ----------
+    horizon : int
+        Horizon N.
+    solver : str
+        The solver plugin.
+    iterations : int
+        QP iterations of the fast path's first run (the first step left out).
+    cvxpy_iterations : int
+        The same of the cvxpy path.
+    framework_ms : float
+        Linearize + update + solve wall time (``Timings.total``), the fast path.
+    step_ms : float
+        The whole time step's wall time over its iterations (adds the rollout of the initial
+        guess, unpacking and the convergence test).
+    solver_ms : float
+        The time the solver itself reports for the QP.
+    cvxpy_ms : float
+        ``Timings.total`` of the cvxpy path.
+    linearize_ms : float
+        The fast path's ``Timings.linearize``.
+    update_ms : float
+        The fast path's ``Timings.update``.
+    solve_ms : float
+        The fast path's ``Timings.solve``.
+    """
 
     horizon: int
     solver: str
@@ -65,13 +84,23 @@ class OverheadRow:
 
     @property
     def framework_over_solver(self) -> float:
+        """``framework / solver``: the fast path's time in units of the solver's own."""
         return self.framework_ms / self.solver_ms
 
     @property
     def cvxpy_over_framework(self) -> float:
+        """``cvxpy / framework``: the fast path's speed-up over the cvxpy path."""
         return self.cvxpy_ms / self.framework_ms
 
     def to_dict(self) -> dict[str, Any]:
+        """Give the cell as JSON-ready data.
+
+        Returns
+        -------
+        dict
+            Every field, ``overhead_ms``, ``framework_over_solver`` and
+            ``cvxpy_over_framework``.
+        """
         return {
             **asdict(self),
             "overhead_ms": self.overhead_ms,
@@ -82,7 +111,25 @@ class OverheadRow:
 
 @dataclass(frozen=True)
 class OverheadReport:
-    """All cells of one run, the settings they ran with, and where they ran."""
+    """All cells of one run, the settings they ran with, and where they ran.
+
+    Parameters
+    ----------
+    spec : str
+        The spec's name.
+    accuracy : str
+        The accuracy tier the solvers ran at.
+    steps : int
+        Closed-loop time steps per run.
+    repeats : int
+        Runs per cell.
+    rows : tuple of OverheadRow
+        The cells, horizon by horizon.
+    settings : dict
+        Per solver, the options it ran with.
+    provenance : dict
+        ``versions``, ``machine`` and ``created_at``.
+    """
 
     spec: str
     accuracy: str
@@ -93,14 +140,37 @@ class OverheadReport:
     provenance: dict[str, Any] = field(default_factory=dict)
 
     def row(self, horizon: int, solver: str) -> OverheadRow | None:
+        """Find the cell of ``horizon`` and ``solver``.
+
+        Parameters
+        ----------
+        horizon : int
+            Horizon N.
+        solver : str
+            The solver plugin.
+
+        Returns
+        -------
+        OverheadRow or None
+            The cell, ``None`` when it was not measured.
+        """
         return next((r for r in self.rows if r.horizon == horizon and r.solver == solver), None)
 
     def targets(self) -> list[dict[str, Any]]:
-        """Each target per solver: measured value, bound, whether it is met, and context.
+        """Check each target per solver: measured value, bound, whether it is met, and context.
 
-        ``limit`` of a speed-up is what zero framework overhead would give (cvxpy / solver);
-        a growth check also reports the exponents of the solver's time and of the overhead,
-        to tell which of the two grows.
+        The targets: framework ≤ 1.3 × solver + 0.1 ms at N = 24; the fast path ≥ 5× faster
+        than the cvxpy path at every N ≤ 16; the framework's time at most linear in N from 24
+        to 96 (growth exponent ≤ 1). A check is left out where its cells were not measured.
+
+        Returns
+        -------
+        list of dict
+            ``target``, ``solver``, ``value``, ``bound``, ``met``, and context: ``overhead_ms``
+            for the first target; ``limit`` of a speed-up, what zero framework overhead would
+            give (cvxpy / solver); for a growth check the exponents of the solver's time and
+            of the overhead (``solver_exponent``, ``overhead_exponent``), to tell which of
+            the two grows.
         """
         checks = []
         for solver in dict.fromkeys(r.solver for r in self.rows):
@@ -151,6 +221,14 @@ class OverheadReport:
         return checks
 
     def to_dict(self) -> dict[str, Any]:
+        """Give the report as JSON-ready data.
+
+        Returns
+        -------
+        dict
+            ``spec``, ``accuracy``, ``steps``, ``repeats``, ``rows`` (:meth:`OverheadRow.to_dict`),
+            ``targets`` (:meth:`targets`), ``settings`` and the provenance's keys.
+        """
         return {
             "spec": self.spec,
             "accuracy": self.accuracy,
@@ -163,7 +241,13 @@ class OverheadReport:
         }
 
     def lines(self) -> list[str]:
-        """A plain-text table of the rows and the targets."""
+        """Format the rows and the targets as a plain-text table.
+
+        Returns
+        -------
+        list of str
+            A title line, the header, one line per cell, then one line per target.
+        """
         head = (
             f"{'N':>3} {'solver':<9} {'iters':>5} {'framework':>9} {'step':>7} {'solver':>7} "
             f"{'cvxpy':>7} {'overhead':>8} {'fw/sol':>6} {'cvx/fw':>6}   "
@@ -263,22 +347,38 @@ def measure(
     repeats: int = 3,
     accuracy: str | None = None,
 ) -> OverheadReport:
-    """Run the overhead benchmark (see the module docstring).
+    """Run the overhead benchmark: fast and cvxpy paths in lockstep, per horizon and solver.
+
+    A cell whose runs all end before a second step (no iterations left once the first step is
+    left out) is not reported.
 
     Parameters
     ----------
-    spec
+    spec : str
         Spec file or built-in name; the paper's unicycle by default.
-    horizons
+    horizons : sequence of int
         Horizons N to measure.
-    solvers
+    solvers : sequence of str, optional
         Plugin names; every installed plugin by default.
-    steps
+    steps : int, optional
         Closed-loop time steps per run (the spec's by default).
-    repeats
+    repeats : int
         Runs per cell; the minimum of each per-iteration quantity is kept.
-    accuracy
+    accuracy : str, optional
         Solver accuracy tier (the spec's by default).
+
+    Returns
+    -------
+    OverheadReport
+        The measured cells, the solvers' settings and the provenance.
+
+    Raises
+    ------
+    SpecError
+        For ``repeats`` or ``steps`` not an integer ≥ 1, or a spec or horizon that does not
+        load.
+    SolverNotFound
+        For a named solver that is not installed.
     """
     validate.integer(repeats, "repeats", minimum=1)
     if steps is not None:

@@ -27,13 +27,33 @@ MAX_SEED = 2**63 - 1
 
 
 def sample_states(model: Model, count: int, seed: int) -> np.ndarray:
-    """``count`` states ``(count, n)`` uniform on the state box with ``h(x) > 0`` for every barrier.
+    """Draw ``count`` states uniform on the state box with ``h(x) > 0`` for every barrier.
+
+    Candidates are drawn in fixed batches, so the first ``k`` states of a seed do not depend
+    on ``count``.
+
+    Parameters
+    ----------
+    model : Model
+        The spec's model: its state bounds and barriers.
+    count : int
+        Number of states, ``≥ 1`` and within :data:`impc_framework.limits.STATES`.
+    seed : int
+        Seed of NumPy's default generator, in ``0 … 2**63 − 1`` (the store's SQLite integer).
+
+    Returns
+    -------
+    (count, n) ndarray
+        The states, one per row.
 
     Raises
     ------
     SpecError
-        If a state bound is infinite (the distribution needs a box), if ``count < 1``, or if
-        the safe part of the box is too small to be sampled by rejection.
+        If ``count`` or ``seed`` is not an integer in range, if a state bound is infinite
+        (the distribution needs a box), or if the safe part of the box is too small to be
+        sampled by rejection.
+    LimitError
+        If ``count`` exceeds the limit of states (``IMPC_MAX_STATES``).
     """
     system = model.system
     if isinstance(count, bool) or not isinstance(count, int) or count < 1:
@@ -70,10 +90,16 @@ def sample_states(model: Model, count: int, seed: int) -> np.ndarray:
 
 @dataclass(frozen=True)
 class StateSet:
-    """The states of a sweep: ``states: (S, n)``; ``state_index`` is the row number.
+    """The states of a sweep; a trial's ``state_index`` is the row number.
 
-    ``source`` says where they came from (``sample(seed=…, count=…)`` or a file path),
-    ``seed`` is the sampler's seed (``None`` for a file).
+    Parameters
+    ----------
+    states : (S, n) ndarray
+        The initial states, one per row.
+    source : str
+        Where they came from: ``sample(seed=…)`` or a file path.
+    seed : int, optional
+        The sampler's seed (``None`` for a file).
     """
 
     states: np.ndarray
@@ -82,16 +108,57 @@ class StateSet:
 
     @classmethod
     def sample(cls, model: Model, count: int, seed: int) -> StateSet:
-        """The paper's distribution (:func:`sample_states`)."""
+        """Sample the paper's distribution (:func:`sample_states`).
+
+        Parameters
+        ----------
+        model : Model
+            The spec's model.
+        count : int
+            Number of states.
+        seed : int
+            The sampler's seed.
+
+        Returns
+        -------
+        StateSet
+            ``count`` states, ``source`` ``sample(seed=<seed>)``.
+
+        Raises
+        ------
+        SpecError
+            As :func:`sample_states`.
+        LimitError
+            As :func:`sample_states`.
+        """
         return cls(sample_states(model, count, seed), f"sample(seed={seed})", seed)
 
     @classmethod
     def from_csv(cls, path: str | Path, model: Model) -> StateSet:
         """Read a CSV in the format of ``initial_states_1000.csv``.
 
-        One header row naming the spec's states in order (``x,y,theta,v``), one state per row.
-        Every state must be finite and inside the safe set (``h ≥ 0``), as an initial state of
-        the spec must be.
+        One header row naming the spec's states in order (``x,y,theta,v``), one state per row
+        (empty rows skipped). Every state must be finite and inside the safe set (``h ≥ 0``),
+        as an initial state of the spec must be.
+
+        Parameters
+        ----------
+        path : str or Path
+            The CSV file (UTF-8).
+        model : Model
+            The spec's model: its state names and barriers.
+
+        Returns
+        -------
+        StateSet
+            The file's states ``(S, n)``, ``source`` the path, no seed.
+
+        Raises
+        ------
+        SpecError
+            Field ``states_file``: a missing file, not UTF-8 CSV, a header other than the
+            state names, a non-number, no rows or rows of another length, a non-finite state
+            or one outside the safe set (the first five such rows named).
         """
         path = Path(path)
         names = list(model.system.states)

@@ -1,33 +1,15 @@
 """The speed benchmark: iMPC schemes and solvers against the NMPC, side by side in one run.
 
-Two protocols, per horizon N, every contender interleaved (the order of contenders is
-shuffled per state with the seed, so that machine load falls on all alike):
+Two protocols per horizon N, every contender interleaved in a seeded order: ``cold`` (one
+time step from a fresh controller on each of the paper's benchmark states, and the quality of
+its plan on the true dynamics) and ``loop`` (the paper's closed loop, ``repeats`` times). The
+time of one QP iteration of an iMPC contender is split into ``linearize``, ``map``,
+``solver`` and ``glue``. Contenders are the rows of :data:`CONTENDERS`; acados runs in a
+worker process in its own environment (docs/choices.md, "The speed benchmark").
 
-``cold``
-    One time step from a fresh controller (``reset()`` untimed, then a timed ``step(x0)``) on
-    each of the paper's benchmark states (the first ``count`` of
-    ``impc_framework/data/initial_states_1000.csv``); each controller runs one untimed step
-    first. The plan's quality is measured on the true dynamics: its inputs ``U`` rolled out
-    from ``x0`` give the tracking cost of Eq. (16a) (``Q``, ``R``, ``P``; no slack term, so
-    every method's plan is priced by the same function) and ``min h`` along the rollout.
-``loop``
-    The paper's closed loop (the spec's initial state and steps), ``repeats`` times; per-step
-    wall times pooled over the repeats, and the closed-loop cost of the applied trajectory.
-
-Per iMPC contender, the time of one QP iteration is split into ``linearize`` (Jacobians and
-barrier planes into the parameters), ``map`` (parameters → solver data and the solver's
-update call), ``solver`` (the solver's own reported time) and ``glue`` (the rest of the
-iteration: the solve call's Python side, unpacking, the merit of a trust region).
-
-Contenders are rows of :data:`CONTENDERS`: ``(label, method, solver, mpc overrides,
-controller options, protocols)``; a baseline such as FATROP is one more row. acados
-(:mod:`~impc_framework.baselines.acados`) runs in a worker process in its own environment: its
-step time is the worker's, the pipe's round trip beyond it is reported as ``pipe_ms``; where
-that environment is not built its rows are skipped, with the command that builds it.
-
-The record :func:`run` returns (``impc bench-speed --json``) is read back by the report
-(``studies/speed_benchmark.ipynb``) through :func:`load_record`, :func:`summary_frame`,
-:func:`speedup_frame`, :func:`printed_table` and :func:`check_targets`.
+:func:`run` makes the record (``impc bench-speed --json``); the report
+(``studies/speed_benchmark.ipynb``) reads it back through :func:`load_record`,
+:func:`summary_frame`, :func:`speedup_frame`, :func:`printed_table` and :func:`check_targets`.
 """
 
 from __future__ import annotations
@@ -72,7 +54,23 @@ RECORD_KEYS = (
 
 @dataclass(frozen=True)
 class Contender:
-    """One column of the benchmark: a method with its solver and configuration."""
+    """One column of the benchmark: a method with its solver and configuration.
+
+    Parameters
+    ----------
+    label : str
+        The contender's name in the record and tables (``"impc tr piqp"``).
+    method : str
+        ``impc``, ``nmpc`` or ``acados``.
+    solver : str, optional
+        The iMPC's QP solver plugin (``None`` for the NMPC and acados).
+    mpc : mapping
+        Overrides of the spec's ``mpc`` section (``linearization``, ``globalization``, …).
+    options : mapping
+        Keyword arguments of the controller (``nlp_solver``, ``jit``, ``variant``, …).
+    protocols : tuple of str
+        The protocols it runs, among :data:`PROTOCOLS`.
+    """
 
     label: str
     method: str
@@ -100,7 +98,7 @@ CONTENDERS: tuple[Contender, ...] = (
     Contender("impc tr osqp", "impc", "osqp", TRUST_REGION),
     Contender("impc tr piqp", "impc", "piqp", TRUST_REGION),
     Contender("impc tr-rti piqp", "impc", "piqp", RTI, protocols=("loop",)),
-    # The compiled per-iteration path (impc_framework/compiled_cftoc.py); DAQP (its ω slacks
+    # The compiled per-iteration path (impc_framework/cftoc/compiled.py); DAQP (its ω slacks
     # soft rows) loses to PIQP 1.1-1.4x at N = 24, 2x at 48 and 6x at 96
     # (benchmarks/qp_path.py), so it is measured there, not here.
     Contender("impc tr piqp compiled", "impc", "piqp", {**TRUST_REGION, "path": "compiled"}),
@@ -127,7 +125,26 @@ CONTENDERS: tuple[Contender, ...] = (
 
 
 def plan_quality(spec: Spec, x0: np.ndarray, U: np.ndarray) -> tuple[float, float]:
-    """``(cost, min h)`` of inputs ``U: (N, q)`` rolled out from ``x0`` on the true dynamics."""
+    """Price inputs rolled out from ``x0`` on the true dynamics: tracking cost and ``min h``.
+
+    The cost is Eq. (16a)'s (``Q``, ``R``, ``P``; no slack term, so every method's plan is
+    priced by the same function).
+
+    Parameters
+    ----------
+    spec : Spec
+        Its model's dynamics and barriers, its ``mpc`` weights, target and input reference.
+    x0 : (n,) ndarray
+        The initial state.
+    U : (N, q) ndarray
+        The plan's inputs.
+
+    Returns
+    -------
+    tuple of float
+        ``(cost, min h)``: ``min h`` over every barrier and the ``N + 1`` rolled-out states
+        (``inf`` without barriers).
+    """
     cfg, model = spec.mpc, spec.model
     X = model.system.rollout(x0, U)
     dx, du = X - cfg.target, U - cfg.input_ref
@@ -231,10 +248,46 @@ def run(
     accuracy: str | None = None,
     log: Any = print,
 ) -> dict[str, Any]:
-    """Run both protocols for every horizon; returns the JSON-ready record (and prints it).
+    """Run the protocols for every horizon and return the JSON-ready record.
 
-    Raises :class:`SpecError` for an unknown protocol, an empty contender list or a count
-    outside ``1..1000``.
+    Contenders whose environment is missing (acados) are skipped, with the reason recorded;
+    the first NMPC contender is the reference of every ratio. Each horizon's table is logged
+    as it is done.
+
+    Parameters
+    ----------
+    spec : str
+        Spec file or built-in name.
+    horizons : sequence of int
+        Horizons N.
+    count : int
+        Benchmark states of the ``cold`` protocol: the first ``count`` of
+        ``initial_states_1000.csv``, in ``1..1000``.
+    repeats : int
+        Closed loops per contender in the ``loop`` protocol.
+    seed : int
+        Seed of the contenders' interleaved order.
+    contenders : sequence of Contender
+        The columns; at least one NMPC among them.
+    protocols : sequence of str
+        Among :data:`PROTOCOLS`.
+    accuracy : str, optional
+        The iMPC's accuracy tier (the spec's when ``None``).
+    log : callable
+        Called with each line of progress and of the tables.
+
+    Returns
+    -------
+    dict
+        The record: the :data:`RECORD_KEYS`, ``states`` and ``skipped``, and per horizon
+        (key ``str(N)``) the ``cold`` summaries with their ``cold_trials`` and the ``loop``
+        summaries, per contender label.
+
+    Raises
+    ------
+    SpecError
+        For an unknown protocol, no NMPC contender, a count outside ``1..1000``, or a spec
+        that does not load.
     """
     unknown = sorted(set(protocols) - set(PROTOCOLS))
     if unknown:
@@ -403,8 +456,23 @@ def _print_table(
 
 
 def quick_record(seed: int = 0, log: Callable[[str], None] = print) -> dict[str, Any]:
-    """The record of ``impc bench-speed --quick``: :data:`QUICK_COUNT` states at
-    :data:`QUICK_HORIZONS`, :data:`QUICK_REPEATS` closed loop per contender, every contender."""
+    """Run the benchmark of ``impc bench-speed --quick`` and return its record.
+
+    :data:`QUICK_COUNT` states at :data:`QUICK_HORIZONS`, :data:`QUICK_REPEATS` closed loop
+    per contender, every contender, the unicycle spec.
+
+    Parameters
+    ----------
+    seed : int
+        Seed of the contenders' interleaved order.
+    log : callable
+        Called with each line of progress and of the tables.
+
+    Returns
+    -------
+    dict
+        The record, as :func:`run` returns it.
+    """
     return run(
         horizons=QUICK_HORIZONS,
         count=QUICK_COUNT,
@@ -430,14 +498,36 @@ TARGET_INFEASIBLE_POINTS = 2.0
 
 
 def baseline_name(label: str) -> str:
-    """``"nmpc ipopt"`` → ``"IPOPT"``: an NMPC contender as the report names it."""
+    """Name an NMPC contender as the report does: ``"nmpc ipopt"`` → ``"IPOPT"``.
+
+    Parameters
+    ----------
+    label : str
+        The contender's label.
+
+    Returns
+    -------
+    str
+        The label without its ``nmpc`` prefix, in capitals.
+    """
     return label.removeprefix("nmpc ").upper()
 
 
 @dataclass(frozen=True)
 class SpeedupTarget:
-    """A target of issue 9: the ``protocol``'s speed-up over ``baseline`` at least ``factor``
-    (more than ``factor`` when ``strict``)."""
+    """A target of issue 9: the ``protocol``'s speed-up over ``baseline`` of at least ``factor``.
+
+    Parameters
+    ----------
+    protocol : str
+        ``cold`` or ``loop``.
+    baseline : str
+        Label of the NMPC contender the speed-up is over.
+    factor : float
+        The speed-up asked for.
+    strict : bool
+        Ask for more than ``factor`` instead of at least.
+    """
 
     protocol: str
     baseline: str
@@ -446,10 +536,23 @@ class SpeedupTarget:
 
     @property
     def name(self) -> str:
+        """The target as the report states it: ``"cold ≥ 5× IPOPT"``."""
         relation = ">" if self.strict else "≥"
         return f"{self.protocol} {relation} {self.factor:g}× {baseline_name(self.baseline)}"
 
     def met(self, speedup: float) -> bool:
+        """Tell whether a measured speed-up meets the target.
+
+        Parameters
+        ----------
+        speedup : float
+            The baseline's time over the contender's.
+
+        Returns
+        -------
+        bool
+            ``speedup > factor`` when strict, else ``speedup >= factor``.
+        """
         return speedup > self.factor if self.strict else speedup >= self.factor
 
 
@@ -462,7 +565,13 @@ SPEEDUP_TARGETS = (
 
 
 def default_record() -> Path:
-    """The committed record (:data:`RECORD`) of the source checkout this package runs from."""
+    """Locate the committed record (:data:`RECORD`) of the source checkout this package runs from.
+
+    Returns
+    -------
+    Path
+        ``<checkout>/benchmarks/results/speed.json`` (it may not exist outside a checkout).
+    """
     return Path(__file__).resolve().parents[2] / RECORD
 
 
@@ -472,9 +581,21 @@ def load_record(path: str | Path, protocols: Sequence[str] = PROTOCOLS) -> dict[
     Every horizon must hold each of ``protocols``, and every contender it summarizes must be
     listed in the record's ``contenders``, among them an NMPC (the reference of the ratios).
 
+    Parameters
+    ----------
+    path : str or Path
+        The JSON file.
+    protocols : sequence of str
+        The protocols every horizon must hold.
+
+    Returns
+    -------
+    dict
+        The record, as :func:`run` returned it.
+
     Raises
     ------
-    SpecError
+    StoreError
         Field ``record``, naming the path, what is wrong and the command that makes a record.
     """
     path = Path(path)
@@ -513,9 +634,21 @@ def load_record(path: str | Path, protocols: Sequence[str] = PROTOCOLS) -> dict[
 
 
 def summary_frame(record: Mapping[str, Any]) -> pd.DataFrame:
-    """One row per (N, protocol, contender) of a record: its summary with ``method``, the
-    split as ``linearize_ms``, ``map_ms``, ``solver_ms``, ``glue_ms`` and their sum ``qp_ms``
-    (NaN for the NMPC), ``status`` (loop only); contenders in the record's order."""
+    """Flatten a record into one row per (N, protocol, contender) of its summaries.
+
+    Parameters
+    ----------
+    record : mapping
+        A record of :func:`run` (:func:`load_record`).
+
+    Returns
+    -------
+    DataFrame
+        ``N``, ``protocol``, ``contender``, ``method``, the contender's summary columns, the
+        split as ``linearize_ms``, ``map_ms``, ``solver_ms``, ``glue_ms`` and their sum
+        ``qp_ms`` (NaN where a part is missing, as for the NMPC), ``status`` (loop only);
+        sorted by protocol, N and the contenders' order in the record.
+    """
     methods = {c["label"]: c["method"] for c in record["contenders"]}
     rows = []
     for N, measured in record["horizons"].items():
@@ -538,9 +671,20 @@ def summary_frame(record: Mapping[str, Any]) -> pd.DataFrame:
 
 
 def speedup_frame(frame: pd.DataFrame) -> pd.DataFrame:
-    """Speed-ups of every contender over every NMPC of :func:`summary_frame`'s ``frame``:
-    one row per (N, protocol, contender, baseline, statistic ∈ {median, mean}), ``speedup`` the
-    baseline's time over the contender's, with the contender's ``method`` and ``status``."""
+    """Compute the speed-up of every contender over every NMPC, per horizon and protocol.
+
+    Parameters
+    ----------
+    frame : DataFrame
+        Rows of :func:`summary_frame` (any subset).
+
+    Returns
+    -------
+    DataFrame
+        One row per (N, protocol, contender, baseline, statistic ∈ {median, mean}):
+        ``speedup`` the baseline's time over the contender's, with the contender's
+        ``method`` and ``status``.
+    """
     rows = []
     for (N, protocol), cell in frame.groupby(["N", "protocol"], sort=False):
         for base in cell[cell.method == "nmpc"].itertuples():
@@ -563,8 +707,24 @@ def speedup_frame(frame: pd.DataFrame) -> pd.DataFrame:
 
 
 def printed_table(frame: pd.DataFrame, protocol: str) -> pd.DataFrame:
-    """The ``protocol``'s table of ``impc bench-speed`` with readable names and units: times,
-    speed-ups over each NMPC (mean and median), QPs per step, the per-QP split and quality."""
+    """Make the ``protocol``'s table of ``impc bench-speed`` with readable names and units.
+
+    Parameters
+    ----------
+    frame : DataFrame
+        Rows of :func:`summary_frame`, with at least one NMPC contender for ``protocol``.
+    protocol : str
+        ``cold`` or ``loop``.
+
+    Returns
+    -------
+    DataFrame
+        One row per (N, contender): times (ms), speed-ups over each NMPC (mean and median),
+        QPs per step, the per-QP split (ms) and the quality columns of the protocol (for
+        ``cold`` infeasible and j_max shares, plans into an obstacle, cost ratios, input
+        difference; for ``loop`` status, ``min h``, final distance, cost ratio), the cost
+        columns named after the first NMPC of ``frame``.
+    """
     part = frame[frame.protocol == protocol]
     ups = speedup_frame(part)
     table = part[["N", "contender", "mean_ms", "median_ms", "p90_ms"]].rename(
@@ -595,9 +755,27 @@ def printed_table(frame: pd.DataFrame, protocol: str) -> pd.DataFrame:
 
 
 def check_targets(frame: pd.DataFrame, N: int, contender: str) -> pd.DataFrame:
-    """Issue 9's targets for ``contender`` at horizon ``N``: one row per (target, statistic)
-    with the ``measured`` value and whether it is ``met``; a target whose baseline is not in
-    the record is left out."""
+    """Check issue 9's targets for ``contender`` at horizon ``N``.
+
+    The speed-ups of :data:`SPEEDUP_TARGETS` (median and mean), and from the ``cold``
+    protocol: time per QP, plan cost against the NMPC, plans into an obstacle, share of
+    states reaching j_max, QPs per step against the paper's scheme, infeasible share against
+    IPOPT's NMPC. A target whose baseline is not in the record is left out.
+
+    Parameters
+    ----------
+    frame : DataFrame
+        Rows of :func:`summary_frame`.
+    N : int
+        The horizon.
+    contender : str
+        The contender's label.
+
+    Returns
+    -------
+    DataFrame
+        Columns ``target``, ``statistic``, ``measured`` and ``met``, one row per check.
+    """
     ups = speedup_frame(frame[frame.N == N])
     ups = ups[ups.contender == contender]
     rows = []

@@ -148,7 +148,20 @@ def _known_columns(df: pd.DataFrame) -> pd.DataFrame:
 
 
 def state_json(x: np.ndarray) -> str:
-    """``x: (n,)`` as JSON; ``json`` writes floats with ``repr``, which round-trips exactly."""
+    """Encode a state or input as the store's JSON text (a list of floats).
+
+    ``json`` writes floats with ``repr``, which round-trips exactly.
+
+    Parameters
+    ----------
+    x : (n,) ndarray
+        The vector (any array is flattened).
+
+    Returns
+    -------
+    str
+        ``"[x_0, x_1, …]"``.
+    """
     return json.dumps([float(v) for v in np.asarray(x, dtype=float).ravel()])
 
 
@@ -216,11 +229,27 @@ def _check_store(conn: sqlite3.Connection, path: Path, *, empty_ok: bool) -> Non
 
 
 def open_readonly(path: str | Path, *, empty_ok: bool = False) -> sqlite3.Connection:
-    """A query-only connection to an existing, intact store (schema and ``quick_check`` tested).
+    """Open a query-only connection to an existing, intact store; nothing is written to it.
 
-    Raises :class:`SpecError` (field ``store``) for a missing path, a directory, a file that
-    is not SQLite, a corrupt file or a foreign schema (``empty_ok``: a database without
-    tables passes); nothing is ever written to the file.
+    The schema is checked and SQLite's ``quick_check`` run before the connection is returned.
+
+    Parameters
+    ----------
+    path : str or Path
+        The store file.
+    empty_ok : bool
+        Also accept a SQLite database without any table.
+
+    Returns
+    -------
+    sqlite3.Connection
+        A connection with ``query_only`` on; the caller closes it.
+
+    Raises
+    ------
+    StoreError
+        Field ``store``: a missing path, a directory or device, a file that is not SQLite, a
+        corrupt or read-only one, a foreign schema, or one locked for longer than the wait.
     """
     path = Path(path)
     kind = file_kind(path)
@@ -246,13 +275,23 @@ def open_readonly(path: str | Path, *, empty_ok: bool = False) -> sqlite3.Connec
 class TrialStore:
     """The writer of a store file (the sweep's client); holds an exclusive lock while open.
 
-    Raises :class:`SpecError` (field ``store``) when another sweep holds the lock, or when the
-    path is not a regular file, or a read-only one.
+    Opening creates the file, its folder and the tables as needed, adds the columns of newer
+    versions to an older store, and marks runs left ``running`` as ``interrupted``. The lock is
+    an ``flock`` on the store file itself, so it belongs to the file's identity (device and
+    inode), not to a path: through a symbolic or hard link the same store takes the same lock.
+    (SQLite's own locks are POSIX record locks, which ``flock`` leaves alone on a local file
+    system.)
 
-    The lock is an ``flock`` on the store file itself, so it belongs to the file's identity
-    (device and inode), not to a path: through a symbolic link or a hard link the same store
-    takes the same lock. (SQLite's own locks are POSIX record locks, which ``flock`` leaves
-    alone on a local file system.)
+    Parameters
+    ----------
+    path : str or Path
+        The store file; created with its folder if absent.
+
+    Raises
+    ------
+    StoreError
+        Field ``store``: when another sweep holds the lock, when the path is not a regular
+        file, is read-only, or is an existing file that :func:`open_readonly` refuses.
     """
 
     def __init__(self, path: str | Path) -> None:
@@ -304,7 +343,13 @@ class TrialStore:
         self._lock.close()
 
     def trial_count(self) -> int:
-        """Rows in ``trials``."""
+        """Count the rows of ``trials``.
+
+        Returns
+        -------
+        int
+            The number of stored trials.
+        """
         return int(self.conn.execute("SELECT COUNT(*) FROM trials").fetchone()[0])
 
     def begin_run(
@@ -314,7 +359,24 @@ class TrialStore:
         settings: Mapping[str, Any],
         planned: int,
     ) -> int:
-        """Record a start with its settings, versions and machine; returns the ``run_id``."""
+        """Record a start (status ``running``) with its settings, versions and machine.
+
+        Parameters
+        ----------
+        spec_name : str
+            The spec's name.
+        spec_document : mapping
+            The spec's document, stored as JSON.
+        settings : mapping
+            The run's settings (grid, states, executor, …), stored as JSON.
+        planned : int
+            Trials in the run's grid × states.
+
+        Returns
+        -------
+        int
+            The new ``run_id``.
+        """
         with self.conn:
             cur = self.conn.execute(
                 "INSERT INTO runs (started_at, status, spec, spec_document, settings, versions, "
@@ -332,7 +394,19 @@ class TrialStore:
         return int(cur.lastrowid)
 
     def end_run(self, run_id: int, status: str, inserted: int, wall_time_s: float) -> None:
-        """Mark a run ``completed``, ``interrupted`` or ``failed``."""
+        """Mark a run ``completed``, ``interrupted`` or ``failed``, with its end time and counts.
+
+        Parameters
+        ----------
+        run_id : int
+            The run, as :meth:`begin_run` returned it.
+        status : str
+            ``completed``, ``interrupted`` or ``failed``.
+        inserted : int
+            Trials the run added.
+        wall_time_s : float
+            Its wall time (s).
+        """
         with self.conn:
             self.conn.execute(
                 "UPDATE runs SET finished_at = ?, status = ?, inserted = ?, wall_time_s = ? "
@@ -343,8 +417,21 @@ class TrialStore:
     def add_states(self, state_set: StateSet) -> list[str]:
         """Register the sweep's states and return them as JSON (``x0``), one per index.
 
-        Raises :class:`SpecError` if the store holds a different state under the same index:
-        a store has one state set (a longer sample of the same seed extends it).
+        Parameters
+        ----------
+        state_set : StateSet
+            The sweep's states; row ``i`` is ``state_index`` ``i``.
+
+        Returns
+        -------
+        list of str
+            :func:`state_json` of every state, in index order.
+
+        Raises
+        ------
+        StoreError
+            Field ``states``, if the store holds a different state under the same index: a
+            store has one state set (a longer sample of the same seed extends it).
         """
         encoded = [state_json(x) for x in state_set.states]
         stored = dict(self.conn.execute("SELECT state_index, x0 FROM states"))
@@ -364,7 +451,16 @@ class TrialStore:
         return encoded
 
     def add_configs(self, rows: Iterable[Mapping[str, Any]]) -> None:
-        """Describe configurations (``config_id`` … ``resolved``); existing ids are kept."""
+        """Describe configurations in ``configs``; an id already stored keeps its row.
+
+        Parameters
+        ----------
+        rows : iterable of mapping
+            One mapping per configuration with ``config_id``, ``spec``, ``spec_hash``,
+            ``method``, ``solver``, ``horizon``, ``mcbf``, ``gamma``, ``policy``, ``accuracy``
+            and ``resolved`` (the resolved spec as JSON); ``nlp_solver`` and ``variant`` may be
+            absent (NULL).
+        """
         cols = ("config_id", "spec", "spec_hash", *_CONFIG_COLUMNS[1:], "resolved")
         with self.conn:
             self.conn.executemany(
@@ -374,7 +470,13 @@ class TrialStore:
             )
 
     def finished(self) -> set[tuple[str, int]]:
-        """The ``(config_id, state_index)`` pairs already stored."""
+        """List the trials already stored.
+
+        Returns
+        -------
+        set of (str, int)
+            Their ``(config_id, state_index)`` pairs.
+        """
         return set(self.conn.execute("SELECT config_id, state_index FROM trials"))
 
     def add_block(
@@ -385,10 +487,28 @@ class TrialStore:
         x0: list[str],
         seed: int | None,
     ) -> int:
-        """Insert a block's trials in one transaction; returns how many rows were new.
+        """Insert a block's trials (and its build time, if any) in one transaction.
 
-        ``config`` holds the values of ``spec, method, …, accuracy, nlp_solver, variant`` for
-        ``block.config_id`` (the last two may be absent: NULL).
+        A pair already stored is left as it is (``INSERT OR IGNORE``).
+
+        Parameters
+        ----------
+        run_id : int
+            The run that computed the block.
+        block : BlockResult
+            The worker's trials of one configuration.
+        config : mapping
+            The values of ``spec, method, …, accuracy, nlp_solver, variant`` for
+            ``block.config_id`` (the last two may be absent: NULL).
+        x0 : list of str
+            The states as JSON, by ``state_index`` (as :meth:`add_states` returned them).
+        seed : int or None
+            The states' sampler seed (``None`` for a file).
+
+        Returns
+        -------
+        int
+            How many trials were new.
         """
         cols = ("config_id", "run_id", *_CONFIG_COLUMNS, "x0", "seed", "worker", *_TRIAL_COLUMNS)
         fixed = (block.config_id, run_id, *(_value(config, c) for c in _CONFIG_COLUMNS))
@@ -432,15 +552,33 @@ def _read_table(store: str | Path, query: str) -> pd.DataFrame:
 
 
 def load_trials(store: str | Path, *, decode: bool = True) -> pd.DataFrame:
-    """Every trial of a store, ordered by configuration and state.
+    """Read every trial of a store, ordered by configuration and state.
 
-    With ``decode``, ``x0`` and ``u0`` are lists of floats (``None`` where no input was
-    applied); otherwise the stored JSON text. Readable while a sweep writes (WAL).
-    ``nlp_solver`` is the NMPC's NLP solver (``None`` for iMPC); ``variant`` the NMPC's
-    formulation (``None`` in stores written before it was recorded), or the iMPC's dynamics
-    linearization (``None`` for ``previous-iterate``, see :class:`BenchConfig`). ``plan_cost``
-    is the applied plan rolled out on the true dynamics and priced by Eq. (16a)'s weights
-    (NaN without an input, and in stores written before it was recorded).
+    Readable while a sweep writes (WAL).
+
+    Parameters
+    ----------
+    store : str or Path
+        The store file.
+    decode : bool
+        Decode ``x0`` and ``u0`` from their JSON text into lists of floats.
+
+    Returns
+    -------
+    DataFrame
+        One row per trial, the ``trials`` columns. With ``decode``, ``x0`` and ``u0`` are lists
+        of floats (``u0`` ``None`` where no input was applied); otherwise the stored JSON
+        text. ``nlp_solver`` is the NMPC's NLP solver (``None`` for iMPC); ``variant`` the
+        NMPC's formulation (``None`` in stores written before it was recorded), or the
+        iMPC's dynamics linearization (``None`` for ``previous-iterate``, see
+        :class:`BenchConfig`). ``plan_cost`` is the applied plan rolled out on the true
+        dynamics and priced by Eq. (16a)'s weights (NaN without an input, and in stores
+        written before it was recorded).
+
+    Raises
+    ------
+    StoreError
+        As :func:`open_readonly`, or when the store stays busy.
     """
     df = _known_columns(_read_table(store, "SELECT * FROM trials ORDER BY config_id, state_index"))
     if decode:
@@ -451,12 +589,45 @@ def load_trials(store: str | Path, *, decode: bool = True) -> pd.DataFrame:
 
 
 def load_runs(store: str | Path) -> pd.DataFrame:
-    """The ``runs`` table: one row per start, settings/versions/machine as JSON text."""
+    """Read the ``runs`` table: one row per start (or import), ordered by ``run_id``.
+
+    Parameters
+    ----------
+    store : str or Path
+        The store file.
+
+    Returns
+    -------
+    DataFrame
+        The ``runs`` columns; ``settings``, ``versions`` and ``machine`` as JSON text.
+
+    Raises
+    ------
+    StoreError
+        As :func:`open_readonly`, or when the store stays busy.
+    """
     return _read_table(store, "SELECT * FROM runs ORDER BY run_id")
 
 
 def load_compiles(store: str | Path) -> pd.DataFrame:
-    """One-off build times per configuration and worker (excluded from every trial)."""
+    """Read the one-off build times per configuration and worker (excluded from every trial).
+
+    Parameters
+    ----------
+    store : str or Path
+        The store file.
+
+    Returns
+    -------
+    DataFrame
+        The ``compiles`` table: ``run_id``, ``config_id``, ``worker``, ``compile_time_s``,
+        ``created_at``, ordered by run and configuration.
+
+    Raises
+    ------
+    StoreError
+        As :func:`open_readonly`, or when the store stays busy.
+    """
     return _read_table(store, "SELECT * FROM compiles ORDER BY run_id, config_id")
 
 
@@ -468,9 +639,32 @@ def export_trials(
 ) -> Path:
     """Write the ``trials`` table to CSV (``x0``/``u0`` as JSON text) or Parquet (lists).
 
-    ``out`` defaults to the store's path with the suffix ``.trials.<fmt>``. It is written
-    atomically, and refused when it resolves to the store (or its ``-wal``/``-shm``/lock
-    files) and, unless ``force``, when it is any other existing SQLite file.
+    The file is written atomically.
+
+    Parameters
+    ----------
+    store : str or Path
+        The store file.
+    fmt : str
+        ``csv`` or ``parquet``.
+    out : str or Path, optional
+        The file written; default the store's path with the suffix ``.trials.<fmt>``.
+    force : bool
+        Replace ``out`` even when it is an existing SQLite file other than the store.
+
+    Returns
+    -------
+    Path
+        ``out``.
+
+    Raises
+    ------
+    SpecError
+        Field ``format`` for another ``fmt``; field ``out`` when it resolves to the store (or
+        its ``-wal``/``-shm``/lock files), is not a regular file path, or, unless ``force``,
+        is any other existing SQLite file.
+    StoreError
+        As :func:`load_trials`.
     """
     if fmt not in EXPORT_FORMATS:
         raise SpecError("format", fmt, f"must be one of {', '.join(EXPORT_FORMATS)}")
@@ -511,9 +705,31 @@ def _schema_columns(table: str) -> dict[str, tuple[str, bool]]:
 class ImportResult:
     """What one :func:`import_trials` did.
 
-    ``rows`` trials in the file; per table, how many were ``inserted`` and how many the store
-    held already (``skipped``); ``conflicting`` of the skipped trials differ from the file's row
-    and were kept as the store holds them. ``run_id`` is the ``runs`` row of the import.
+    Parameters
+    ----------
+    store : Path
+        The store imported into.
+    run_id : int
+        The ``runs`` row of the import.
+    rows : int
+        Trials in the file.
+    trials_inserted : int
+        Trials added.
+    trials_skipped : int
+        Trials of the file the store held already.
+    conflicting : int
+        How many of the skipped trials differ from the file's row (kept as the store holds
+        them).
+    configs_inserted : int
+        Configurations added.
+    configs_skipped : int
+        Configurations of the file the store held already.
+    states_inserted : int
+        States added.
+    states_skipped : int
+        States of the file the store held already.
+    wall_time_s : float
+        Wall time of the import (s).
     """
 
     store: Path
@@ -842,9 +1058,9 @@ def import_trials(file: str | Path, store: str | Path = DEFAULT_STORE) -> Import
 
     Parameters
     ----------
-    file
+    file : str or Path
         A ``.csv`` or ``.parquet`` file written by :func:`export_trials`.
-    store
+    store : str or Path
         The SQLite store; created with its folder if absent.
 
     Returns
@@ -854,11 +1070,12 @@ def import_trials(file: str | Path, store: str | Path = DEFAULT_STORE) -> Import
 
     Raises
     ------
-    SpecError
+    StoreError
         ``file`` missing, a folder, a SQLite file, of another suffix, unreadable, lacking
-        trials columns or holding a bad value (named with its row); ``store`` the file itself,
-        not a store, or locked by a running sweep; ``config_id`` stored with other
-        configuration columns; ``states`` stored with another ``x0`` under the same index.
+        trials columns or holding a bad value (named with its column and row); ``store`` the
+        file itself, not a store, or locked by a running sweep; ``config_id`` stored with
+        other configuration columns; ``states`` stored with another ``x0`` under the same
+        index.
     """
     start, started_at = time.perf_counter(), now()
     file, store = Path(file), Path(store)

@@ -51,11 +51,11 @@ def summarize(
 
     Parameters
     ----------
-    trials
+    trials : DataFrame or str or Path
         A store path or a frame from :func:`load_trials`.
-    by
+    by : sequence of str
         The columns that make a cell.
-    config_ids
+    config_ids : sequence of str, optional
         Keep only these configurations (default: all in the store).
 
     Returns
@@ -71,6 +71,12 @@ def summarize(
         another NLP solver answered, counted feasible); ``errors`` (trials whose
         controller raised); ``mean_iterations`` over feasible trials; ``mean_solver_s`` the
         solver's own time summed over a step, over feasible trials.
+
+    Raises
+    ------
+    StoreError
+        When a numeric column holds text (a damaged store; the first such trial named), or
+        as :func:`load_trials` for a store path.
     """
     df = trials if isinstance(trials, pd.DataFrame) else load_trials(trials, decode=False)
     df = _numeric(df, "the frame" if isinstance(trials, pd.DataFrame) else str(trials))
@@ -129,12 +135,24 @@ def summarize(
 
 
 def one_config_per_cell(trials: pd.DataFrame, cell: Sequence[str]) -> pd.DataFrame:
-    """The trials of one configuration per ``cell``: the one with the most states, then the
-    newest trial.
+    """Keep the trials of one configuration per ``cell``: the most states, then the newest.
 
     A store resumed after its spec changed holds a cell under two config ids (their spec
-    hashes differ); a summary over ``cell`` would count both. ``trials`` needs ``config_id``,
-    ``state_index`` and ``created_at`` beside the ``cell`` columns.
+    hashes differ); a summary over ``cell`` would count both.
+
+    Parameters
+    ----------
+    trials : DataFrame
+        Trials as :func:`load_trials` returns them; needs ``config_id``, ``state_index`` and
+        ``created_at`` beside the ``cell`` columns.
+    cell : sequence of str
+        The columns that make a cell.
+
+    Returns
+    -------
+    DataFrame
+        The rows of ``trials`` whose configuration is, in its cell, the one with the most
+        distinct states (ties: the one with the newest trial).
     """
     sizes = (
         trials.groupby([*cell, "config_id"])

@@ -50,9 +50,28 @@ QUICK_STATES = 20
 class SweepResult:
     """What one start of a sweep did.
 
-    ``planned`` trials in the grid, ``skipped`` already stored before, ``inserted`` new rows,
-    ``wall_time_s`` from the first task sent to the last block stored (workers' start-up
-    included), ``status`` ``completed`` (``interrupted`` or ``failed`` runs raise instead).
+    Parameters
+    ----------
+    store : Path
+        The store written.
+    run_id : int
+        The start's row of ``runs``.
+    config_ids : tuple of str
+        Every configuration of the grid.
+    planned : int
+        Trials in the grid × states.
+    skipped : int
+        Trials already stored before this start.
+    inserted : int
+        New rows.
+    wall_time_s : float
+        From the first task sent to the last block stored, workers' start-up included (s).
+    executor : str
+        ``local pool, <k> processes`` or ``dask <scheduler>``.
+    status : str
+        ``completed`` (``interrupted`` or ``failed`` runs raise instead).
+    settings : mapping
+        The settings recorded in ``runs`` (grid, states, block size, store, executor).
     """
 
     store: Path
@@ -172,10 +191,10 @@ def _ignoring_interrupts() -> Iterator[None]:
 def _interrupt_between_waits() -> Iterator[Callable[[], bool]]:
     """Ctrl-C noted, and raised by the caller between waits, not wherever it lands.
 
-    A ``KeyboardInterrupt`` raised inside ``as_completed``'s wait (between a condition's
-    release and re-acquire) ended 2 of 7 interrupted sweeps in ``RuntimeError: release
-    unlocked lock``; one raised between two statements of a block's commit is as unwelcome.
-    Outside the main thread signals cannot be handled, and Ctrl-C stays Python's.
+    A ``KeyboardInterrupt`` raised inside a wait can break the pool's lock bookkeeping, and one
+    between two statements of a block's commit is as unwelcome (docs/choices.md, "Ctrl-C
+    during a sweep"). Outside the main thread signals cannot be handled, and Ctrl-C stays
+    Python's.
     """
     if threading.current_thread() is not threading.main_thread():
         yield lambda: False
@@ -303,10 +322,23 @@ def run_sweep(
         Show a progress bar (rate, ETA) on stderr; a plain line every 30 s when stderr is not
         a terminal.
 
+    Returns
+    -------
+    SweepResult
+        What this start did: planned, skipped and inserted trials, wall time, executor.
+
     Raises
     ------
     SpecError
-        Bad grid, states, store or scheduler; :class:`SolverNotFound` for an unknown solver.
+        Bad spec, grid, states, ``workers``, ``block_size`` or scheduler (also one that
+        cannot be reached).
+    LimitError
+        A spec file over a resource limit (:mod:`impc_framework.limits`).
+    StoreError
+        A store that :class:`TrialStore` refuses (locked, not a store, another state set), or
+        one that holds trials when ``resume`` is off.
+    SolverNotFound
+        An iMPC cell's solver is not installed.
     KeyboardInterrupt
         After recording the run as ``interrupted``: every block stored so far stays.
 

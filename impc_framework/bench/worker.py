@@ -33,7 +33,21 @@ ERROR = "error"
 
 @dataclass(frozen=True)
 class Task:
-    """One configuration × a block of states: the compile is amortized over the block."""
+    """One configuration × a block of states: the compile is amortized over the block.
+
+    Parameters
+    ----------
+    spec : SpecSource
+        The swept spec.
+    config : BenchConfig
+        The cell.
+    config_id : str
+        Its id in the store (:meth:`BenchConfig.config_id`).
+    indices : tuple of int
+        The block's ``state_index`` values.
+    states : (B, n) ndarray
+        The block's initial states, row ``k`` that of ``indices[k]``.
+    """
 
     spec: SpecSource
     config: BenchConfig
@@ -44,8 +58,19 @@ class Task:
 
 @dataclass(frozen=True)
 class BlockResult:
-    """The trials of one :class:`Task`; ``compile_time_s`` is ``None`` if the process had the
-    controller already."""
+    """The trials of one :class:`Task`, as a worker sends them back to the store's writer.
+
+    Parameters
+    ----------
+    config_id : str
+        The task's configuration.
+    rows : tuple of mapping
+        One row of ``trials`` per state (:func:`run_trial`, with its ``state_index``).
+    compile_time_s : float or None
+        Time to build the controller (s); ``None`` if the process had it already.
+    worker : str
+        ``<host>:<pid>`` of the process that ran the block.
+    """
 
     config_id: str
     rows: tuple[Mapping[str, Any], ...]
@@ -89,7 +114,20 @@ def _nan_sum(values: np.ndarray) -> float:
 
 
 def error_trial(message: str, created_at: str | None = None) -> dict[str, Any]:
-    """The row of ``trials`` of a trial whose controller raised (``status`` :data:`ERROR`)."""
+    """Make the ``trials`` row of a trial whose controller raised (``status`` :data:`ERROR`).
+
+    Parameters
+    ----------
+    message : str
+        What was raised (``<type>: <message>``).
+    created_at : str, optional
+        Timestamp of the trial; now when ``None``.
+
+    Returns
+    -------
+    dict
+        The worker's columns of a trial: no input, no iterations, NaN times.
+    """
     return {
         "status": ERROR,
         "qp_status": "",
@@ -106,7 +144,28 @@ def error_trial(message: str, created_at: str | None = None) -> dict[str, Any]:
 
 
 def run_trial(controller: Controller, x0: np.ndarray) -> dict[str, Any]:
-    """One time step from ``x0: (n,)`` on a fresh controller state → a row of ``trials``."""
+    """Run one time step from ``x0`` on a fresh controller state (``reset`` then ``step``).
+
+    An exception of the controller becomes an :func:`error_trial` row instead of ending the
+    sweep.
+
+    Parameters
+    ----------
+    controller : Controller
+        The configuration's controller (built once per process).
+    x0 : (n,) ndarray
+        The initial state.
+
+    Returns
+    -------
+    dict
+        The worker's columns of a ``trials`` row: ``status``, ``qp_status``, ``iterations``,
+        ``qp_iterations``, ``time_s`` (the step's wall time), ``solver_time_s`` (the solver's
+        own time summed over the step), ``u0`` as JSON, ``h_min`` (the smallest barrier value
+        of the predicted next state, in the world one step later), ``message``, ``created_at``
+        and ``plan_cost`` (:func:`~impc_framework.bench.speed.plan_quality`); ``u0``,
+        ``h_min`` and ``plan_cost`` are ``None`` when the step yields no input.
+    """
     controller.reset()
     try:
         result = controller.step(x0)
@@ -136,7 +195,30 @@ def run_trial(controller: Controller, x0: np.ndarray) -> dict[str, Any]:
 
 
 def run_block(task: Task) -> BlockResult:
-    """Run every state of ``task`` on this process's controller for its configuration."""
+    """Run every state of ``task`` on this process's controller for its configuration.
+
+    The controller is built on the first task of a configuration in each process (thread) and
+    kept for the next ones.
+
+    Parameters
+    ----------
+    task : Task
+        The configuration and its block of states.
+
+    Returns
+    -------
+    BlockResult
+        One row per state, and the build time when the controller was built here.
+
+    Raises
+    ------
+    RuntimeError
+        When the built controller reports another solver than the cell names.
+    SpecError
+        As :func:`~impc_framework.closedloop.factory.make_controller`, for a cell it refuses.
+    SolverNotFound
+        For a solver not installed in this process's environment.
+    """
     controller, compile_time = _controller(task)
     rows = []
     for index, x0 in zip(task.indices, task.states, strict=True):
@@ -153,10 +235,16 @@ def _exit_with(parent: int) -> None:
 
 
 def init_local_worker(parent: int) -> None:
-    """Initializer of the local pool's processes.
+    """Initialize a process of the local pool: ignore Ctrl-C, exit when the client dies.
 
     Ctrl-C goes to the client alone (it stops the sweep in order), and a worker whose client
-    died — even by SIGKILL, which no clean-up sees — exits instead of waiting forever.
+    died — even by SIGKILL, which no clean-up sees — exits instead of waiting forever (a
+    daemon thread checks the parent once a second).
+
+    Parameters
+    ----------
+    parent : int
+        Process id of the client.
     """
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     threading.Thread(target=_exit_with, args=(parent,), daemon=True).start()

@@ -10,11 +10,9 @@ Layout of a report folder::
     tables/<name>.csv|.md     written by :func:`save_table`
     notes/<study>.md          prose with numbers, written by :func:`save_note`
 
-The notebooks use the public API only; this module gives them the few helpers that keep them
-short (figure style, saving, closed-loop plots) and declares what each study must produce, so a
-report with a missing figure or table is an error, not a silent gap. A report is a
-:class:`ReportDefinition` (its studies, title, opening text): the paper's is
-:data:`PAPER_REPORT`; ``impc study`` is another (:mod:`impc_framework.reporting.study`).
+Also here: the notebooks' helpers, the files each :class:`Study` must write, and the
+:class:`ReportDefinition` of the paper's report, :data:`PAPER_REPORT` (docs/choices.md,
+"Reports from notebooks").
 """
 
 from __future__ import annotations
@@ -43,8 +41,22 @@ KERNEL = "python3"
 
 @dataclass(frozen=True)
 class Study:
-    """One notebook of ``studies/``, the files it must write into the report and the
-    parameters ``impc report`` gives it (papermill warns of any its parameters cell lacks)."""
+    """One notebook of ``studies/``: the files it must write into the report, its parameters.
+
+    Parameters
+    ----------
+    name : str
+        The notebook's name without ``.ipynb``; also its note's.
+    title : str
+        Its section title in the README; the part before its first em dash heads its findings.
+    figures : tuple of str
+        Figures it must write (``figures/<name>.png`` and ``.svg``).
+    tables : tuple of str
+        Tables it must write (``tables/<name>.csv`` and ``.md``).
+    parameters : tuple of str
+        The parameters ``impc report`` gives it (papermill warns of any its parameters cell
+        lacks); a study that takes ``store`` reads the benchmark store.
+    """
 
     name: str
     title: str
@@ -121,12 +133,25 @@ INTRO_FILE = "report_intro.md"
 class ReportDefinition:
     """What one report is: its studies in order, its title and opening text, its store.
 
-    ``title`` may name the ``facts`` given to :func:`run_report` (``"Study of {spec}"``);
-    ``intro_file`` is a Markdown file of ``studies/`` placed under it; with
-    ``provenance_first`` the README's first lines after the findings say what was run
-    (``facts``, seed, date, machine, versions, command); ``quick_note`` says what a quick run
-    is. ``prepare_store(store, quick, seed, log)`` makes or checks the store before the
-    notebooks run; ``None`` needs an existing store (made by the caller).
+    Parameters
+    ----------
+    name : str
+        The report's name (``paper``, ``study``).
+    title : str
+        The README's title; may name the ``facts`` given to :func:`run_report`
+        (``"Study of {spec}"``).
+    studies : tuple of Study
+        Its notebooks, in order.
+    intro_file : str
+        A Markdown file of ``studies/`` placed under the title (skipped when absent).
+    provenance_first : bool
+        The README's first section after the findings says what was run (``facts``, seed,
+        date, machine, versions, command).
+    quick_note : str
+        What a quick run is, shown at the top of a quick report.
+    prepare_store : callable, optional
+        ``prepare_store(store, quick, seed, log)`` makes or checks the store before the
+        notebooks run; ``None`` needs an existing store (made by the caller).
     """
 
     name: str
@@ -149,7 +174,11 @@ FINDING = "Finding:"
 
 
 def figure_style() -> None:
-    """The one look of every report figure (seaborn, readable at a glance)."""
+    """Set the one look of every report figure (seaborn, readable at a glance).
+
+    Switches matplotlib to the ``Agg`` backend and sets seaborn's ``whitegrid`` style,
+    ``notebook`` context and ``colorblind`` palette.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -159,7 +188,15 @@ def figure_style() -> None:
 
 
 def plain_log_axis(ax, axis: str = "y") -> None:
-    """Log scale labelled with plain numbers at 1, 2, 5 × 10^k (0.02, 0.5, 10, …)."""
+    """Put an axis on a log scale labelled with plain numbers at 1, 2, 5 × 10^k (0.02, 0.5, 10, …).
+
+    Parameters
+    ----------
+    ax : matplotlib.axes.Axes
+        The axes.
+    axis : str
+        ``"y"`` or ``"x"``.
+    """
     from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
 
     getattr(ax, f"set_{axis}scale")("log")
@@ -170,13 +207,28 @@ def plain_log_axis(ax, axis: str = "y") -> None:
 
 
 def save_figure(fig, out_dir: str | Path, name: str) -> tuple[Path, Path]:
-    """Write a matplotlib figure as ``figures/<name>.png`` and ``.svg``; return both paths.
+    """Write a matplotlib figure as ``figures/<name>.png`` (150 dpi) and ``.svg``, atomically.
+
+    Parameters
+    ----------
+    fig : matplotlib.figure.Figure
+        The figure.
+    out_dir : str or Path
+        The report folder.
+    name : str
+        The file name without suffix.
+
+    Returns
+    -------
+    tuple of Path
+        ``(png, svg)``.
 
     Raises
     ------
     ValueError
-        When a patch of the figure is drawn outside its axes (an obstacle spilling over a
-        zoomed panel's labels): the study fails instead of committing such a figure.
+        When a patch of the figure is drawn outside its axes
+        (:func:`~impc_framework.viz.plane.outside_axes`; an obstacle spilling over a zoomed
+        panel's labels): the study fails instead of committing such a figure.
     """
     from impc_framework.viz.plane import outside_axes
 
@@ -201,7 +253,23 @@ def _cell(value: Any) -> str:
 
 
 def markdown_table(df: pd.DataFrame, *, index: bool = False) -> str:
-    """A GitHub-flavoured Markdown table of ``df`` (NaN shown as ``–``)."""
+    """Format ``df`` as a GitHub-flavoured Markdown table.
+
+    Floats are shown with 4 significant digits, NaN as ``–``; ``|`` is escaped and line
+    breaks become spaces.
+
+    Parameters
+    ----------
+    df : DataFrame
+        The table.
+    index : bool
+        Include the index as the first column(s).
+
+    Returns
+    -------
+    str
+        The table, one line per row, ending in a newline.
+    """
     frame = df.reset_index() if index else df
     header = [str(c) for c in frame.columns]
     lines = ["| " + " | ".join(header) + " |", "| " + " | ".join("---" for _ in header) + " |"]
@@ -213,7 +281,24 @@ def markdown_table(df: pd.DataFrame, *, index: bool = False) -> str:
 def save_table(
     df: pd.DataFrame, out_dir: str | Path, name: str, *, index: bool = False
 ) -> tuple[Path, Path]:
-    """Write ``tables/<name>.csv`` and ``tables/<name>.md``; return both paths."""
+    """Write ``df`` as ``tables/<name>.csv`` and ``tables/<name>.md`` (:func:`markdown_table`).
+
+    Parameters
+    ----------
+    df : DataFrame
+        The table.
+    out_dir : str or Path
+        The report folder.
+    name : str
+        The file name without suffix.
+    index : bool
+        Write the index too.
+
+    Returns
+    -------
+    tuple of Path
+        ``(csv, md)``.
+    """
     folder = Path(out_dir) / TABLES
     csv = folder / f"{name}.csv"
     with atomic_path(csv) as tmp:
@@ -227,12 +312,44 @@ def save_note(out_dir: str | Path, study: str, text: str) -> Path:
     Paragraphs that start with ``Finding:`` are also collected, in study order, into the
     README's findings at the top. Keep a note short: one small table per result (see
     :func:`markdown_table`), the explanation of a difference next to its number.
+
+    Parameters
+    ----------
+    out_dir : str or Path
+        The report folder.
+    study : str
+        The study's name.
+    text : str
+        The note (Markdown); stripped and ended with one newline.
+
+    Returns
+    -------
+    Path
+        The note's path.
     """
     return atomic_write(Path(out_dir) / NOTES / f"{study}.md", text.strip() + "\n")
 
 
 def closed_loop_row(label: str, spec, traj) -> dict[str, Any]:
-    """One row of a closed-loop summary table (safety measured on the plant)."""
+    """Summarize one closed loop as a row of a table (safety measured on the plant).
+
+    Parameters
+    ----------
+    label : str
+        The run's name in the table.
+    spec : Spec
+        The spec it ran with (horizon, order, decay rates, target).
+    traj : Trajectory
+        The closed loop.
+
+    Returns
+    -------
+    dict
+        ``run``, ``method``, ``solver``, ``N``, ``m_cbf``, ``gamma``, ``status``,
+        ``stopped_at_t`` (the first step without an input, NaN if none), ``steps_applied``,
+        ``min_h``, ``final_distance_m``, ``iterations_mean``, ``iterations_max`` and
+        ``time_per_step_ms``.
+    """
     iters = [r.iterations for r in traj.results]
     stop = traj.infeasible_steps
     return {
@@ -257,7 +374,18 @@ def closed_loop_row(label: str, spec, traj) -> dict[str, Any]:
 
 
 def studies_dir() -> Path:
-    """``studies/`` of the source tree this package is installed from (editable install)."""
+    """Locate ``studies/`` of the source tree this package is installed from (editable install).
+
+    Returns
+    -------
+    Path
+        The folder of the notebooks.
+
+    Raises
+    ------
+    SpecError
+        Field ``studies``, when the package does not run from a source checkout.
+    """
     folder = Path(__file__).resolve().parents[2] / "studies"
     if not folder.is_dir():
         raise SpecError(
@@ -269,7 +397,21 @@ def studies_dir() -> Path:
 
 
 def expected_files(out_dir: str | Path, studies: Iterable[Study] = STUDIES) -> list[Path]:
-    """Every file a complete report holds (notebooks, figures in PNG and SVG, tables)."""
+    """List every file a complete report holds (notebooks, figures in PNG and SVG, tables).
+
+    Parameters
+    ----------
+    out_dir : str or Path
+        The report folder.
+    studies : iterable of Study
+        The studies of the report.
+
+    Returns
+    -------
+    list of Path
+        Per study: its executed notebook, its figures (``.png``, ``.svg``), its tables
+        (``.csv``, ``.md``).
+    """
     out = Path(out_dir)
     files = []
     for study in studies:
@@ -297,11 +439,30 @@ QUICK_STATES = 12
 
 
 def quick_store(path: str | Path, seed: int = 0, *, progress: bool = False) -> Path:
-    """A small benchmark store for ``--quick``: :data:`QUICK_STATES` of the paper's 1000
-    states (chosen with ``seed``), :data:`QUICK_HORIZONS`, both orders and decay rates, every
-    grid of :data:`QUICK_GRIDS` (solver and tier default to the spec's).
+    """Sweep the small benchmark store of ``--quick`` into ``path``, resuming.
 
-    Resumes: trials already in ``path`` are not run again.
+    :data:`QUICK_STATES` of the paper's 1000 states (chosen with ``seed``), at
+    :data:`QUICK_HORIZONS`, both orders and decay rates, every grid of :data:`QUICK_GRIDS`
+    (solver and tier default to the spec's). Trials already in ``path`` are not run again.
+
+    Parameters
+    ----------
+    path : str or Path
+        The store file.
+    seed : int
+        Chooses the states.
+    progress : bool
+        Show the sweep's progress bar.
+
+    Returns
+    -------
+    Path
+        ``path``.
+
+    Raises
+    ------
+    StoreError
+        As :func:`~impc_framework.bench.run_sweep`, for a store it refuses.
     """
     from impc_framework.bench import Grid, StateSet, run_sweep
     from impc_framework.data import data_path
@@ -321,7 +482,21 @@ def quick_store(path: str | Path, seed: int = 0, *, progress: bool = False) -> P
 
 @dataclass(frozen=True)
 class StudyRun:
-    """How one notebook ran: ``status`` is ``ok`` or ``failed`` (with the error)."""
+    """How one notebook ran.
+
+    Parameters
+    ----------
+    study : str
+        The study's name.
+    status : str
+        ``ok`` or ``failed``.
+    seconds : float
+        Its wall time (s).
+    error : str
+        The exception's type and last line, when the notebook raised.
+    missing : tuple of str
+        Expected files it did not write (or wrote empty), relative to the report folder.
+    """
 
     study: str
     status: str
@@ -332,7 +507,17 @@ class StudyRun:
 
 @dataclass(frozen=True)
 class ReportResult:
-    """A finished report: its folder, README and one :class:`StudyRun` per notebook."""
+    """A finished report: its folder, README and one :class:`StudyRun` per notebook.
+
+    Parameters
+    ----------
+    out_dir : Path
+        The report folder.
+    readme : Path
+        Its ``README.md``.
+    runs : tuple of StudyRun
+        The notebooks run this time.
+    """
 
     out_dir: Path
     readme: Path
@@ -340,6 +525,7 @@ class ReportResult:
 
     @property
     def ok(self) -> bool:
+        """Whether every notebook ran and wrote every expected file."""
         return all(r.status == "ok" for r in self.runs)
 
 
@@ -378,17 +564,52 @@ def run_report(
     command: str | None = None,
     facts: Mapping[str, str] | None = None,
 ) -> ReportResult:
-    """Run the studies of ``definition`` with papermill and write the report folder (see the
-    module docstring).
+    """Run the studies of ``definition`` with papermill and write the report folder.
 
-    ``store`` defaults to ``<out_dir>/bench.sqlite`` (made by ``impc bench``) and, with
-    ``quick``, to ``<out_dir>/bench-quick.sqlite``; ``definition.prepare_store`` makes or
-    checks it (the paper's sweeps the quick store here first, resuming), only when a chosen
-    study reads the store (:attr:`Study.parameters`). ``parameters`` are given to every
-    notebook that declares them, beside ``out_dir``, ``quick``, ``store`` and ``seed``;
-    ``command`` (default: the ``impc report`` command) and ``facts`` (what was studied, say
-    the spec file and its hash) go into the README and ``provenance.json``. Every notebook
-    runs even when an earlier one fails; the result says which failed.
+    Every notebook runs even when an earlier one fails; the result says which failed. A
+    notebook is executed outside the report and moved in when papermill is done. A partial
+    run (``only``) keeps the README sections and recorded runs of the other studies.
+
+    Parameters
+    ----------
+    out_dir : str or Path
+        The report folder (the module docstring shows its layout); created as needed.
+    quick : bool
+        A quick run, passed to every notebook.
+    store : str or Path, optional
+        The benchmark store; default ``<out_dir>/bench.sqlite`` (made by ``impc bench``),
+        with ``quick`` ``<out_dir>/bench-quick.sqlite``. ``definition.prepare_store`` makes or
+        checks it (the paper's sweeps the quick store here first, resuming), only when a
+        chosen study reads the store (:attr:`Study.parameters`).
+    seed : int
+        Passed to every notebook (and to ``prepare_store``).
+    only : sequence of str, optional
+        Names of the studies to run; all when ``None``.
+    log : callable
+        Called with each line of progress.
+    definition : ReportDefinition
+        The report; the paper's by default.
+    parameters : mapping, optional
+        Given to every notebook that declares them, beside ``out_dir``, ``quick``, ``store``
+        and ``seed``.
+    command : str, optional
+        The command recorded in the README and ``provenance.json``; default the
+        ``impc report`` command of these arguments.
+    facts : mapping of str to str, optional
+        What was studied (say the spec file and its hash): the title's fields, in the README
+        and ``provenance.json``.
+
+    Returns
+    -------
+    ReportResult
+        The folder, its README and one :class:`StudyRun` per notebook run.
+
+    Raises
+    ------
+    SpecError
+        For an unknown study in ``only``, no ``studies/`` folder (not a source checkout), or
+        a store that a chosen study reads and that does not exist (without ``quick`` for the
+        paper's report).
     """
     import papermill as pm
 
@@ -562,14 +783,39 @@ def write_readme(
     definition: ReportDefinition | None = None,
     facts: Mapping[str, str] | None = None,
 ) -> Path:
-    """``README.md`` of the report, to be read in two minutes.
+    """Write ``README.md`` of the report, to be read in two minutes, and ``provenance.json``.
 
-    Order: the studies' intro (``studies/report_intro.md``, or the definition's), the findings
-    collected from the notes, what was run (with ``definition.provenance_first``), one section
-    per study (its note — a short table and the explanation next to each number, longer
-    tables linked to the note —, its figures, links to its tables as CSV), then provenance
-    and run status. ``facts`` (what was studied) name the title's fields and go into
-    ``provenance.json``.
+    Order: the title, the studies' intro (the definition's ``intro_file``), the findings
+    collected from the notes, what was run (with ``definition.provenance_first``), one
+    section per study (its note — a short table and the explanation next to each number,
+    tables longer than ten rows linked to the note —, its figures, links to its tables as
+    CSV), then provenance and run status.
+
+    Parameters
+    ----------
+    out_dir : Path
+        The report folder.
+    runs : sequence of StudyRun
+        The recorded runs, in study order.
+    studies : sequence of Study
+        The studies with a section.
+    quick : bool
+        A quick run (said in the title and at the top).
+    seed : int
+        The report's seed.
+    store : Path
+        The benchmark store (recorded relative to ``out_dir`` when inside it).
+    command : str
+        The command that regenerates the report.
+    definition : ReportDefinition, optional
+        The report; the paper's when ``None``.
+    facts : mapping of str to str, optional
+        What was studied: the title's fields; they also go into ``provenance.json``.
+
+    Returns
+    -------
+    Path
+        The README's path.
     """
     from impc_framework.provenance import machine, now, versions
 
@@ -699,9 +945,20 @@ def _inline_images(page: str, base: Path) -> str:
 
 
 def write_html(out_dir: str | Path) -> Path:
-    """``report.html``: the README as one self-contained page, every figure inline (data URIs).
+    """Write ``report.html``: the README as one self-contained page, every figure inline.
 
-    Links to tables, notebooks and provenance stay relative links into the report folder.
+    Figures become ``data:`` URIs; links to tables, notebooks and provenance stay relative
+    links into the report folder. Raw HTML in the README is not passed through.
+
+    Parameters
+    ----------
+    out_dir : str or Path
+        The report folder, holding ``README.md``.
+
+    Returns
+    -------
+    Path
+        The page's path.
     """
     from markdown_it import MarkdownIt
 

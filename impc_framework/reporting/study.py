@@ -77,10 +77,32 @@ def _file_hash(origin: str) -> str:
 class StudyPlan:
     """What one study compares; made by :func:`plan_study`, which checks every field.
 
-    ``solvers`` are the iMPC's QP plugins, ``accuracy`` its tiers (or profiles), ``methods``
-    among :data:`~impc_framework.bench.grid.BENCH_METHODS`; the states are ``states`` sampled
-    with ``seed`` (:meth:`StateSet.sample`) or read from ``states_file``. The sweep keeps the
-    spec's order m_cbf and its first decay rate for every order (the bench's cells).
+    The sweep keeps the spec's order m_cbf and its first decay rate for every order (the
+    bench's cells).
+
+    Parameters
+    ----------
+    spec : str
+        The spec file or built-in name.
+    solvers : tuple of str
+        The iMPC's QP plugins.
+    accuracy : tuple of str
+        The iMPC's accuracy tiers (or profiles).
+    horizons : tuple of int
+        Horizons N, ascending.
+    methods : tuple of str
+        Among :data:`~impc_framework.bench.grid.BENCH_METHODS`.
+    states : int or None
+        Number of states sampled with ``seed`` (:meth:`StateSet.sample`); ``None`` with a
+        ``states_file``.
+    states_file : str or None
+        A CSV of initial states (:meth:`StateSet.from_csv`).
+    seed : int
+        The sampler's seed, also the report's.
+    quick : bool
+        A quick run.
+    plane : (str, str) or None
+        The two states the figures draw; ``None`` for the default plane.
     """
 
     spec: str
@@ -96,7 +118,25 @@ class StudyPlan:
 
     @classmethod
     def from_parameters(cls, parameters: Mapping[str, Any]) -> StudyPlan:
-        """The plan a notebook's parameters describe (as :meth:`parameters` wrote them)."""
+        """Rebuild the plan a notebook's parameters describe (as :meth:`parameters` wrote them).
+
+        Parameters
+        ----------
+        parameters : mapping
+            The notebook's parameters: every field, ``plane`` as ``"a,b"`` or ``None``.
+
+        Returns
+        -------
+        StudyPlan
+            The plan, checked again by :func:`plan_study`.
+
+        Raises
+        ------
+        SpecError
+            As :func:`plan_study`.
+        SolverNotFound
+            As :func:`plan_study`.
+        """
         plane = parameters.get("plane")
         return plan_study(
             **{k: parameters[k] for k in _PLAN_PARAMETERS},
@@ -106,8 +146,14 @@ class StudyPlan:
         )
 
     def parameters(self) -> dict[str, Any]:
-        """The notebooks' parameters (papermill takes JSON-able values only); files as
-        absolute paths, since a notebook runs in the report folder."""
+        """Give the notebooks' parameters (papermill takes JSON-able values only).
+
+        Returns
+        -------
+        dict
+            Every field; tuples as lists, ``plane`` as ``"a,b"``, the spec and states files
+            as absolute paths (a notebook runs in the report folder).
+        """
         given = asdict(self)
         for key in ("spec", "states_file"):
             if given[key] is not None and Path(given[key]).is_file():
@@ -117,17 +163,35 @@ class StudyPlan:
 
     @property
     def source(self) -> SpecSource:
+        """The spec as plain data (:meth:`SpecSource.read` of :attr:`spec`)."""
         return SpecSource.read(self.spec)
 
     def state_set(self) -> StateSet:
-        """The study's initial states (the bench's sampler, or the CSV file)."""
+        """Make the study's initial states (the bench's sampler, or the CSV file).
+
+        Returns
+        -------
+        StateSet
+            The states ``(S, n)``.
+
+        Raises
+        ------
+        SpecError
+            As :meth:`StateSet.sample` or :meth:`StateSet.from_csv`.
+        """
         model = self.source.load().model
         if self.states_file is not None:
             return StateSet.from_csv(self.states_file, model)
         return StateSet.sample(model, self.states, self.seed)
 
     def grids(self) -> list[Grid]:
-        """One grid per accuracy tier; the NMPC cells (no tier) in the first only."""
+        """Make one grid per accuracy tier; the NMPC cells (no tier) in the first only.
+
+        Returns
+        -------
+        list of Grid
+            Each with the plan's solvers and horizons, the spec's order and first decay rate.
+        """
         spec = self.source.load()
         nmpc = [m for m in self.methods if m != "impc"]
         grids = []
@@ -147,13 +211,37 @@ class StudyPlan:
         return grids
 
     def config_ids(self) -> list[str]:
-        """The store's configuration ids of every cell of the study."""
+        """List the store's configuration ids of every cell of the study.
+
+        Returns
+        -------
+        list of str
+            :meth:`BenchConfig.config_id` of every cell of :meth:`grids`, grid by grid.
+        """
         source = self.source
         base = source.load()
         return [c.config_id(source.hash) for g in self.grids() for c in g.configs(base)]
 
     def trials(self, store: str | Path) -> pd.DataFrame:
-        """The study's trials of ``store`` (its cells, its states), ``tier`` named per row."""
+        """Read the study's trials of ``store``: its cells, its states.
+
+        Parameters
+        ----------
+        store : str or Path
+            The benchmark store.
+
+        Returns
+        -------
+        DataFrame
+            :func:`~impc_framework.bench.load_trials` rows (decoded) of the study's
+            configurations and state indices, with ``tier`` (the accuracy, ``NMPC`` for an
+            NMPC cell) and ``plugin`` (the solver, ``nmpc-<solver>`` for an NMPC cell).
+
+        Raises
+        ------
+        StoreError
+            As :func:`~impc_framework.bench.load_trials`.
+        """
         from impc_framework.bench import load_trials
 
         df = load_trials(store)
@@ -164,7 +252,14 @@ class StudyPlan:
         return df.reset_index(drop=True)
 
     def spec_facts(self) -> dict[str, str]:
-        """The spec's provenance: name, file, SHA-256 of the file and of its document."""
+        """Give the spec's provenance: name, file, SHA-256 of the file and hash of its document.
+
+        Returns
+        -------
+        dict of str to str
+            ``spec``, ``spec_file``, ``spec_file_sha256`` (``(built-in)`` when the origin is
+            not a file) and ``spec_hash`` (:attr:`SpecSource.hash`).
+        """
         source = self.source
         return {
             "spec": source.load().name,
@@ -174,7 +269,20 @@ class StudyPlan:
         }
 
     def command(self, out: str | Path, store: str | Path | None) -> str:
-        """The ``impc study`` command that regenerates this study into ``out``."""
+        """Write the ``impc study`` command that regenerates this study into ``out``.
+
+        Parameters
+        ----------
+        out : str or Path
+            The report folder.
+        store : str or Path or None
+            The store, when not the default.
+
+        Returns
+        -------
+        str
+            The shell-quoted command.
+        """
         words = ["impc", "study", self.spec, "--out", str(out)]
         words += ["--solvers", ",".join(self.solvers), "--accuracy", ",".join(self.accuracy)]
         words += ["--horizons", ",".join(map(str, self.horizons))]
@@ -191,20 +299,41 @@ class StudyPlan:
 
 
 def agreement_tolerance(tier: str) -> float:
-    """Largest ``|Δu₀|∞`` between plugins that still agree at ``tier``: √ε of the tier.
+    """Give the largest ``|Δu₀|∞`` between plugins that still agree at ``tier``: √ε of the tier.
 
     A solution accurate to ε moves the input by about √ε near a weakly active constraint
-    (0.03 at ``low``, 0.001 at ``mid``, 3e-5 at ``high``). A profile belongs to one solver,
-    which has no other plugin to agree with: NaN.
+    (0.03 at ``low``, 0.001 at ``mid``, 3e-5 at ``high``).
+
+    Parameters
+    ----------
+    tier : str
+        An accuracy tier or profile.
+
+    Returns
+    -------
+    float
+        √ε of the tier; NaN for a profile, which belongs to one solver and has no other
+        plugin to agree with.
     """
     return float(np.sqrt(ACCURACY_TIERS.get(tier, np.nan)))
 
 
 def input_spread(trials: pd.DataFrame) -> pd.DataFrame:
-    """Per ``(tier, horizon, state_index)`` of iMPC ``trials`` (:meth:`StudyPlan.trials`):
-    ``spread`` = max over the input's components of (max − min) across the plugins that
-    applied an input (NaN with fewer than two), and ``status_disagrees``: some plugin applied
-    an input and another did not."""
+    """Measure how far the plugins' first inputs lie apart, per tier, horizon and state.
+
+    Parameters
+    ----------
+    trials : DataFrame
+        iMPC rows of :meth:`StudyPlan.trials` (``tier``, ``horizon``, ``state_index``, ``u0``).
+
+    Returns
+    -------
+    DataFrame
+        One row per ``(tier, horizon, state_index)``: ``spread`` the max over the input's
+        components of (max − min) across the plugins that applied an input (NaN with fewer
+        than two), and ``status_disagrees``: some plugin applied an input and another did
+        not.
+    """
     rows = []
     for (tier, N, i), group in trials.groupby(["tier", "horizon", "state_index"], sort=True):
         applied = [np.asarray(u, dtype=float) for u in group.u0 if u is not None]
@@ -242,7 +371,35 @@ def plan_study(
 
     Defaults: every installed QP plugin; the tiers ``low, mid, high`` (``quick``: the spec's);
     N ∈ {4, 8, …, 24} (``quick``: half the spec's horizon and the spec's); methods
-    ``impc, nmpc``; 100 sampled states (``quick``: 6).
+    ``impc, nmpc``; 100 sampled states (``quick``: 6). Repeated values are dropped.
+
+    Parameters
+    ----------
+    spec : str or Path
+        The spec file or built-in name.
+    solvers : sequence of str, optional
+        QP solver plugins of the iMPC.
+    accuracy : sequence of str, optional
+        Accuracy tiers or profiles (a profile only with its own solver alone).
+    horizons : sequence of int, optional
+        Horizons N, each ≥ 1 and valid for the spec.
+    methods : sequence of str, optional
+        Among :data:`~impc_framework.bench.grid.BENCH_METHODS`.
+    states : int, optional
+        Number of sampled states.
+    states_file : str or Path, optional
+        A CSV of initial states instead (:meth:`StateSet.from_csv`).
+    seed : int
+        The sampler's seed, ≥ 0.
+    quick : bool
+        The quick defaults, for CI.
+    plane : sequence of str, optional
+        Two state names the figures draw.
+
+    Returns
+    -------
+    StudyPlan
+        The checked plan.
 
     Raises
     ------
@@ -308,7 +465,29 @@ def sweep_study(
     log: Callable[[str], None] = print,
     progress: bool = False,
 ) -> int:
-    """Sweep the plan's cells into ``store``, resuming; return how many trials were new."""
+    """Sweep the plan's cells into ``store``, resuming, one sweep per grid.
+
+    Parameters
+    ----------
+    plan : StudyPlan
+        The study.
+    store : str or Path
+        The benchmark store.
+    log : callable
+        Called with one line per grid swept.
+    progress : bool
+        Show the sweeps' progress bars.
+
+    Returns
+    -------
+    int
+        How many trials were new.
+
+    Raises
+    ------
+    StoreError
+        As :func:`~impc_framework.bench.run_sweep`, for a store it refuses.
+    """
     from impc_framework.bench import run_sweep
 
     states = plan.state_set()
@@ -325,7 +504,17 @@ def sweep_study(
 
 @dataclass(frozen=True)
 class StudyResult:
-    """A finished study: the report and how many trials its sweep added to the store."""
+    """A finished study: the report and how many trials its sweep added to the store.
+
+    Parameters
+    ----------
+    report : ReportResult
+        The report written.
+    store : Path
+        The benchmark store.
+    inserted : int
+        Trials the sweep added.
+    """
 
     report: ReportResult
     store: Path
@@ -340,9 +529,34 @@ def run_study(
     log: Callable[[str], None] = print,
     progress: bool = False,
 ) -> StudyResult:
-    """Sweep ``plan`` into ``store`` (default ``<out_dir>/bench.sqlite``) and write the report.
+    """Sweep ``plan`` into ``store`` and write the report into ``out_dir``.
 
     A second run with the same plan and store runs no trial again.
+
+    Parameters
+    ----------
+    plan : StudyPlan
+        The study (:func:`plan_study`).
+    out_dir : str or Path
+        The report folder; created as needed.
+    store : str or Path, optional
+        The benchmark store; default ``<out_dir>/bench.sqlite``.
+    log : callable
+        Called with each line of progress.
+    progress : bool
+        Show the sweeps' progress bars.
+
+    Returns
+    -------
+    StudyResult
+        The report, the store and how many trials were new.
+
+    Raises
+    ------
+    StoreError
+        As :func:`~impc_framework.bench.run_sweep`, for a store it refuses.
+    SpecError
+        As :func:`~impc_framework.reporting.report.run_report`.
     """
     out = Path(out_dir).resolve()
     out.mkdir(parents=True, exist_ok=True)

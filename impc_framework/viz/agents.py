@@ -2,9 +2,8 @@
 
 :func:`~impc_framework.viz.figures.draw_closed_loops` and
 :func:`~impc_framework.viz.animation.animate_closed_loop` hand a spec with ``agents`` to this
-module:
-the stacked state's pairwise barriers have no single curve in any plane of the stacked state,
-so instead of them each agent is drawn with a disc of the separation radius (two discs that
+module. The stacked state's pairwise barriers have no single curve in any plane of the stacked
+state, so each agent is drawn with a disc of the separation radius instead (two discs that
 touch are two agents exactly ``2r`` apart). Obstacles are drawn once (agent 1's copy: every
 agent's is the same set).
 """
@@ -22,7 +21,18 @@ from impc_framework.viz.plane import draw_barrier, view_box
 
 
 def agent_colors(count: int) -> list[Any]:
-    """One colour per agent (``tab10`` up to 10 agents, ``tab20`` up to 20, then ``hsv``)."""
+    """One colour per agent (``tab10`` up to 10 agents, ``tab20`` up to 20, then ``hsv``).
+
+    Parameters
+    ----------
+    count : int
+        Number of agents.
+
+    Returns
+    -------
+    list of tuple
+        ``count`` RGBA colours, agent 1's first.
+    """
     from matplotlib import colormaps
 
     name = "tab10" if count <= 10 else "tab20" if count <= 20 else "hsv"
@@ -44,9 +54,36 @@ def draw_agents(
     unit: str | None = None,
     predictions: Sequence[int] = (),
 ):
-    """Every agent of the first run on ``ax``: path, start, target, separation disc at the
-    end, the predicted horizon at the steps in ``predictions``; obstacles once; later runs'
-    paths thin and dashed. Returns the view box ``(x_min, x_max, y_min, y_max)``."""
+    """Draw every agent of the first run on ``ax``: path, start, target, separation disc.
+
+    Each agent has its own colour: its path, start (diamond), target (star), a disc of the
+    separation radius at its last position and its predicted horizon at the steps in
+    ``predictions``. Obstacles are drawn once (agent 1's copy); later runs' paths are thin
+    and dotted (grey unless their style says otherwise). The axes are labelled with the
+    states' names without their ``_<agent>`` suffix, limited to the view box (grown by the
+    separation radius) and of equal aspect.
+
+    Parameters
+    ----------
+    ax : matplotlib.axes.Axes
+        The axes drawn on.
+    spec : Spec
+        A spec with ``agents`` (``spec.agents`` is not ``None``).
+    runs : sequence of (str, Trajectory) or (str, Trajectory, dict)
+        ``(label, trajectory)`` or ``(label, trajectory, matplotlib line style)``; the first
+        is drawn agent by agent (only its ``alpha`` is taken from its style), the others as
+        paths. A trajectory's ``states`` are ``(T+1, n)`` of the stacked state.
+    unit : str, optional
+        Unit appended to the axis labels (``"m"``).
+    predictions : sequence of int
+        Time steps of the first run whose predicted horizon ``X: (N+1, n)`` is drawn;
+        steps out of range or with a non-finite ``X`` are skipped.
+
+    Returns
+    -------
+    tuple of float
+        The view box ``(x_min, x_max, y_min, y_max)`` the axes are limited to.
+    """
     from matplotlib import patches
 
     team = spec.agents
@@ -118,9 +155,28 @@ def draw_agents(
 
 
 def agent_frames(ax, spec: Spec, traj: Trajectory, title) -> Callable[[int], tuple]:
-    """Artists of every agent on ``ax`` and the function that sets them to frame ``t``: each
-    agent's path so far, its disc of the separation radius and its prediction at step ``t``;
-    ``title`` (a matplotlib text) names the time and the step's status."""
+    """Add every agent's animated artists to ``ax`` and return the function that sets frame ``t``.
+
+    Per agent: its path up to ``x_t``, its disc of the separation radius at ``x_t`` and its
+    prediction ``X: (N+1, n)`` of step ``t`` (none after the last step or where ``X`` is not
+    finite); ``title`` names the time, the step's status and the closest pair's distance.
+
+    Parameters
+    ----------
+    ax : matplotlib.axes.Axes
+        The axes drawn on (its static part already drawn by :func:`draw_agents`).
+    spec : Spec
+        A spec with ``agents``.
+    traj : Trajectory
+        The closed loop; ``states : (T+1, n)`` of the stacked state.
+    title : matplotlib.text.Text
+        The text whose content each frame sets.
+
+    Returns
+    -------
+    callable
+        ``frame(t: int) -> tuple`` of the artists it changed (for ``0 <= t <= T``).
+    """
     from matplotlib import patches
 
     team = spec.agents

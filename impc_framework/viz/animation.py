@@ -22,12 +22,23 @@ _FRAME_GRID = 120  # raster of a section redrawn in every frame (the static plot
 
 
 def animation_writer(path: str | Path) -> str:
-    """The matplotlib writer for ``path`` by its suffix; checked before a run is started.
+    """Name the matplotlib writer for ``path`` by its suffix; checked before a run is started.
+
+    Parameters
+    ----------
+    path : str or Path
+        The animation file to be written (``.gif`` or ``.mp4``, any case).
+
+    Returns
+    -------
+    str
+        ``"pillow"`` for a GIF, ``"ffmpeg"`` for an MP4.
 
     Raises
     ------
     SpecError
-        For a suffix other than ``.gif``/``.mp4``, or ``.mp4`` without ffmpeg.
+        Field ``--animate``: for a suffix other than ``.gif``/``.mp4``, or ``.mp4`` without
+        ffmpeg.
     """
     from matplotlib import animation
 
@@ -54,15 +65,41 @@ def animate_closed_loop(
     the controller predicted at step ``t`` (its last iterate), and every barrier that moves or
     depends on states off the plane as it is at ``t`` (its section through ``x_t``), over the
     same static barriers, start and target as
-    :func:`~impc_framework.viz.figures.plot_trajectories`; ``plane`` as there.
+    :func:`~impc_framework.viz.figures.plot_trajectories`. A spec with ``agents`` is drawn
+    agent by agent (:func:`~impc_framework.viz.agents.agent_frames`).
 
     The static part is drawn once; a GIF's frames redraw only what changes on a copy of it
     (blitting) and go to Pillow directly, an MP4's through matplotlib's ffmpeg writer.
 
+    Parameters
+    ----------
+    spec : Spec
+        The spec ``traj`` was run with.
+    traj : Trajectory
+        The closed loop: ``states : (T+1, n)``, one :class:`StepResult` per attempted step.
+        A completed run has one frame per state (the last shows the final state), a stopped
+        one a frame per attempted step.
+    path : str or Path
+        The file written (its folder is created); the suffix picks the writer
+        (:func:`animation_writer`).
+    fps : int
+        Frames per second.
+    dpi : int
+        Resolution of the 7.5 × 4.5 inch figure.
+    plane : (str, str) or (int, int), optional
+        The two states drawn, as :func:`~impc_framework.viz.plane.resolve_plane` takes them;
+        default :func:`~impc_framework.viz.plane.position_plane`.
+
+    Returns
+    -------
+    Path
+        ``path``.
+
     Raises
     ------
     SpecError
-        As :func:`animation_writer`, or for a bad ``plane`` (:func:`resolve_plane`).
+        As :func:`animation_writer`, or for a bad ``plane``
+        (:func:`~impc_framework.viz.plane.resolve_plane`).
     """
     import matplotlib
 

@@ -34,19 +34,50 @@ def draw_closed_loops(
     plane: tuple[str, str] | tuple[int, int] | None = None,
     instants: int = 4,
 ) -> Box:
-    """Closed-loop paths in the position plane on ``ax``: every barrier, start, target, a
-    cross with its time index where a run stopped on an infeasible or failed step, and the
-    predicted horizon ``X`` of the first run at the time steps in ``predictions``.
+    """Draw closed-loop paths in the plane of the barriers' positions on ``ax``.
 
-    ``runs``: ``(label, Trajectory)`` or ``(label, Trajectory, matplotlib line style)``;
-    ``unit`` labels the axes (``"m"``); ``plane`` names the two states drawn
-    (:func:`resolve_plane`; default :func:`position_plane`). The axes are limited to
-    :func:`view_box` of the paths, start, target, the predictions drawn and the circles and
-    ellipses the path passes; every barrier is clipped to that box, which is returned. A
-    barrier that moves, or depends on states off the plane, is drawn at ``instants`` times of
-    the first run (its section through the run's other states then; ``0``: not drawn, only
-    its legend entry, as the animation does, which draws it in every frame). A spec of
-    several agents is drawn agent by agent (:func:`~impc_framework.viz.agents.draw_agents`).
+    Drawn: every barrier, start, target (at the first run's end; the reference path too when
+    it varies), a cross with its time index where a run did not complete, and the predicted
+    horizon ``X: (N+1, n)`` of the first run at the time steps in ``predictions``. The axes
+    are limited to :func:`~impc_framework.viz.plane.view_box` of the paths, start, target,
+    the predictions drawn and every bounded shape of the plane whose extent meets the box of
+    those; every barrier is clipped to that box. A barrier that moves, or depends on
+    states off the plane, is drawn at ``instants`` times of the first run (its section through
+    the run's other states then). A spec of several agents is drawn agent by agent
+    (:func:`~impc_framework.viz.agents.draw_agents`; ``plane`` and ``instants`` unused).
+
+    Parameters
+    ----------
+    ax : matplotlib.axes.Axes
+        The axes drawn on; equal aspect, labelled with the two states' names.
+    spec : Spec
+        The spec the runs were made with.
+    runs : sequence of (str, Trajectory) or (str, Trajectory, dict)
+        ``(label, trajectory)`` or ``(label, trajectory, matplotlib line style)``; each
+        trajectory's ``states`` are ``(T+1, n)``. The first run's times, parameters and
+        barrier values place the changing barriers.
+    unit : str, optional
+        Unit appended to the axis labels (``"m"``).
+    predictions : sequence of int
+        Time steps of the first run whose predicted horizon is drawn; steps out of range or
+        with a non-finite ``X`` are skipped.
+    plane : (str, str) or (int, int), optional
+        The two states drawn (:func:`~impc_framework.viz.plane.resolve_plane`); default
+        :func:`~impc_framework.viz.plane.position_plane`.
+    instants : int
+        Times at which a changing barrier is drawn, spread around the first run's closest
+        approach to it; ``0`` draws none of them, only the legend entry (the animation draws
+        them in every frame).
+
+    Returns
+    -------
+    tuple of float
+        The view box ``(x_min, x_max, y_min, y_max)``.
+
+    Raises
+    ------
+    SpecError
+        For a bad ``plane`` (:func:`~impc_framework.viz.plane.resolve_plane`).
     """
     from matplotlib import patches
 
@@ -162,11 +193,37 @@ def plot_trajectories(
     predictions: Sequence[int] | None = None,
     plane: tuple[str, str] | tuple[int, int] | None = None,
 ):
-    """A figure of :func:`draw_closed_loops`; written to ``path`` (PNG, SVG, … by suffix).
+    """Make a figure of :func:`draw_closed_loops`, written to ``path`` when one is given.
 
-    ``predictions``: time steps whose predicted horizon is drawn (default: four, evenly
-    spaced over the first run); ``plane``: the two states drawn (:func:`resolve_plane`).
-    Returns the matplotlib figure.
+    The figure is 8 inches wide, its height fitted to the view box (3 to 7 inches), with a
+    grid and the legend outside the axes on the right.
+
+    Parameters
+    ----------
+    spec : Spec
+        The spec the runs were made with.
+    trajectories : sequence of (str, Trajectory)
+        ``(label, trajectory)`` pairs (a third item, a matplotlib line style, is passed on);
+        ``states : (T+1, n)`` each.
+    path : str or Path, optional
+        Where to save the figure (150 dpi; PNG, SVG, … by suffix); not saved when ``None``.
+    title : str, optional
+        Title of the axes.
+    predictions : sequence of int, optional
+        Time steps of the first run whose predicted horizon is drawn; default four, evenly
+        spaced over the first run.
+    plane : (str, str) or (int, int), optional
+        The two states drawn (:func:`~impc_framework.viz.plane.resolve_plane`).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        The figure (not closed).
+
+    Raises
+    ------
+    SpecError
+        For a bad ``plane`` (:func:`~impc_framework.viz.plane.resolve_plane`).
     """
     import matplotlib
 

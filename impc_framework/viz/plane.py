@@ -1,4 +1,4 @@
-"""Figures of closed loops: the plane of the barriers' positions, every barrier, start, target.
+"""The drawn plane of the state and every barrier in it: choosing, framing, drawing, checking.
 
 The view is the trajectory's extent plus a margin (:func:`view_box`); every barrier is drawn
 clipped to it and gets a legend entry. Shapes (circle, ellipse, half-space) are drawn exactly;
@@ -31,7 +31,19 @@ _GRID = 240  # contour resolution per axis: smooth at the figure's size, ~60k h 
 
 
 def position_plane(spec: Spec) -> tuple[int, int]:
-    """State indices drawn on the axes: the first 2-D barrier position, else states 0 and 1."""
+    """Pick the state indices drawn on the axes: the first 2-D barrier position, else 0 and 1.
+
+    Parameters
+    ----------
+    spec : Spec
+        The spec drawn.
+
+    Returns
+    -------
+    tuple of int
+        ``(i, j)``: the ``position`` states of the first barrier with a two-dimensional one,
+        else ``(0, 1)`` (``(0, 0)`` for a one-state system).
+    """
     for barrier in spec.model.barriers:
         if getattr(barrier, "position", None) and len(barrier.index) == 2:
             return int(barrier.index[0]), int(barrier.index[1])
@@ -39,8 +51,20 @@ def position_plane(spec: Spec) -> tuple[int, int]:
 
 
 def resolve_plane(spec: Spec, plane: Sequence[str] | Sequence[int] | None) -> tuple[int, int]:
-    """State indices ``(i, j)`` of the drawn plane: ``plane`` as two distinct state names (or
-    state indices), or :func:`position_plane` for ``None``.
+    """Turn ``plane`` (two state names or indices) into the state indices of the drawn plane.
+
+    Parameters
+    ----------
+    spec : Spec
+        The spec drawn.
+    plane : (str, str) or (int, int), optional
+        Two distinct states of ``spec``, by name (surrounding spaces ignored) or by index;
+        ``None`` for :func:`position_plane`.
+
+    Returns
+    -------
+    tuple of int
+        ``(i, j)``, the indices of the horizontal and the vertical state.
 
     Raises
     ------
@@ -70,21 +94,63 @@ def resolve_plane(spec: Spec, plane: Sequence[str] | Sequence[int] | None) -> tu
 
 
 def view_box(points: np.ndarray, margin: float = MARGIN) -> Box:
-    """The extent of ``points: (K, 2)`` plus ``margin`` × its larger span (≥ 0.1) on each side."""
+    """Frame ``points``: their extent plus ``margin`` × the larger span on every side.
+
+    Parameters
+    ----------
+    points : (K, 2) ndarray
+        Points of the plane, ``K ≥ 1``.
+    margin : float
+        Padding on each side as a fraction of the larger of the two spans; a span below 1 counts
+        as 1, so the padding is at least ``margin`` (in the states' units).
+
+    Returns
+    -------
+    tuple of float
+        The view box ``(x_min, x_max, y_min, y_max)``.
+    """
     lo, hi = points.min(axis=0), points.max(axis=0)
     pad = margin * max(float((hi - lo).max()), 1.0)
     return (lo[0] - pad, hi[0] + pad, lo[1] - pad, hi[1] + pad)
 
 
 def bounded_extent(barrier: Barrier, plane: tuple[int, int]) -> np.ndarray | None:
-    """Corners ``(2, 2)`` of the bounding box of a shape's bounded unsafe set in ``plane`` at
-    ``t = 0`` (:meth:`Shape.extent`), else None."""
+    """Find the bounding box of a shape's bounded unsafe set in ``plane`` at ``t = 0``.
+
+    Parameters
+    ----------
+    barrier : Barrier
+        Any barrier.
+    plane : (int, int)
+        State indices of the drawn plane.
+
+    Returns
+    -------
+    (2, 2) ndarray or None
+        Corners ``[[x_min, y_min], [x_max, y_max]]`` (:meth:`Shape.extent`, with the
+        geometry's defaults at ``t = 0``); ``None`` unless ``barrier`` is a shape whose
+        position is ``plane`` in that order and whose unsafe set is bounded.
+    """
     if not isinstance(barrier, Shape) or tuple(barrier.index) != plane:
         return None
     return barrier.extent({key: value[0] for key, value in barrier.geometry(np.zeros(1)).items()})
 
 
 def overlaps(corners: np.ndarray, box: Box) -> bool:
+    """Tell whether a bounding box meets a view box (touching counts).
+
+    Parameters
+    ----------
+    corners : (2, 2) ndarray
+        ``[[x_min, y_min], [x_max, y_max]]``, as :func:`bounded_extent` returns them.
+    box : tuple of float
+        A view box ``(x_min, x_max, y_min, y_max)``.
+
+    Returns
+    -------
+    bool
+        Whether the two boxes intersect.
+    """
     return bool(
         corners[0, 0] <= box[1]
         and corners[1, 0] >= box[0]
@@ -96,9 +162,32 @@ def overlaps(corners: np.ndarray, box: Box) -> bool:
 def draw_barrier(
     ax, barrier: Barrier, plane: tuple[int, int], box: Box, spec: Spec, edge: str = EDGES[0]
 ) -> str:
-    """Draw one barrier's unsafe region ``h < 0`` clipped to ``box`` on ``ax``, with a legend
-    entry; returns its label, which says when and why the barrier is not drawn (its ``h``
-    depends on states off the plotted plane)."""
+    """Draw one barrier's unsafe region ``h < 0`` clipped to ``box`` on ``ax``, with a legend entry.
+
+    A barrier whose ``h`` depends on the plane's states only is drawn at ``t = 0`` with the
+    world's default parameters (:func:`draw_section`, the states off the plane at the
+    target's values); one that depends on other states is not drawn, and its label says so.
+
+    Parameters
+    ----------
+    ax : matplotlib.axes.Axes
+        The axes drawn on.
+    barrier : Barrier
+        The barrier drawn.
+    plane : (int, int)
+        State indices of the drawn plane.
+    box : tuple of float
+        The view box ``(x_min, x_max, y_min, y_max)`` everything is clipped to.
+    spec : Spec
+        The spec of ``barrier`` (its world's defaults, its target, its state names).
+    edge : str
+        Matplotlib colour of the region's edge (one of :data:`EDGES` per barrier).
+
+    Returns
+    -------
+    str
+        The legend label: name and kind, ``h = 0`` for a contour, or why it is not drawn.
+    """
     from matplotlib import patches
 
     index = tuple(int(k) for k in barrier.index)
@@ -131,14 +220,40 @@ def draw_section(
     style: Mapping[str, Any],
     grid: int = _GRID,
 ) -> list:
-    """Draw one barrier's unsafe set ``h(x, t, p) < 0`` at one instant on ``ax``; returns the
-    artists drawn (none when nothing of it lies in ``box``).
+    """Draw one barrier's unsafe set ``h(x, t, p) < 0`` at one instant on ``ax``.
 
     A circle, ellipse, half-space or polygon of the plotted pair of states is drawn exactly,
-    with its geometry at ``time`` and ``params: (n_p,)``; any other barrier is shaded where
-    ``h < 0`` on a ``grid × grid`` raster of ``box`` and outlined at ``h = 0``, with the
-    states off the plane at ``state: (n,)`` (its section through that state). Everything is
-    clipped to ``box``.
+    with its geometry at ``time`` and ``params``; any other barrier is shaded where ``h < 0``
+    on a ``grid × grid`` raster of ``box`` and outlined at ``h = 0``, with the states off the
+    plane at ``state`` (its section through that state). Everything is clipped to ``box``.
+
+    Parameters
+    ----------
+    ax : matplotlib.axes.Axes
+        The axes drawn on.
+    barrier : Barrier
+        The barrier drawn.
+    plane : (int, int)
+        State indices of the drawn plane.
+    box : tuple of float
+        The view box ``(x_min, x_max, y_min, y_max)``.
+    time : float
+        The instant (s).
+    params : (n_p,) ndarray or None
+        The run-time parameters in force at ``time``; used only when the barrier has any.
+    state : (n,) ndarray
+        The state whose off-plane coordinates the section goes through.
+    style : mapping
+        Matplotlib patch options (``facecolor``, ``edgecolor``, ``zorder``, ``alpha``, …); a
+        raster takes its ``facecolor``, ``edgecolor``, ``alpha`` and ``zorder`` only.
+    grid : int
+        Raster points per axis for a barrier that is not drawn exactly.
+
+    Returns
+    -------
+    list
+        The artists drawn: one patch, or the filled and line contours; empty when
+        :meth:`Shape.outline` has nothing to draw in ``box`` or no raster point is unsafe.
     """
     from matplotlib import patches
     from matplotlib.path import Path as Outline
@@ -179,8 +294,21 @@ def draw_section(
 
 
 def changes_along_a_run(barrier: Barrier, plane: tuple[int, int]) -> bool:
-    """Whether a barrier's drawing in ``plane`` changes along a run: it moves (its ``h``
-    depends on time or a run-time parameter) or it depends on states off the plane."""
+    """Tell whether a barrier's drawing in ``plane`` changes along a run.
+
+    Parameters
+    ----------
+    barrier : Barrier
+        Any barrier.
+    plane : (int, int)
+        State indices of the drawn plane.
+
+    Returns
+    -------
+    bool
+        Whether it moves (its ``h`` depends on time or a run-time parameter) or depends on
+        states off the plane.
+    """
     return bool(barrier.time_varying) or not {int(k) for k in barrier.index} <= set(plane)
 
 
@@ -205,16 +333,42 @@ def draw_changing_barrier(
     focus: int | None = None,
     marker_label: str | None = None,
 ) -> bool:
-    """Draw a barrier whose drawing changes along a run on ``ax``.
+    """Draw a barrier whose drawing changes along a run at a few instants of the run on ``ax``.
 
     A barrier that changes (:func:`changes_along_a_run`) is drawn as it is at ``instants``
-    times spread over ``times: (T,)``, with the run-time parameters ``params: (T, n_p)`` in
-    force then and, for the states off the plane, the run's ``states: (T, n)`` then
-    (:func:`draw_section`); fainter the earlier, each labelled with its time (inside the
-    axes), and the run's position marked at the same instants (legend: ``marker_label``).
-    With ``focus`` (an index of ``times``, e.g. the closest approach) the instants span twice
-    that stretch, centred on it, instead of the whole run. Returns ``False`` (and draws
-    nothing) for any other barrier.
+    times spread over ``times``, with the run-time parameters in force then and, for the
+    states off the plane, the run's states then (:func:`draw_section`); fainter the earlier,
+    each labelled with its time (inside the axes), and the run's position marked at the same
+    instants. Any other barrier is left alone.
+
+    Parameters
+    ----------
+    ax : matplotlib.axes.Axes
+        The axes drawn on.
+    barrier : Barrier
+        The barrier drawn.
+    plane : (int, int)
+        State indices of the drawn plane.
+    box : tuple of float
+        The view box ``(x_min, x_max, y_min, y_max)``.
+    times : (T,) ndarray
+        The run's times (s).
+    params : (T, n_p) ndarray
+        The run-time parameters in force at each time.
+    states : (T, n) ndarray
+        The run's state at each time.
+    instants : int
+        How many instants are drawn (fewer when they round to the same index).
+    focus : int, optional
+        An index of ``times`` (e.g. the closest approach): the instants span twice that
+        stretch from the start, centred on it, instead of the whole run.
+    marker_label : str, optional
+        Legend label of the run's position marks (one entry for every changing barrier).
+
+    Returns
+    -------
+    bool
+        ``True`` when the barrier changes (and was drawn), ``False`` (nothing drawn) else.
     """
     if not changes_along_a_run(barrier, plane):
         return False
@@ -267,12 +421,24 @@ def draw_changing_barrier(
 
 
 def outside_axes(fig, *, texts: bool = False) -> list[str]:
-    """What ``fig`` draws outside its axes: each patch of an axes whose drawn extent, after
-    its clip box and clip path, leaves that axes by more than a pixel, and with ``texts``
-    each text whose extent does (a clipped text is a cut one); one description per artist,
-    empty when everything stays inside.
+    """List what ``fig`` draws outside its axes; empty when everything stays inside.
 
-    Zero-size legend proxies are ignored. The figure is drawn first (extents need it).
+    A patch counts when its drawn extent, after its clip path and clip box, leaves its axes by
+    more than a pixel; with ``texts``, a text counts when its whole extent does (a clipped
+    text is a cut one). Invisible artists and zero-size legend proxies are ignored. The
+    figure is drawn first (extents need it).
+
+    Parameters
+    ----------
+    fig : matplotlib.figure.Figure
+        The figure checked.
+    texts : bool
+        Also check every text of the axes.
+
+    Returns
+    -------
+    list of str
+        One description per offending artist: its type, its label and the axes' title.
     """
     from matplotlib.transforms import Bbox
 
