@@ -2,7 +2,7 @@
 
 Every scene is the paper's unicycle (N = 24, m_cbf = 2, γ = 0.4) driving 6 m along a line at
 angle ``α`` through the origin, start at rest facing the target, with obstacles placed so that
-the straight path is blocked and the plain MPC converges to "stop in front" (DESIGN.md §6):
+the straight path is blocked and the plain MPC converges to "stop in front" (docs/deadlocks.md):
 
 - ``square``/``rectangle``/``hexagon``: a convex polygon with a face square to the path, of a
   sampled size, turned with the path;
@@ -43,7 +43,7 @@ from typing import Any
 import numpy as np
 
 from impc_framework.closedloop.factory import make_controller
-from impc_framework.closedloop.simulate import simulate
+from impc_framework.closedloop.loop import simulate
 from impc_framework.closedloop.summary import summarize_run
 from impc_framework.model.spec import Spec, load_spec, read_spec
 from impc_framework.provenance import machine, now, versions

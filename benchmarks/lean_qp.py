@@ -22,7 +22,7 @@ import time
 
 import numpy as np
 
-from impc_framework.closedloop.simulate import simulate
+from impc_framework.closedloop.loop import simulate
 from impc_framework.control.controller import IterativeMPC
 from impc_framework.model.spec import load_spec
 from impc_framework.solvers import get_solver

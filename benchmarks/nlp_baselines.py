@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from impc_framework.baselines import NMPC
-from impc_framework.closedloop.simulate import simulate
+from impc_framework.closedloop.loop import simulate
 from impc_framework.data import data_path
 from impc_framework.model.spec import load_spec
 from impc_framework.provenance import machine, now, versions

@@ -95,7 +95,7 @@ MOVED_MODULES: dict[str, tuple[str, ...]] = {
     "controller": ("control.controller",),
     "escape": ("control.escape",),
     "stall": ("control.stall",),
-    "simulate": ("closedloop.simulate",),
+    "simulate": ("closedloop.loop",),
     "summary": ("closedloop.summary",),
     "methods": ("closedloop.factory",),
     "plotting": ("viz.plane", "viz.figures"),

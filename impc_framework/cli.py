@@ -157,7 +157,7 @@ def simulate(
 ) -> None:
     """Run a closed loop on the true nonlinear plant and report safety and convergence."""
     from impc_framework.closedloop.factory import make_controller
-    from impc_framework.closedloop.simulate import simulate as run
+    from impc_framework.closedloop.loop import simulate as run
     from impc_framework.closedloop.summary import summarize_run, summary_table, trajectory_record
     from impc_framework.model.spec import load_spec
     from impc_framework.model.world import read_parameters

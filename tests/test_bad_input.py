@@ -888,7 +888,7 @@ API_ROWS: list[tuple[str, Callable, str, str]] = [
 
 
 def _simulate(ctrl, steps, x0=None, parameters=None):
-    from impc_framework.closedloop.simulate import simulate
+    from impc_framework.closedloop.loop import simulate
 
     return simulate(ctrl, x0, steps=steps, parameters=parameters)
 

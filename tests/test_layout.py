@@ -193,7 +193,7 @@ def test_the_function_simulate_survives_the_old_module_path_simulate():
         warnings.simplefilter("ignore", DeprecationWarning)
         importlib.import_module("impc_framework.simulate")
     assert callable(impc_framework.simulate)
-    assert impc_framework.simulate is sys.modules["impc_framework.closedloop.simulate"].simulate
+    assert impc_framework.simulate is sys.modules["impc_framework.closedloop.loop"].simulate
 
 
 def test_the_exports_are_what_the_api_page_renders():

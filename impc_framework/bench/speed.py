@@ -25,7 +25,7 @@ import numpy as np
 import pandas as pd
 
 from impc_framework.closedloop.factory import make_controller
-from impc_framework.closedloop.simulate import simulate
+from impc_framework.closedloop.loop import simulate
 from impc_framework.data import data_path
 from impc_framework.errors import SpecError, StoreError
 from impc_framework.model.spec import Spec, load_spec

@@ -24,7 +24,7 @@ import numpy as np
 from impc_framework.bench.grid import BenchConfig, SpecSource
 from impc_framework.bench.speed import plan_quality
 from impc_framework.closedloop.factory import make_controller
-from impc_framework.closedloop.simulate import Controller
+from impc_framework.closedloop.loop import Controller
 from impc_framework.provenance import now
 
 # A trial whose controller raised (a bug or an unexpected input), not a solver's claim.

@@ -1,7 +1,7 @@
 """A controller on a plant: the closed loop, its summary, and the controllers picked by name."""
 
 from impc_framework.closedloop.factory import METHODS, NMPC_METHODS, make_controller
-from impc_framework.closedloop.simulate import Controller, Trajectory, simulate
+from impc_framework.closedloop.loop import Controller, Trajectory, simulate
 from impc_framework.closedloop.summary import (
     RunSummary,
     SolverError,

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from impc_framework.closedloop.simulate import Controller
+from impc_framework.closedloop.loop import Controller
 from impc_framework.errors import SpecError
 from impc_framework.model.spec import Spec
 

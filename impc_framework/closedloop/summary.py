@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from impc_framework.closedloop.simulate import Trajectory
+from impc_framework.closedloop.loop import Trajectory
 from impc_framework.config import ACCURACY_TIERS
 from impc_framework.control.results import StepStatus
 

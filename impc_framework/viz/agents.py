@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from impc_framework.closedloop.simulate import Trajectory
+from impc_framework.closedloop.loop import Trajectory
 from impc_framework.model.spec import Spec
 from impc_framework.viz.plane import draw_barrier, view_box
 

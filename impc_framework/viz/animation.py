@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from impc_framework.closedloop.simulate import Trajectory
+from impc_framework.closedloop.loop import Trajectory
 from impc_framework.errors import SpecError
 from impc_framework.model.spec import Spec
 from impc_framework.viz.agents import agent_frames

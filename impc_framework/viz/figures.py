@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from impc_framework.closedloop.simulate import Trajectory
+from impc_framework.closedloop.loop import Trajectory
 from impc_framework.model.spec import Spec
 from impc_framework.viz.agents import draw_agents
 from impc_framework.viz.plane import (

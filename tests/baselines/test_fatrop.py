@@ -17,7 +17,7 @@ from impc_framework.bench import Grid, StateSet, load_trials, run_sweep
 from impc_framework.bench.store import TrialStore
 from impc_framework.cli import app
 from impc_framework.closedloop.factory import make_controller
-from impc_framework.closedloop.simulate import simulate
+from impc_framework.closedloop.loop import simulate
 from impc_framework.control.controller import StepStatus
 from impc_framework.data import data_path
 from impc_framework.errors import SpecError

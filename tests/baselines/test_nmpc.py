@@ -11,7 +11,7 @@ from typer.testing import CliRunner
 from impc_framework.baselines.nmpc import INITIAL_GUESSES, NMPC, VARIANTS, cbf_steps
 from impc_framework.cli import app
 from impc_framework.closedloop.factory import make_controller
-from impc_framework.closedloop.simulate import simulate
+from impc_framework.closedloop.loop import simulate
 from impc_framework.control.controller import IterativeMPC, StepStatus, shift_guess
 from impc_framework.errors import SpecError
 from impc_framework.model.spec import load_spec

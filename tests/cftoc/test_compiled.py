@@ -17,7 +17,7 @@ import pytest
 from impc_framework import load_spec
 from impc_framework.cftoc.compiled import CompiledCFTOC
 from impc_framework.cftoc.problem import CFTOC
-from impc_framework.closedloop.simulate import simulate
+from impc_framework.closedloop.loop import simulate
 from impc_framework.control.controller import IterativeMPC, StepStatus
 from impc_framework.solvers import QPStatus, get_solver
 from tests.conftest import SPECS

@@ -18,7 +18,7 @@ import scipy.sparse as sp
 
 from impc_framework import load_spec
 from impc_framework.cftoc.problem import CFTOC
-from impc_framework.closedloop.simulate import simulate
+from impc_framework.closedloop.loop import simulate
 from impc_framework.control.controller import IterativeMPC, StepStatus
 from impc_framework.errors import SpecError
 from impc_framework.solvers import QPData, QPStatus, get_solver

@@ -13,7 +13,7 @@ import yaml
 
 from impc_framework import load_spec
 from impc_framework.closedloop.factory import make_controller
-from impc_framework.closedloop.simulate import simulate
+from impc_framework.closedloop.loop import simulate
 from impc_framework.reporting.report import PAPER_REPORT, STUDIES
 from impc_framework.reporting.study import (
     SPEC_REPORT,

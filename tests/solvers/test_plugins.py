@@ -18,7 +18,7 @@ from typer.testing import CliRunner
 
 from impc_framework.cftoc.problem import CFTOC
 from impc_framework.cli import app
-from impc_framework.closedloop.simulate import simulate
+from impc_framework.closedloop.loop import simulate
 from impc_framework.config import ACCURACY_TIERS, MPCConfig
 from impc_framework.control.controller import IterativeMPC, StepStatus
 from impc_framework.errors import SolverNotFound
