@@ -236,7 +236,7 @@ def test_speed_study_without_its_record_names_the_path_and_the_command(tmp_path)
             kernel_name="python3",
             progress_bar=False,
         )
-    assert err.value.ename == "SpecError"
+    assert err.value.ename == "StoreError"  # a missing record is a stored result, not a spec
     assert str(missing) in err.value.evalue and RECORD_COMMAND in err.value.evalue
 
 
