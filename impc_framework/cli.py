@@ -1,4 +1,10 @@
-"""The ``impc`` command line: simulate, solvers (and bench, report)."""
+"""The ``impc`` command line: its commands, built with Typer, and :func:`main`, its entry point.
+
+Commands: ``simulate``, ``solvers``, ``bench`` (``run``, ``summary``, ``export``,
+``import``), ``bench-overhead``, ``bench-speed``, ``report`` and ``study``. Each command's
+docstring is its ``--help`` text; :func:`main` is the one error boundary, turning the
+framework's errors into one line and an exit status.
+"""
 
 from __future__ import annotations
 
@@ -151,7 +157,7 @@ def simulate(
 ) -> None:
     """Run a closed loop on the true nonlinear plant and report safety and convergence."""
     from impc_framework.closedloop.factory import make_controller
-    from impc_framework.closedloop.simulate import simulate as run
+    from impc_framework.closedloop.loop import simulate as run
     from impc_framework.closedloop.summary import summarize_run, summary_table, trajectory_record
     from impc_framework.model.spec import load_spec
     from impc_framework.model.world import read_parameters
