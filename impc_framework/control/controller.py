@@ -35,12 +35,13 @@ from impc_framework.control.results import (
     shift_guess,
 )
 from impc_framework.errors import SpecError
-from impc_framework.model.finite import check_numbers
+from impc_framework.model.finite import check_numbers, moving_numbers
 from impc_framework.model.spec import Spec
 from impc_framework.model.world import check_time
 from impc_framework.solvers import QPSolver, QPStatus, SolverPlugin, get_solver
 from impc_framework.solvers.checks import checked
 from impc_framework.solvers.protocol import SolverSettings
+from impc_framework.validate import MAX_MAGNITUDE
 
 __all__ = ["IterativeMPC"]
 
@@ -150,6 +151,7 @@ class IterativeMPC:
         self._world_now: tuple[float, np.ndarray | None] = (0.0, None)
         self._timed: set[bool] = {False}
         self.escape = Escape(spec) if self.config.escape is not None else None
+        self._moving_numbers = moving_numbers(self.model, spec.reference)
         self._merit: Merit | None = None
 
     @property
@@ -424,14 +426,17 @@ class IterativeMPC:
         """
         x = validate.state(x, self.model.system.n)
         t, params = check_time(t), self.model.world.resolve(parameters)
-        check_numbers(
-            self.model,
-            self.spec.reference,
-            np.vstack([x, x]),
-            np.array([t, t + self.config.horizon * self.model.system.dt]),
-            params,
-            varying_only=True,
-        )
+        # Only what moves with time or the parameters is checked again at a step (the rest
+        # was when the spec was loaded), and the state's size; the common case costs one test.
+        if self._moving_numbers or not np.abs(x).max(initial=0.0) <= MAX_MAGNITUDE:
+            check_numbers(
+                self.model,
+                self.spec.reference,
+                np.vstack([x, x]),
+                np.array([t, t + self.config.horizon * self.model.system.dt]),
+                params,
+                varying_only=True,
+            )
         t_start = time.perf_counter()
         conv = self.config.convergence
         first = self._U_prev is None

@@ -35,7 +35,7 @@ STATUSES = (
 )
 # DAQP's proximal weight where the condensed Hessian is only semidefinite (the elastic box's
 # slacks have no curvature): DAQP 0.5 then solves a converging sequence of regularized QPs.
-_EPS_PROX = 1e-6
+_EPS_PROX = 1e-3
 DEFAULT_ITER_LIMIT = 1000
 # The QP solver of the generated path: DAQP on the condensed QP, in C.
 GENERATED_SOLVER = "daqp"
@@ -289,7 +289,7 @@ def model_source(
     box_scale = 1.0 + float(np.max(bounds[np.isfinite(bounds)], initial=0.0))
     hard_arrays, hard_init = _qp_definition("H_", hard)
     parts = [
-        '#include <math.h>\n#include "impc_def.h"\n\n',
+        '#include <math.h>\n#include <stddef.h>\n#include "impc_def.h"\n\n',
         "".join(
             f"int {fn.name()}(const double **arg, double **res, int *iw, double *w, int mem);\n"
             for fn in functions
@@ -524,6 +524,8 @@ class GeneratedController:
             for name, array in (("x", self._x), ("p", self._p), ("u", self._u), ("U", self._U))
         }
         self._result_ref = ctypes.byref(self._result)
+        self.max_iterations = config.convergence.max_iterations
+        self._view = self._views()
 
     def __del__(self) -> None:
         ws, lib = getattr(self, "_ws", None), getattr(self, "_lib", None)
@@ -535,38 +537,48 @@ class GeneratedController:
         """Forget the previous step (the next one starts from ``U = 0``)."""
         self._lib.impc_reset(self._ws)
 
-    def _run(self, u_out: bool) -> GeneratedRun:
-        r = self._result
+    def _views(self) -> dict[str, np.ndarray]:
+        """NumPy views of the workspace's result arrays (their addresses never change)."""
+        lib, r = self._lib, self._result
+        lib.impc_views.argtypes = [ctypes.c_void_p, ctypes.POINTER(_Result)]
+        lib.impc_views(self._ws, self._result_ref)
         N, n, q = self._N, self._n, self._q
-        k = r.n_qp
-        rows = np.ctypeslib.as_array(r.rows, (max(k, 1), 5))[:k].copy() if k else np.zeros((0, 5))
-        timings = Timings(*(rows[:, i].copy() for i in range(5)))
-        iterates = ()
-        if r.n_iterates:
-            stacked = np.ctypeslib.as_array(r.iterates, (r.n_iterates, N + 1, n))
-            iterates = tuple(X.copy() for X in stacked)
-        n_omega = int(np.prod(self._omega_shape))
-        omega = (
-            np.ctypeslib.as_array(r.omega, (n_omega,)).reshape(self._omega_shape).copy()
-            if n_omega
-            else np.full(self._omega_shape, np.nan)
-        )
+        limit = self.max_iterations
+
+        def view(pointer: object, shape: tuple[int, ...]) -> np.ndarray:
+            return np.ctypeslib.as_array(pointer, shape) if int(np.prod(shape)) else np.zeros(shape)
+
+        return {
+            "u": view(r.u, (q,)),
+            "X": view(r.X, (N + 1, n)),
+            "U": view(r.U, (N, q)),
+            "omega": view(r.omega, self._omega_shape),
+            "rows": view(r.rows, (limit, 5)),
+            "qp_iterations": view(r.qp_iterations, (limit,)),
+            "errors": view(r.errors, (limit,)),
+            "iterates": view(r.iterates, (limit, N + 1, n))
+            if r.iterates
+            else np.zeros((0, N + 1, n)),
+        }
+
+    def _run(self, u_out: bool) -> GeneratedRun:
+        r, v = self._result, self._view
+        k, e = r.n_qp, r.n_errors
+        rows = v["rows"][:k]
         return GeneratedRun(
             status=STATUSES[r.status],
-            X=np.ctypeslib.as_array(r.X, (N + 1, n)).copy(),
-            U=np.ctypeslib.as_array(r.U, (N, q)).copy(),
-            omega=omega,
-            u=self._u.copy() if u_out else np.full(q, np.nan),
-            timings=timings,
-            qp_iterations=np.ctypeslib.as_array(r.qp_iterations, (max(k, 1),))[:k].copy(),
-            errors=(
-                np.ctypeslib.as_array(r.errors, (r.n_errors,)).copy() if r.n_errors else np.zeros(0)
-            ),
-            iterates=iterates,
-            raw=(r.raw or b"").decode(),
-            message=(r.message or b"").decode(),
-            projection=float(r.projection),
-            time_s=float(r.time_s),
+            X=v["X"].copy(),
+            U=v["U"].copy(),
+            omega=v["omega"].copy(),
+            u=v["u"].copy() if u_out else np.full(self._q, np.nan),
+            timings=Timings(*(rows[:, i].copy() for i in range(5))),
+            qp_iterations=v["qp_iterations"][:k].copy(),
+            errors=v["errors"][:e].copy(),
+            iterates=tuple(X.copy() for X in v["iterates"][: r.n_iterates]),
+            raw=r.raw.decode() if r.raw else "",
+            message=r.message.decode() if r.message else "",
+            projection=r.projection,
+            time_s=r.time_s,
         )
 
     def step(self, x: np.ndarray, t: float, parameters: np.ndarray) -> GeneratedRun:

@@ -32,6 +32,23 @@ def _where(times: np.ndarray, X: np.ndarray, k: int) -> str:
     return f"at t = {times[k]:g} s, x = {np.array2string(X[k], precision=4)}"
 
 
+def moving_numbers(model: Model, reference: Reference) -> bool:
+    """Whether :func:`check_numbers` with ``varying_only`` checks anything but the states: a
+    barrier (other than a shape) or a reference that depends on time or the parameters.
+
+    Parameters
+    ----------
+    model : Model
+    reference : Reference
+
+    Returns
+    -------
+    bool
+    """
+    moving = any(b.time_varying and not hasattr(b, "geometry_varies") for b in model.barriers)
+    return moving or bool(reference.varies)
+
+
 def check_numbers(
     model: Model,
     reference: Reference,
@@ -79,7 +96,8 @@ def check_numbers(
     X = np.atleast_2d(np.asarray(X, dtype=float))
     times = np.asarray(times, dtype=float)
     shown = f" with parameters {params.tolist()}" if params.size else ""
-    bad = _bad(X)
+    # A controller's step checks this for every step: the scalar test first (it passes).
+    bad = np.zeros(len(X), dtype=bool) if np.abs(X).max(initial=0.0) <= MAX_MAGNITUDE else _bad(X)
     if bad.any():
         k = int(np.flatnonzero(bad)[0])
         raise SpecError(

@@ -69,6 +69,9 @@ impc_sizes impc_problem_sizes(void);
 impc_workspace *impc_init(int record_iterates);
 void impc_free(impc_workspace *ws);
 
+/* res's pointers to the workspace's result arrays (they stay where they are). */
+void impc_views(impc_workspace *ws, impc_result *res);
+
 /* Forget the previous step (the next step starts from U = 0, as a new controller's). */
 void impc_reset(impc_workspace *ws);
 

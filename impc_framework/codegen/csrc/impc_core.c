@@ -164,6 +164,7 @@ static int qp_alloc(qp_ws *s, const impc_qp_def *d, const impc_model *m) {
     s->settings.iter_limit = m->iter_limit;
     s->settings.rho_soft = 1.0; /* each soft row is scaled to its own weight */
     s->settings.eps_prox = c->eps_prox;
+    if (c->eps_prox > 0 && m->tolerance < s->settings.eta_prox) s->settings.eta_prox = m->tolerance;
     memset(&s->work, 0, sizeof s->work);
     s->work.settings = &s->settings;
     if (nv > 0 && setup_daqp(&s->prob, &s->work, NULL) < 0) return -1;
@@ -1180,4 +1181,9 @@ void impc_condensed_data(impc_workspace *ws, int elastic, double *H, double *f, 
     memcpy(bl, s->bl, sizeof(double) * m);
     memcpy(sense, s->sense, sizeof(int) * m);
     memcpy(v, s->v, sizeof(double) * nv);
+}
+
+void impc_views(impc_workspace *ws, impc_result *res) {
+    ws->status = IMPC_MAX_ITERATIONS;
+    fill(ws, res);
 }
