@@ -256,6 +256,36 @@ def simulate(
 
 
 @app.command()
+def codegen(
+    spec: str = typer.Argument(..., help="A .yaml/.toml spec file or a built-in name (unicycle)."),
+    out: Path = typer.Option(..., help="The folder to write the C library into."),
+    horizon: int = typer.Option(None, help="Prediction horizon N."),
+    mcbf: int = typer.Option(None, help="DHOCBF order m_cbf."),
+    gamma: list[float] = typer.Option(None, help="Decay rates, one per order: --gamma 0.4 0.4"),
+    solver: str = typer.Option("daqp", help="The QP solver in C (daqp)."),
+) -> None:
+    """Write the spec's controller as a self-contained C library: make builds it, no Python."""
+    from impc_framework.control.generated import GENERATED_SOLVER, write_controller
+    from impc_framework.model.spec import load_spec
+
+    try:
+        if solver != GENERATED_SOLVER:
+            raise SpecError(
+                "solver", solver, f"the generated controller solves with {GENERATED_SOLVER}"
+            )
+        gammas = (gamma[0] if len(gamma) == 1 else gamma) if gamma else None
+        loaded = load_spec(spec, horizon=horizon, mcbf=mcbf, gamma=gammas, path="generated")
+        written = write_controller(loaded, out)
+    except ImpcError as exc:
+        _fail(str(exc))
+    console.print(
+        f"wrote {len(written)} files to {escape(str(out))}: cd there and run `make` "
+        "(then ./example, or `make check` to count allocations while stepping)",
+        highlight=False,
+    )
+
+
+@app.command()
 def solvers(json_out: bool = typer.Option(False, "--json", help="Print JSON instead.")) -> None:
     """List the solver plugins found through the entry-point group impc_framework.solvers."""
     from impc_framework.config import DEFAULT_SOLVER, MPCConfig

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
@@ -9,6 +10,19 @@ import pytest
 from impc_framework import load_spec
 
 SPECS = Path(__file__).parent / "specs"
+
+
+@pytest.fixture(scope="session", autouse=True)
+def generated_cache(tmp_path_factory):
+    """Generated controllers are built into a cache of this session's (as on a new machine),
+    unless ``IMPC_CACHE_DIR`` names one."""
+    if "IMPC_CACHE_DIR" in os.environ:
+        yield Path(os.environ["IMPC_CACHE_DIR"])
+        return
+    cache = tmp_path_factory.mktemp("impc-cache")
+    os.environ["IMPC_CACHE_DIR"] = str(cache)
+    yield cache
+    os.environ.pop("IMPC_CACHE_DIR", None)
 
 
 @pytest.fixture(scope="session")

@@ -5,6 +5,7 @@ from impc_framework.cftoc.parametric import ParametricQP
 from impc_framework.cftoc.problem import (
     CFTOC,
     Layout,
+    cftoc_pair,
     order_rows,
     shift_coefficients,
     z_coefficients,
@@ -15,6 +16,7 @@ __all__ = [
     "CompiledCFTOC",
     "Layout",
     "ParametricQP",
+    "cftoc_pair",
     "order_rows",
     "shift_coefficients",
     "z_coefficients",

@@ -751,3 +751,34 @@ def _scatter(rows: np.ndarray, size: int) -> sp.csc_matrix:
     return sp.csc_matrix(
         (np.ones(rows.size), (rows, np.arange(rows.size))), shape=(size, rows.size)
     )
+
+
+def cftoc_pair(
+    model: Model,
+    config: MPCConfig,
+    reference: Reference | None = None,
+    build: type[CFTOC] = CFTOC,
+) -> dict[bool, CFTOC]:
+    """The CFTOCs a controller iterates on: the hard state box (``False``) and, when
+    ``config.elastic_box`` is set, the elastic one (``True``).
+
+    Two compiled problems, each for its own persistent solver, so that the elastic rows cost
+    nothing while the hard box is feasible.
+
+    Parameters
+    ----------
+    model : Model
+    config : MPCConfig
+    reference : Reference, optional
+        The moving references (see :class:`CFTOC`).
+    build : type
+        :class:`CFTOC` or a subclass (the compiled path's).
+
+    Returns
+    -------
+    dict of bool to CFTOC
+    """
+    pair = {False: build(model, config.with_(elastic=None), reference)}
+    if config.elastic_box is not None:
+        pair[True] = build(model, config, reference)
+    return pair

@@ -10,7 +10,7 @@ import numpy as np
 
 from impc_framework import validate
 from impc_framework.cftoc.compiled import CompiledCFTOC
-from impc_framework.cftoc.problem import CFTOC
+from impc_framework.cftoc.problem import CFTOC, cftoc_pair
 from impc_framework.config import ACCURACY_TIERS, ElasticConfig
 from impc_framework.control.escape import Escape
 from impc_framework.control.generated import (
@@ -130,14 +130,10 @@ class IterativeMPC:
         self.record_iterates = record_iterates
         self.scheme = iteration if iteration is not None else scheme_for(self.config)
         start = time.perf_counter()
-        # The hard state box, and (when configured) the elastic mode a scheme may switch to on
-        # an infeasible QP: two compiled problems, each with its own persistent solver, so
-        # that the elastic rows cost nothing while the hard box is feasible.
+        # The hard state box, and the elastic mode a scheme may switch to on an infeasible QP.
         build = CompiledCFTOC if self.config.path == "compiled" else CFTOC
-        self.cftoc = build(self.model, self.config.with_(elastic=None), spec.reference)
-        self._cftocs = {False: self.cftoc}
-        if self.config.elastic_box is not None:
-            self._cftocs[True] = build(self.model, self.config, spec.reference)
+        self._cftocs = cftoc_pair(self.model, self.config, spec.reference, build)
+        self.cftoc = self._cftocs[False]
         self._generated = (
             GeneratedController(self._cftocs, self._generated_settings, record_iterates)
             if generated
