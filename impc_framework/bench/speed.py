@@ -109,6 +109,16 @@ CONTENDERS: tuple[Contender, ...] = (
         {**RTI, "path": "compiled"},
         protocols=("loop",),
     ),
+    # Algorithm 1 as generated C (control/generated.py): DAQP on the condensed QP, the scheme
+    # and the merit in one C call per step; its build is outside the timing.
+    Contender("impc tr generated", "impc", "daqp", {**TRUST_REGION, "path": "generated"}),
+    Contender(
+        "impc tr-rti generated",
+        "impc",
+        "daqp",
+        {**RTI, "path": "generated"},
+        protocols=("loop",),
+    ),
     Contender(
         "impc paper-rti piqp",
         "impc",
@@ -183,6 +193,21 @@ def _stats(times_s: Sequence[float]) -> dict[str, float]:
     }
 
 
+def _native(wall_s: Sequence[float], native_s: Sequence[float]) -> dict[str, float]:
+    """For a generated-C contender: the mean and median ms of each step inside C, and of the
+    Python around it (the step's wall time less its C time); nothing for the others."""
+    native = np.asarray(native_s, dtype=float)
+    if native.size == 0 or not np.all(np.isfinite(native)):
+        return {}
+    python = np.asarray(wall_s, dtype=float) - native
+    return {
+        "native_mean_ms": 1e3 * float(native.mean()),
+        "native_median_ms": 1e3 * float(np.median(native)),
+        "python_mean_ms": 1e3 * float(python.mean()),
+        "python_median_ms": 1e3 * float(np.median(python)),
+    }
+
+
 def _build(spec: Spec, contender: Contender, horizon: int) -> Any:
     overrides = dict(contender.mpc)
     if contender.method == "impc":
@@ -227,6 +252,7 @@ def _cold_summary(rows: list[dict[str, Any]], ref: list[dict[str, Any]]) -> dict
     n = len(rows)
     return {
         **_stats([r["wall_s"] for r in rows]),
+        **_native([r["wall_s"] for r in rows], [r.get("native_s", np.nan) for r in rows]),
         "qps_per_step": float(np.mean([r["iterations"] for r in rows])),
         "infeasible_pct": 100.0 * float(np.mean(~applied)),
         "jmax_pct": 100.0 * sum(r["status"] == "max_iterations" for r in rows) / n,
@@ -357,6 +383,7 @@ def run(
                     rows[c.label].append(
                         {
                             "wall_s": wall,
+                            "native_s": getattr(result, "native_time_s", float("nan")),
                             "iterations": result.iterations,
                             "status": result.status.value,
                             "applied": applied,
@@ -397,6 +424,7 @@ def run(
                 traj = trajs[c.label]
                 out["loop"][c.label] = {
                     **_stats(steps[c.label]),
+                    **_native(steps[c.label], [r.native_time_s for r in results[c.label]]),
                     "qps_per_step": float(np.mean([r.iterations for r in results[c.label]])),
                     "status": traj.status,
                     "min_h": traj.min_h,
@@ -485,20 +513,23 @@ def quick_record(seed: int = 0, log: Callable[[str], None] = print) -> dict[str,
 # --------------------------------------------------------------------------- reading a record
 
 SPLIT = ("linearize", "map", "solver", "glue")
-# The rows of the shipped defaults (PIQP, ``sqp`` under the trust region) and of the paper's
-# scheme, and the horizon of the paper's benchmark, which the report's findings quote.
-DEFAULT_CONTENDER, PAPER_CONTENDER = "impc tr piqp", "impc paper piqp"
+# The rows of the shipped default (``sqp`` under the trust region, generated C) and of the
+# paper's scheme, and the horizon of the paper's benchmark, which the report's findings quote.
+DEFAULT_CONTENDER, PAPER_CONTENDER = "impc tr generated", "impc paper piqp"
 FINDING_HORIZON = 24
-# Issue 9's targets besides the speed-ups: the time of one QP of a cold step (all four parts
-# of the split) and the cold plan's rolled-out cost relative to the NMPC's (median and p90).
+# The targets besides the speed-ups: the time of one QP of a cold step (all four parts of the
+# split), the plans' and the closed loop's rolled-out cost relative to the NMPC's.
 TARGET_QP_MS = 0.2
-TARGET_COST_RATIO = 1.02
+TARGET_COST_RATIO = 1.01
 TARGET_JMAX_PCT = 2.0
-TARGET_INFEASIBLE_POINTS = 2.0
+TARGET_INFEASIBLE_POINTS = 1.0
+# The contenders a speed-up is measured over: the NMPC baselines and acados.
+BASELINE_METHODS = ("nmpc", "acados")
 
 
 def baseline_name(label: str) -> str:
-    """Name an NMPC contender as the report does: ``"nmpc ipopt"`` → ``"IPOPT"``.
+    """Name a baseline as the report does: ``"nmpc ipopt"`` → ``"IPOPT"``, ``"acados sqp"``
+    → ``"ACADOS SQP"``.
 
     Parameters
     ----------
@@ -515,7 +546,7 @@ def baseline_name(label: str) -> str:
 
 @dataclass(frozen=True)
 class SpeedupTarget:
-    """A target of issue 9: the ``protocol``'s speed-up over ``baseline`` of at least ``factor``.
+    """A speed target: the ``protocol``'s speed-up over ``baseline`` of at least ``factor``.
 
     Parameters
     ----------
@@ -557,10 +588,12 @@ class SpeedupTarget:
 
 
 SPEEDUP_TARGETS = (
-    SpeedupTarget("cold", "nmpc ipopt", 5.0),
-    SpeedupTarget("loop", "nmpc ipopt", 10.0),
-    SpeedupTarget("loop", "nmpc fatrop jit", 3.0),
-    SpeedupTarget("cold", "nmpc fatrop jit", 1.0, strict=True),
+    SpeedupTarget("loop", "acados rti-1", 2.0),
+    SpeedupTarget("loop", "nmpc ipopt", 15.0),
+    SpeedupTarget("loop", "nmpc fatrop jit", 5.0),
+    SpeedupTarget("cold", "nmpc ipopt", 10.0),
+    SpeedupTarget("cold", "nmpc fatrop jit", 4.0),
+    SpeedupTarget("cold", "acados sqp", 8.0),
 )
 
 
@@ -687,7 +720,7 @@ def speedup_frame(frame: pd.DataFrame) -> pd.DataFrame:
     """
     rows = []
     for (N, protocol), cell in frame.groupby(["N", "protocol"], sort=False):
-        for base in cell[cell.method == "nmpc"].itertuples():
+        for base in cell[cell.method.isin(BASELINE_METHODS)].itertuples():
             for statistic in ("median", "mean"):
                 column = f"{statistic}_ms"
                 for c in cell.itertuples():
@@ -755,7 +788,7 @@ def printed_table(frame: pd.DataFrame, protocol: str) -> pd.DataFrame:
 
 
 def check_targets(frame: pd.DataFrame, N: int, contender: str) -> pd.DataFrame:
-    """Check issue 9's targets for ``contender`` at horizon ``N``.
+    """Check the speed and quality targets for ``contender`` at horizon ``N``.
 
     The speed-ups of :data:`SPEEDUP_TARGETS` (median and mean), and from the ``cold``
     protocol: time per QP, plan cost against the NMPC, plans into an obstacle, share of
@@ -819,12 +852,28 @@ def check_targets(frame: pd.DataFrame, N: int, contender: str) -> pd.DataFrame:
         if "nmpc ipopt" in at.index:
             infeasible = float(cold.infeasible_pct)
             limit = float(at.loc["nmpc ipopt"].infeasible_pct) + TARGET_INFEASIBLE_POINTS
+            points = f"{TARGET_INFEASIBLE_POINTS:g} point" + (
+                "" if TARGET_INFEASIBLE_POINTS == 1 else "s"
+            )
             rows.append(
                 (
-                    "infeasible ≤ the NMPC's + 2 points",
+                    f"infeasible ≤ the NMPC's + {points}",
                     "% of states",
                     infeasible,
                     infeasible <= limit,
                 )
             )
+    loops = frame[(frame.N == N) & (frame.protocol == "loop")].set_index("contender")
+    if contender in loops.index:
+        loop = loops.loc[contender]
+        ratio, min_h = float(loop.cost_ratio), float(loop.min_h)
+        rows.append(
+            (
+                f"closed loop cost ≤ {TARGET_COST_RATIO:g}× NMPC",
+                "ratio",
+                ratio,
+                ratio <= TARGET_COST_RATIO,
+            )
+        )
+        rows.append(("closed loop safe on the plant", "min h", min_h, min_h >= 0.0))
     return pd.DataFrame(rows, columns=["target", "statistic", "measured", "met"])
