@@ -265,14 +265,13 @@ def codegen(
     solver: str = typer.Option("daqp", help="The QP solver in C (daqp)."),
 ) -> None:
     """Write the spec's controller as a self-contained C library: make builds it, no Python."""
-    from impc_framework.control.generated import GENERATED_SOLVER, write_controller
+    from impc_framework.control.generated import write_controller
     from impc_framework.model.spec import load_spec
 
     try:
-        if solver != GENERATED_SOLVER:
-            raise SpecError(
-                "solver", solver, f"the generated controller solves with {GENERATED_SOLVER}"
-            )
+        if solver != "daqp":
+            message = "the exported controller solves with daqp (linked statically)"
+            raise SpecError("solver", solver, message)
         gammas = (gamma[0] if len(gamma) == 1 else gamma) if gamma else None
         loaded = load_spec(spec, horizon=horizon, mcbf=mcbf, gamma=gammas, path="generated")
         written = write_controller(loaded, out)

@@ -28,6 +28,28 @@ DEFAULT_SOLVER = "piqp"
 # ``compiled``: one CasADi call from (x(t), X̄, Ū) to the solver's data (cftoc/compiled.py);
 # within the noise of ``fast`` per QP (docs/choices.md), so ``fast`` stays the default.
 SOLVE_PATHS = ("fast", "cvxpy", "compiled", "generated")
+# The QP solvers of the generated path, in C: DAQP on the condensed QP (the states eliminated,
+# the ω slacks soft rows), and PIQP's C interface on the sparse QP.
+GENERATED_SOLVERS = ("daqp", "piqp")
+# The condensed QP's dense work grows with the cube of its inputs (N·q): past this many the
+# sparse QP is faster (docs/choices.md, "QP solver and path per horizon").
+CONDENSED_INPUT_LIMIT = 128
+
+
+def generated_solver(horizon: int, inputs: int) -> str:
+    """The generated path's QP solver for a horizon ``N`` of ``inputs`` (``q``) per stage.
+
+    Parameters
+    ----------
+    horizon : int
+    inputs : int
+
+    Returns
+    -------
+    str
+        ``daqp`` while ``N·q`` stays within :data:`CONDENSED_INPUT_LIMIT`, else ``piqp``.
+    """
+    return "daqp" if horizon * inputs <= CONDENSED_INPUT_LIMIT else "piqp"
 
 
 def weight_matrix(value: Any, size: int, field_name: str) -> np.ndarray:

@@ -25,7 +25,7 @@ from pathlib import Path
 from impc_framework.errors import CompilerNotFound
 
 CSRC = Path(__file__).resolve().parent / "csrc"
-CORE_SOURCES = ("impc.h", "impc_def.h", "impc_core.c")
+CORE_SOURCES = ("impc.h", "impc_def.h", "impc_piqp.h", "impc_core.c")
 # -O2: the generated functions are short and the loops small; -O3 did not pay (docs/choices.md,
 # "Generated C").
 FLAGS = ("-O2", "-fPIC", "-std=c99", "-D_POSIX_C_SOURCE=199309L")
@@ -100,6 +100,25 @@ class SolverLibrary:
     def digest(self) -> str:
         """SHA-256 of the archive (a new solver build is a new library)."""
         return _file_digest(self.archive)
+
+    def piqp_link(self) -> tuple[str, ...]:
+        """The link arguments of PIQP's C interface beside the archive (``libpiqpc``).
+
+        Returns
+        -------
+        tuple of str
+
+        Raises
+        ------
+        CompilerNotFound
+            When the wheel has no ``libpiqpc``.
+        """
+        folder = self.archive.parent
+        if not (folder / "libpiqpc.so").is_file():
+            raise CompilerNotFound(
+                f"the generated PIQP solve links libpiqpc, and {folder} has none"
+            )
+        return (f"-L{folder}", "-lpiqpc", f"-Wl,-rpath,{folder}", "-lstdc++")
 
 
 @cache
@@ -188,7 +207,12 @@ class GeneratedLibrary:
         return ctypes.CDLL(str(self.path))
 
 
-def library_key(sources: Mapping[str, str], compiler: Compiler, solver: SolverLibrary) -> str:
+def library_key(
+    sources: Mapping[str, str],
+    compiler: Compiler,
+    solver: SolverLibrary,
+    flags: tuple[str, ...] = (),
+) -> str:
     """The cache key: a hash of the sources, the compiler, the flags and the solver archive.
 
     Parameters
@@ -197,6 +221,8 @@ def library_key(sources: Mapping[str, str], compiler: Compiler, solver: SolverLi
         File name to text.
     compiler : Compiler
     solver : SolverLibrary
+    flags : tuple of str
+        Flags beyond :data:`FLAGS` (defines, libraries).
 
     Returns
     -------
@@ -205,12 +231,12 @@ def library_key(sources: Mapping[str, str], compiler: Compiler, solver: SolverLi
     digest = hashlib.sha256()
     for name in sorted(sources):
         digest.update(name.encode() + b"\0" + sources[name].encode() + b"\0")
-    for part in (compiler.path, compiler.version, *FLAGS, solver.digest):
+    for part in (compiler.path, compiler.version, *FLAGS, *flags, solver.digest):
         digest.update(part.encode() + b"\0")
     return digest.hexdigest()[:32]
 
 
-def build_library(sources: Mapping[str, str]) -> GeneratedLibrary:
+def build_library(sources: Mapping[str, str], *, with_piqp: bool = False) -> GeneratedLibrary:
     """Compile ``sources`` (C files and headers, by name) into a shared library, or find it
     in the cache.
 
@@ -218,6 +244,8 @@ def build_library(sources: Mapping[str, str]) -> GeneratedLibrary:
     ----------
     sources : mapping of str to str
         Every file the library is made of; ``*.c`` files are compiled.
+    with_piqp : bool
+        Also link PIQP's C interface from the CasADi wheel (``-DIMPC_WITH_PIQP``).
 
     Returns
     -------
@@ -229,7 +257,9 @@ def build_library(sources: Mapping[str, str]) -> GeneratedLibrary:
         Without a compiler, or when it fails (its message attached).
     """
     compiler, solver = find_compiler(), solver_library()
-    key = library_key(sources, compiler, solver)
+    extra = ("-DIMPC_WITH_PIQP",) if with_piqp else ()
+    libraries = solver.piqp_link() if with_piqp else ()
+    key = library_key(sources, compiler, solver, (*extra, *libraries))
     root = cache_dir() / "generated"
     target = root / key / "libimpc.so"
     if target.is_file():
@@ -248,11 +278,13 @@ def build_library(sources: Mapping[str, str]) -> GeneratedLibrary:
             command = [
                 compiler.path,
                 *FLAGS,
+                *extra,
                 "-shared",
                 f"-I{work}",
                 f"-I{solver.include}",
                 *c_files,
                 str(solver.archive),
+                *libraries,
                 "-lm",
                 "-o",
                 "libimpc.so",

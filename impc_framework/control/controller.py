@@ -14,7 +14,6 @@ from impc_framework.cftoc.problem import CFTOC, cftoc_pair
 from impc_framework.config import ACCURACY_TIERS, ElasticConfig
 from impc_framework.control.escape import Escape
 from impc_framework.control.generated import (
-    GENERATED_SOLVER,
     GeneratedController,
     GeneratedRun,
     GeneratedSettings,
@@ -100,21 +99,17 @@ class IterativeMPC:
         self.config = spec.mpc
         generated = self.config.path == "generated"
         if generated:
-            # DAQP in C solves every QP; the spec's solver options are read where they are DAQP's.
-            if solver is not None and solver != GENERATED_SOLVER:
-                raise SpecError(
-                    "solver",
-                    getattr(solver, "name", solver),
-                    f"mpc.path: generated solves its QPs with {GENERATED_SOLVER} in C; "
-                    "choose another path for another solver",
-                )
-            own = spec.solver_options if spec.solver == GENERATED_SOLVER else {}
+            # A C solver solves every QP: the one asked for, else the rule's by size.
+            asked = getattr(solver, "name", solver)
+            gen = GeneratedSettings.of(self.config, self.model.system.q, asked)
+            own = spec.solver_options if spec.solver == gen.solver else {}
+            options = {**own, **dict(solver_options or {})}
             self._generated_settings = GeneratedSettings.of(
-                self.config, {**own, **dict(solver_options or {})}
+                self.config, self.model.system.q, gen.solver, options
             )
             self.plugin = None
             self.settings = SolverSettings(
-                GENERATED_SOLVER, self.config.accuracy, self._generated_settings.options
+                gen.solver, self.config.accuracy, self._generated_settings.options
             )
         else:
             self.plugin = (
@@ -153,7 +148,7 @@ class IterativeMPC:
     @property
     def solver_name(self) -> str:
         """Name of the QP solver: the plugin's, or the generated path's DAQP."""
-        return GENERATED_SOLVER if self.plugin is None else self.plugin.name
+        return self.settings.solver if self.plugin is None else self.plugin.name
 
     @property
     def tolerance(self) -> float:

@@ -27,12 +27,18 @@ from impc_framework.codegen.build import (
     solver_library,
 )
 from impc_framework.codegen.emit import c_array, c_double
-from impc_framework.config import ACCURACY_TIERS, ElasticConfig, MPCConfig
+from impc_framework.config import (
+    ACCURACY_TIERS,
+    GENERATED_SOLVERS,
+    ElasticConfig,
+    MPCConfig,
+    generated_solver,
+)
 from impc_framework.control.results import StepStatus, Timings
 from impc_framework.errors import SpecError
 from impc_framework.fileio import atomic_write
 from impc_framework.model.spec import Spec
-from impc_framework.solvers.condensing import CondensingPlan
+from impc_framework.solvers.condensing import CondensingPlan, SplitPlan
 
 # The C statuses (impc.h) as the Python ones.
 STATUSES = (
@@ -45,45 +51,59 @@ STATUSES = (
 # DAQP's proximal weight where the condensed Hessian is only semidefinite (the elastic box's
 # slacks have no curvature): DAQP 0.5 then solves a converging sequence of regularized QPs.
 _EPS_PROX = 1e-3
-DEFAULT_ITER_LIMIT = 1000
-# The QP solver of the generated path: DAQP on the condensed QP, in C.
-GENERATED_SOLVER = "daqp"
+# The plugins' defaults, so that a generated solve is the plugin's.
+DEFAULT_ITER_LIMIT = {"daqp": 1000, "piqp": 250}
 
 
 @dataclass(frozen=True)
 class GeneratedSettings:
-    """What the generated controller's QP solve is asked: DAQP at the tier's tolerance.
+    """What the generated controller's QP solves are asked: a solver in C, the tier's
+    tolerance.
 
     Parameters
     ----------
+    solver : str
+        ``daqp`` (the condensed QP) or ``piqp`` (the sparse QP), :data:`GENERATED_SOLVERS`.
     tolerance : float
-        DAQP's ``primal_tol`` and the checks' tolerance (the accuracy tier's).
+        The solver's tolerance and the checks' (the accuracy tier's).
     iter_limit : int
-        DAQP's iteration limit per QP.
+        The solver's iteration limit per QP.
     """
 
+    solver: str
     tolerance: float
-    iter_limit: int = DEFAULT_ITER_LIMIT
+    iter_limit: int
 
     @property
     def options(self) -> dict[str, object]:
         """The settings as a result records them."""
         return {
             "path": "generated",
-            "primal_tol": self.tolerance,
+            "solver": self.solver,
+            "tolerance": self.tolerance,
             "max_iter": self.iter_limit,
-            "soft_slacks": True,
         }
 
     @classmethod
-    def of(cls, config: MPCConfig, options: Mapping[str, object]) -> GeneratedSettings:
-        """The settings for ``config``'s accuracy, with DAQP's ``max_iter`` from ``options``.
+    def of(
+        cls,
+        config: MPCConfig,
+        inputs: int,
+        solver: str | None = None,
+        options: Mapping[str, object] | None = None,
+    ) -> GeneratedSettings:
+        """The settings for ``config``: the solver asked for or the rule's
+        (:func:`~impc_framework.config.generated_solver`), its ``max_iter`` from ``options``.
 
         Parameters
         ----------
         config : MPCConfig
-        options : mapping
-            The spec's ``solver.options`` when its solver is ``daqp`` (else empty).
+        inputs : int
+            Inputs per stage, ``q``.
+        solver : str, optional
+            One of :data:`GENERATED_SOLVERS`; ``None`` takes the rule's.
+        options : mapping, optional
+            The solver's options (only ``max_iter`` is read).
 
         Returns
         -------
@@ -92,8 +112,9 @@ class GeneratedSettings:
         Raises
         ------
         SpecError
-            ``mpc.accuracy`` for a solver profile (it names another solver's options), and
-            ``solver.options.<key>`` for an option the generated DAQP does not take.
+            ``mpc.accuracy`` for a solver profile (it names another solver's options),
+            ``solver`` for a solver without a C backend, and ``solver.options.<key>`` for an
+            option the generated path does not take.
         """
         if config.accuracy not in ACCURACY_TIERS:
             raise SpecError(
@@ -101,16 +122,24 @@ class GeneratedSettings:
                 config.accuracy,
                 f"the generated path takes a tier ({', '.join(ACCURACY_TIERS)}), not a profile",
             )
-        unknown = sorted(set(options) - {"max_iter", "soft_slacks", "primal_tol"})
+        chosen = generated_solver(config.horizon, inputs) if solver is None else solver
+        if chosen not in GENERATED_SOLVERS:
+            raise SpecError(
+                "solver",
+                chosen,
+                f"mpc.path: generated solves its QPs in C with {' or '.join(GENERATED_SOLVERS)};"
+                " choose another path for another solver",
+            )
+        options = dict(options or {})
+        unknown = sorted(set(options) - {"max_iter"})
         if unknown:
             raise SpecError(
                 f"solver.options.{unknown[0]}",
                 options[unknown[0]],
-                "is not an option of the generated path (max_iter, primal_tol)",
+                "is not an option of the generated path (max_iter)",
             )
-        iter_limit = options.get("max_iter", DEFAULT_ITER_LIMIT)
-        tolerance = options.get("primal_tol", ACCURACY_TIERS[config.accuracy])
-        return cls(float(tolerance), int(iter_limit))
+        default = DEFAULT_ITER_LIMIT[chosen]
+        return cls(chosen, ACCURACY_TIERS[config.accuracy], int(options.get("max_iter", default)))
 
 
 # ---------------------------------------------------------------------------- the C sources
@@ -159,11 +188,12 @@ def _doubles(name: str, values: object) -> str:
     return c_array(name, np.asarray(values, dtype=float))
 
 
-def _qp_definition(prefix: str, cftoc: CFTOC) -> tuple[str, str]:
+def _qp_definition(prefix: str, cftoc: CFTOC, solver: str) -> tuple[str, str]:
     """The arrays of one CFTOC and the initializer of its ``impc_qp_def``."""
     qp = cftoc.qp
     data = cftoc.qp_data()
     plan = CondensingPlan.of(data, soft_slacks=True)
+    split = SplitPlan.of(data)
     A = qp._A_pattern
     P = sp.csc_matrix(qp.P)
     M = sp.csr_matrix(qp.map_matrix)
@@ -221,6 +251,18 @@ def _qp_definition(prefix: str, cftoc: CFTOC) -> tuple[str, str]:
         _ints(f"{prefix}c_soft_row", plan.soft_row),
         _ints(f"{prefix}c_soft_a", plan.soft_a),
         _doubles(f"{prefix}c_soft_p", plan.soft_p),
+        _ints(f"{prefix}s_eq_rows", split.eq_rows),
+        _ints(f"{prefix}s_ineq_rows", split.ineq_rows),
+        _ints(f"{prefix}s_Ae_p", split.Ae_p),
+        _ints(f"{prefix}s_Ae_i", split.Ae_i),
+        _ints(f"{prefix}s_Ae_a", split.Ae_a),
+        _ints(f"{prefix}s_G_p", split.G_p),
+        _ints(f"{prefix}s_G_i", split.G_i),
+        _ints(f"{prefix}s_G_a", split.G_a),
+        _ints(f"{prefix}s_bound_entry", split.bound_entry),
+        _ints(f"{prefix}s_bound_row", split.bound_row),
+        _ints(f"{prefix}s_bound_var", split.bound_var),
+        _ints(f"{prefix}s_bound_start", split.bound_start),
     ]
 
     def off(name: str, absent: int = -1) -> int:
@@ -237,6 +279,7 @@ def _qp_definition(prefix: str, cftoc: CFTOC) -> tuple[str, str]:
     {off("u_lo")}, {off("u_hi")}, {off("zr")},
     {p}off_G, {p}off_e, {p}off_h0, {p}ulo_mask, {p}uhi_mask,
     {cftoc._z_col}, {cftoc._e_col if e_size else 0}, {e_size}, {c_double(cftoc.elastic_weight)},
+    {1 if solver == "piqp" else 0},
     {{
         {plan.n_x}, {plan.n_v}, {p}c_v,
         {p}c_E_p, {p}c_E_j, {p}c_E_a,
@@ -251,6 +294,12 @@ def _qp_definition(prefix: str, cftoc: CFTOC) -> tuple[str, str]:
         {p}c_Ix_p, {p}c_Ix_j, {p}c_Ix_a,
         {plan.soft_col.size}, {p}c_soft_col, {p}c_soft_row, {p}c_soft_a, {p}c_soft_p,
         {c_double(_EPS_PROX if plan.semidefinite else 0.0)}
+    }},
+    {{
+        {split.eq_rows.size}, {split.ineq_rows.size}, {p}s_eq_rows, {p}s_ineq_rows,
+        {p}s_Ae_p, {p}s_Ae_i, {p}s_Ae_a, {p}s_G_p, {p}s_G_i, {p}s_G_a,
+        {split.bound_entry.size}, {p}s_bound_entry, {p}s_bound_row,
+        {split.bound_var.size}, {p}s_bound_var, {p}s_bound_start
     }}
 }}"""
     return "".join(arrays), init
@@ -296,7 +345,7 @@ def model_source(
     (ra, _), (rb, _) = system.jacobian_sparsity
     bounds = np.abs(np.r_[system.x_lower, system.x_upper])
     box_scale = 1.0 + float(np.max(bounds[np.isfinite(bounds)], initial=0.0))
-    hard_arrays, hard_init = _qp_definition("H_", hard)
+    hard_arrays, hard_init = _qp_definition("H_", hard, settings.solver)
     parts = [
         '#include <math.h>\n#include <stddef.h>\n#include "impc_def.h"\n\n',
         "".join(
@@ -307,7 +356,7 @@ def model_source(
     ]
     elastic_ref = "NULL"
     if True in cftocs:
-        elastic_arrays, elastic_init = _qp_definition("E_", cftocs[True])
+        elastic_arrays, elastic_init = _qp_definition("E_", cftocs[True], settings.solver)
         parts.append(elastic_arrays)
         parts.append(f"static const impc_qp_def QP_ELASTIC = {elastic_init};\n")
         elastic_ref = "&QP_ELASTIC"
@@ -488,7 +537,9 @@ class GeneratedController:
         self.settings = settings
         self._cftocs = dict(cftocs)
         self.sources = controller_sources(cftocs, settings)
-        self.library: GeneratedLibrary = build_library(self.sources)
+        self.library: GeneratedLibrary = build_library(
+            self.sources, with_piqp=settings.solver == "piqp"
+        )
         lib = self.library.load()
         self._lib = lib
         double_p, int_p = ctypes.POINTER(ctypes.c_double), ctypes.c_int
@@ -774,8 +825,9 @@ def export_files(spec: Spec) -> dict[str, str | bytes]:
     from impc_framework import __version__
 
     config = spec.mpc
-    options = spec.solver_options if spec.solver == GENERATED_SOLVER else {}
-    settings = GeneratedSettings.of(config, options)
+    system = spec.model.system
+    options = spec.solver_options if spec.solver == "daqp" else {}
+    settings = GeneratedSettings.of(config, system.q, "daqp", options)
     cftocs = cftoc_pair(spec.model, config.with_(path="generated"), spec.reference)
     files: dict[str, str | bytes] = dict(controller_sources(cftocs, settings))
     files["impc_example.h"] = example_header(spec.initial_state, spec.steps)

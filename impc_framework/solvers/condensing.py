@@ -271,3 +271,88 @@ def _structural_last(
         if coupled.size:
             last[i] = max(last[i], int(last[coupled].max()))
     return last
+
+
+@dataclass(frozen=True)
+class SplitPlan:
+    """The rows of ``l ≤ A z ≤ u`` as a sparse interior-point solver takes them: equalities
+    ``A_e z = b``, two-sided rows ``h_l ≤ G z ≤ h_u`` and variable bounds ``x_l ≤ z ≤ x_u``
+    (the single-entry inequality rows), with where each nonzero comes from in ``A.data``.
+
+    Attributes
+    ----------
+    eq_rows, ineq_rows : ndarray
+        The rows of ``A_e`` and of ``G``.
+    Ae_p, Ae_i, Ae_a : ndarray
+        ``A_e`` in CSC (column pointers, row indices) and each nonzero's entry of ``A.data``.
+    G_p, G_i, G_a : ndarray
+        ``G`` alike.
+    bound_entry, bound_row, bound_var, bound_start : ndarray
+        The single-entry rows (entry, row), grouped by variable (the variable, and the first
+        of its rows).
+    """
+
+    eq_rows: np.ndarray
+    ineq_rows: np.ndarray
+    Ae_p: np.ndarray
+    Ae_i: np.ndarray
+    Ae_a: np.ndarray
+    G_p: np.ndarray
+    G_i: np.ndarray
+    G_a: np.ndarray
+    bound_entry: np.ndarray
+    bound_row: np.ndarray
+    bound_var: np.ndarray
+    bound_start: np.ndarray
+
+    @classmethod
+    def of(cls, qp: QPData) -> SplitPlan:
+        """The split of ``qp``'s rows (its ``l = u`` rows are the equalities).
+
+        Parameters
+        ----------
+        qp : QPData
+
+        Returns
+        -------
+        SplitPlan
+        """
+        A = sp.csc_matrix(qp.A)
+        A.sort_indices()
+        l, u = np.asarray(qp.l, dtype=float), np.asarray(qp.u, dtype=float)
+        m, n = A.shape
+        is_eq = np.isfinite(l) & (l == u)
+        eq = np.flatnonzero(is_eq)
+        ineq = np.flatnonzero(~is_eq & (np.isfinite(l) | np.isfinite(u)))
+        entry_col = np.repeat(np.arange(n), np.diff(A.indptr))
+        per_row = np.bincount(A.indices, minlength=m)
+        single = np.zeros(m, dtype=bool)
+        single[ineq[per_row[ineq] == 1]] = True
+        kept = ineq[~single[ineq]]
+        entries = np.arange(A.nnz)
+        bound = single[A.indices]
+        bound_entries = entries[bound][np.argsort(entry_col[bound], kind="stable")]
+        bound_vars, bound_start = np.unique(entry_col[bound_entries], return_index=True)
+
+        def block(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+            tagged = sp.csc_matrix((entries + 1.0, A.indices, A.indptr), A.shape)[rows]
+            tagged = sp.csc_matrix(tagged)
+            tagged.sort_indices()
+            return _int(tagged.indptr), _int(tagged.indices), _int(tagged.data - 1)
+
+        Ae_p, Ae_i, Ae_a = block(eq)
+        G_p, G_i, G_a = block(kept)
+        return cls(
+            eq_rows=_int(eq),
+            ineq_rows=_int(kept),
+            Ae_p=Ae_p,
+            Ae_i=Ae_i,
+            Ae_a=Ae_a,
+            G_p=G_p,
+            G_i=G_i,
+            G_a=G_a,
+            bound_entry=_int(bound_entries),
+            bound_row=_int(A.indices[bound_entries]),
+            bound_var=_int(bound_vars),
+            bound_start=_int(bound_start),
+        )

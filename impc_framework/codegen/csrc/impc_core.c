@@ -19,6 +19,9 @@
 #include "daqp/utils.h"
 #include "impc.h"
 #include "impc_def.h"
+#ifdef IMPC_WITH_PIQP
+#include "impc_piqp.h"
+#endif
 
 #define RESIDUAL_FACTOR 10.0   /* solvers/checks.py */
 #define INACCURATE_FACTOR 1e3
@@ -57,6 +60,13 @@ typedef struct {
     DAQPWorkspace work;
     DAQPSettings settings;
     int set_up, ready;
+#ifdef IMPC_WITH_PIQP
+    /* PIQP's copy of the rows: values gathered from A.x, l, u at every QP */
+    double *Ae_x, *G_x, *b, *h_l, *h_u, *x_l, *x_u;
+    piqp_csc P_csc, Ae_csc, G_csc;
+    piqp_settings piqp_settings;
+    piqp_workspace *piqp;
+#endif
 } qp_ws;
 
 typedef struct {
@@ -128,6 +138,30 @@ static int qp_alloc(qp_ws *s, const impc_qp_def *d, const impc_model *m) {
     s->omega_ref = alloc(c->n_soft, sizeof(double), &failed);
     s->scale = alloc(c->n_soft, sizeof(double), &failed);
     s->hard = alloc(c->n_soft, sizeof(int), &failed);
+#ifdef IMPC_WITH_PIQP
+    if (d->backend == IMPC_PIQP) {
+        const impc_split *sp = &d->split;
+        s->Ae_x = alloc(sp->Ae_p[d->n_var], sizeof(double), &failed);
+        s->G_x = alloc(sp->G_p[d->n_var], sizeof(double), &failed);
+        s->b = alloc(sp->n_eq, sizeof(double), &failed);
+        s->h_l = alloc(sp->n_ineq, sizeof(double), &failed);
+        s->h_u = alloc(sp->n_ineq, sizeof(double), &failed);
+        s->x_l = alloc(d->n_var, sizeof(double), &failed);
+        s->x_u = alloc(d->n_var, sizeof(double), &failed);
+        piqp_csc P = {d->n_var, d->n_var, d->P_p[d->n_var], (int *)d->P_p, (int *)d->P_i, (double *)d->P_x};
+        piqp_csc A = {sp->n_eq, d->n_var, sp->Ae_p[d->n_var], (int *)sp->Ae_p, (int *)sp->Ae_i, s->Ae_x};
+        piqp_csc G = {sp->n_ineq, d->n_var, sp->G_p[d->n_var], (int *)sp->G_p, (int *)sp->G_i, s->G_x};
+        s->P_csc = P;
+        s->Ae_csc = A;
+        s->G_csc = G;
+        piqp_set_default_settings_sparse(&s->piqp_settings);
+        s->piqp_settings.eps_abs = s->piqp_settings.eps_rel = m->tolerance;
+        s->piqp_settings.eps_duality_gap_abs = s->piqp_settings.eps_duality_gap_rel = m->tolerance;
+        s->piqp_settings.max_iter = m->iter_limit;
+        s->piqp_settings.preconditioner_reuse_on_update = 1;
+        s->piqp = NULL;
+    }
+#endif
     if (failed) return -1;
     memcpy(s->theta, d->theta0, sizeof(double) * d->theta_size);
     for (int i = 0; i < d->n_con; i++) s->u_full[i] = INFINITY;
@@ -167,8 +201,8 @@ static int qp_alloc(qp_ws *s, const impc_qp_def *d, const impc_model *m) {
     if (c->eps_prox > 0 && m->tolerance < s->settings.eta_prox) s->settings.eta_prox = m->tolerance;
     memset(&s->work, 0, sizeof s->work);
     s->work.settings = &s->settings;
-    if (nv > 0 && setup_daqp(&s->prob, &s->work, NULL) < 0) return -1;
-    s->set_up = nv > 0;
+    if (d->backend == IMPC_DAQP && nv > 0 && setup_daqp(&s->prob, &s->work, NULL) < 0) return -1;
+    s->set_up = d->backend == IMPC_DAQP && nv > 0;
     s->ready = 0;
     return 0;
 }
@@ -179,6 +213,13 @@ static void qp_free(qp_ws *s) {
         free_daqp_workspace(&s->work);
         free_daqp_ldp(&s->work);
     }
+#ifdef IMPC_WITH_PIQP
+    if (s->d->backend == IMPC_PIQP) {
+        if (s->piqp != NULL) piqp_cleanup(s->piqp);
+        void *own[] = {s->Ae_x, s->G_x, s->b, s->h_l, s->h_u, s->x_l, s->x_u};
+        for (size_t i = 0; i < sizeof own / sizeof own[0]; i++) free(own[i]);
+    }
+#endif
     void *blocks[] = {s->theta, s->mapped, s->q_buf, s->u_full, s->z, s->Az, s->viol, s->S,
                       s->H, s->f, s->C, s->offset, s->bu, s->bl, s->lam, s->v, s->sense,
                       s->W, s->inW, s->row_state, s->bound_state, s->kappa, s->omega_ref,
@@ -607,6 +648,10 @@ static void save_state(qp_ws *s) {
     }
 }
 
+static const char *solver_name(const impc_qp_def *d) {
+    return d->backend == IMPC_PIQP ? "piqp" : "daqp";
+}
+
 static int qp_status(int flag) {
     switch (flag) {
     case EXIT_OPTIMAL:
@@ -737,6 +782,70 @@ static double violation(qp_ws *s, double tolerance, double *bound, int *worst_ro
     return nan ? NAN : worst;
 }
 
+#ifdef IMPC_WITH_PIQP
+/* _PIQPSolver.update and solve (impc_solvers/piqp_.py): the rows gathered into PIQP's blocks,
+ * a set-up on the first QP (or after a failed one), an update otherwise. Returns the status. */
+static int piqp_run(qp_ws *s, char *raw, int *iterations) {
+    const impc_qp_def *d = s->d;
+    const impc_split *sp = &d->split;
+    const double *Ax = s->Ax, *l = s->l, *u = s->u;
+    for (int k = 0; k < sp->Ae_p[d->n_var]; k++) s->Ae_x[k] = Ax[sp->Ae_a[k]];
+    for (int k = 0; k < sp->G_p[d->n_var]; k++) s->G_x[k] = Ax[sp->G_a[k]];
+    for (int i = 0; i < sp->n_eq; i++) s->b[i] = l[sp->eq_rows[i]];
+    for (int i = 0; i < sp->n_ineq; i++) {
+        s->h_l[i] = l[sp->ineq_rows[i]];
+        s->h_u[i] = u[sp->ineq_rows[i]];
+    }
+    for (int j = 0; j < d->n_var; j++) {
+        s->x_l[j] = -INFINITY;
+        s->x_u[j] = INFINITY;
+    }
+    for (int g = 0; g < sp->n_bound_vars; g++) {
+        int stop = g + 1 < sp->n_bound_vars ? sp->bound_start[g + 1] : sp->n_bound;
+        double lo = -INFINITY, hi = INFINITY;
+        for (int k = sp->bound_start[g]; k < stop; k++) {
+            double a = Ax[sp->bound_entry[k]];
+            if (a == 0.0) {
+                snprintf(raw, RAW_SIZE,
+                         "bounds: the only coefficient of row %d became 0; set the solver up again",
+                         sp->bound_row[k]);
+                return IMPC_QP_SOLVER_ERROR;
+            }
+            double rl = l[sp->bound_row[k]], ru = u[sp->bound_row[k]];
+            lo = dmax(lo, (a < 0 ? ru : rl) / a);
+            hi = dmin(hi, (a < 0 ? rl : ru) / a);
+        }
+        s->x_l[sp->bound_var[g]] = lo;
+        s->x_u[sp->bound_var[g]] = hi;
+    }
+    if (!s->ready || s->piqp == NULL) {
+        if (s->piqp != NULL) piqp_cleanup(s->piqp);
+        piqp_data_sparse data = {d->n_var, sp->n_eq, sp->n_ineq, &s->P_csc, s->q, &s->Ae_csc,
+                                 s->b, &s->G_csc, s->h_l, s->h_u, s->x_l, s->x_u};
+        s->piqp = NULL;
+        piqp_setup_sparse(&s->piqp, &data, &s->piqp_settings);
+        if (s->piqp == NULL) {
+            snprintf(raw, RAW_SIZE, "piqp: the set-up failed");
+            return IMPC_QP_SOLVER_ERROR;
+        }
+    } else {
+        piqp_update_sparse(s->piqp, NULL, s->q, &s->Ae_csc, s->b, &s->G_csc, s->h_l, s->h_u,
+                           s->x_l, s->x_u);
+    }
+    int status = piqp_solve(s->piqp);
+    *iterations = s->piqp->result->info.iter;
+    snprintf(raw, RAW_SIZE, "piqp status %d", status);
+    if (status == PIQP_SOLVED) {
+        memcpy(s->z, s->piqp->result->x, sizeof(double) * d->n_var);
+        return IMPC_QP_SOLVED;
+    }
+    return status == PIQP_MAX_ITER_REACHED    ? IMPC_QP_MAX_ITERATIONS
+           : status == PIQP_PRIMAL_INFEASIBLE ? IMPC_QP_INFEASIBLE
+           : status == PIQP_DUAL_INFEASIBLE   ? IMPC_QP_DUAL_INFEASIBLE
+                                              : IMPC_QP_SOLVER_ERROR;
+}
+#endif
+
 /* IterativeMPC.solve_qp with the checks: linearize at (Xbar, Ubar), bound the inputs, solve. */
 static qp_outcome solve_qp(impc_workspace *ws, const double *x, const double *Xbar,
                            const double *Ubar, const double *lower, const double *upper,
@@ -757,16 +866,27 @@ static qp_outcome solve_qp(impc_workspace *ws, const double *x, const double *Xb
         nonfinite(ws->raw, "u", s->u, d->n_con, INFINITY) ||
         nonfinite(ws->raw, "Ax", s->Ax, d->nnz_A, 0.0)) {
         status = IMPC_QP_SOLVER_ERROR;
-    } else if (condense(s, ws->raw) < 0) {
+    } else if (d->backend == IMPC_DAQP && condense(s, ws->raw) < 0) {
         status = IMPC_QP_SOLVER_ERROR;
     } else {
         t_solve0 = now();
-        int flag = daqp_solve_condensed(s, m->tolerance, &iterations);
+        if (d->backend == IMPC_PIQP) {
+#ifdef IMPC_WITH_PIQP
+            status = piqp_run(s, ws->raw, &iterations);
+#else
+            snprintf(ws->raw, RAW_SIZE, "this library was built without PIQP");
+#endif
+        } else {
+            int flag = daqp_solve_condensed(s, m->tolerance, &iterations);
+            status = qp_status(flag);
+            snprintf(ws->raw, RAW_SIZE, "daqp exit flag %d", flag);
+            if (status == IMPC_QP_SOLVED) recover(s);
+        }
         t_solve1 = now();
-        status = qp_status(flag);
-        snprintf(ws->raw, RAW_SIZE, "daqp exit flag %d", flag);
         if (status == IMPC_QP_SOLVED) {
-            recover(s);
+            char said[RAW_SIZE];
+            memcpy(said, ws->raw, RAW_SIZE);
+            const char *name = solver_name(d);
             double bound;
             int row;
             double worst = violation(s, m->tolerance, &bound, &row);
@@ -774,13 +894,13 @@ static qp_outcome solve_qp(impc_workspace *ws, const double *x, const double *Xb
             if (!(worst <= bound)) {
                 if (!(worst <= INACCURATE_FACTOR * bound)) {
                     snprintf(ws->raw, RAW_SIZE,
-                             "daqp reported daqp exit flag %d but row %d of the QP is violated "
-                             "by %.3g (allowed %.3g)", flag, row, worst, bound);
+                             "%s reported %s but row %d of the QP is violated by %.3g "
+                             "(allowed %.3g)", name, said, row, worst, bound);
                     status = IMPC_QP_SOLVER_ERROR;
                 } else {
                     snprintf(ws->raw, RAW_SIZE,
-                             "daqp reported daqp exit flag %d; worst row violated by %.3g "
-                             "(allowed %.3g)", flag, worst, bound);
+                             "%s reported %s; worst row violated by %.3g (allowed %.3g)", name,
+                             said, worst, bound);
                     status = IMPC_QP_INACCURATE;
                 }
             }
@@ -916,8 +1036,8 @@ static void fail(impc_workspace *ws, const qp_outcome *out) {
     ws->status = out->status == IMPC_QP_INFEASIBLE    ? IMPC_INFEASIBLE
                  : out->status == IMPC_QP_INACCURATE ? IMPC_INACCURATE
                                                      : IMPC_SOLVER_ERROR;
-    snprintf(ws->message, MESSAGE_SIZE, "daqp reported %s (%s)", qp_status_name(out->status),
-             ws->raw);
+    snprintf(ws->message, MESSAGE_SIZE, "%s reported %s (%s)", solver_name(ws->qp[0].d),
+             qp_status_name(out->status), ws->raw);
 }
 
 static void keep_iterate(impc_workspace *ws, const double *X) {

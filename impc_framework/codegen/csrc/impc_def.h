@@ -41,6 +41,20 @@ typedef struct {
     double eps_prox;             /* DAQP's proximal weight (> 0 when H is only semidefinite) */
 } impc_condensed;
 
+/* The rows split as a sparse interior-point solver takes them (PIQP): A_e z = b,
+ * h_l <= G z <= h_u, x_l <= z <= x_u from the single-entry rows. */
+typedef struct {
+    int n_eq, n_ineq;
+    const int *eq_rows, *ineq_rows;
+    const int *Ae_p, *Ae_i, *Ae_a;   /* CSC (n_eq x n_var): entries of A */
+    const int *G_p, *G_i, *G_a;      /* CSC (n_ineq x n_var) */
+    int n_bound; const int *bound_entry, *bound_row;
+    int n_bound_vars; const int *bound_var, *bound_start;
+} impc_split;
+
+/* The QP solver of a CFTOC. */
+enum { IMPC_DAQP = 0, IMPC_PIQP = 1 };
+
 /* One CFTOC (Eq. (16)) with its fixed sparsity: the hard state box, or the elastic one. */
 typedef struct {
     int n_var, n_con, n_eq, nnz_A;
@@ -57,7 +71,9 @@ typedef struct {
     int z_col;                   /* where z starts in the solver's vector */
     int e_col, e_size;           /* the elastic slacks s (N x boxed states); e_size 0 if none */
     double elastic_weight;
+    int backend;                 /* IMPC_DAQP or IMPC_PIQP */
     impc_condensed daqp;
+    impc_split split;
 } impc_qp_def;
 
 typedef struct {
