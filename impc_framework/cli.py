@@ -88,6 +88,18 @@ def _outputs(spec: str, **paths: Path | None) -> None:
             raise SpecError("plot", str(plot), f"needs a suffix among {', '.join(formats)}")
 
 
+def _path_here() -> str:
+    """Which path ``auto`` takes on this machine, for the help (a compiler on the PATH)."""
+    import os
+    import shutil
+
+    compiler = os.environ.get("CC") or next(
+        (c for c in ("cc", "gcc", "clang") if shutil.which(c)), None
+    )
+    found = compiler is not None and shutil.which(compiler) is not None
+    return f"auto is generated ({compiler} found)" if found else "auto is fast (no C compiler)"
+
+
 def _method_flags(method: str, impc_only: dict, nmpc_only: dict) -> None:
     """Refuse a flag the chosen method would ignore (the JSON would record it as if used)."""
     for wanted, flags in (("impc", impc_only), ("nmpc", nmpc_only)):
@@ -120,8 +132,9 @@ def simulate(
     ),
     path: str = typer.Option(
         None,
-        help="fast (persistent solver), compiled (one CasADi call to the solver's data) or "
-        "cvxpy (problem.solve).",
+        help="auto (the default: generated where a C compiler is found, else fast), "
+        "generated (the whole step in C), fast (persistent solver), compiled (one CasADi "
+        "call to the solver's data) or cvxpy (problem.solve). Here: " + _path_here() + ".",
     ),
     linearization: str = typer.Option(None, help="previous-iterate (Eq. 16b) or sqp."),
     variant: str = typer.Option(None, help="NMPC formulation: clean or paper (nmpc only)."),
@@ -213,10 +226,15 @@ def simulate(
     # The verdict goes to stderr first: a failing stdout (a full disk) must not swallow it.
     for line in summary.problems:
         err_console.print(f"[bold yellow]{escape(line)}[/]", highlight=False, soft_wrap=True)
+    recorded = traj.results[0].settings if traj.results else {}
+    if recorded.get("path_note"):
+        note = f"path: fast, not generated ({recorded['path_note']})"
+        err_console.print(f"[yellow]{escape(note)}[/]", highlight=False, soft_wrap=True)
+    used = f", {recorded['path']} path" if "path" in recorded else ""
     console.print(
         summary_table(
             summary,
-            f"{loaded.name}: {method} ({traj.solver}), N = {loaded.mpc.horizon}, "
+            f"{loaded.name}: {method} ({traj.solver}{used}), N = {loaded.mpc.horizon}, "
             f"m_cbf = {loaded.mpc.mcbf}, γ = {list(loaded.mpc.gamma)}",
         )
     )
@@ -287,7 +305,7 @@ def codegen(
 @app.command()
 def solvers(json_out: bool = typer.Option(False, "--json", help="Print JSON instead.")) -> None:
     """List the solver plugins found through the entry-point group impc_framework.solvers."""
-    from impc_framework.config import DEFAULT_SOLVER, MPCConfig
+    from impc_framework.config import DEFAULT_SOLVER, GENERATED_SOLVERS, MPCConfig
     from impc_framework.solvers import registry
 
     rows = [registry.describe(name) for name in registry.solver_names()]
@@ -296,8 +314,9 @@ def solvers(json_out: bool = typer.Option(False, "--json", help="Print JSON inst
         return
     table = Table(
         title=f"solver plugins ({registry.GROUP})",
-        caption=f"default: {DEFAULT_SOLVER} at every horizon, path "
-        f"{MPCConfig.default('path')} (docs/choices.md)",
+        caption=f"default path {MPCConfig.default('path')}: {_path_here()}; the generated path "
+        f"solves with {' or '.join(GENERATED_SOLVERS)} in C (by size), the others with "
+        f"{DEFAULT_SOLVER} (docs/choices.md)",
     )
     for col in ("name", "version", "available", "warm start", "update", "options", "tiers"):
         table.add_column(col, overflow="fold")

@@ -25,15 +25,17 @@ ACCURACY_PROFILES = {"paper-osqp": "osqp"}
 # The same solver at every horizon: PIQP was the fastest per QP at each N measured, on the
 # fast and the compiled path alike (docs/choices.md, "QP solver and path per horizon").
 DEFAULT_SOLVER = "piqp"
-# ``compiled``: one CasADi call from (x(t), X̄, Ū) to the solver's data (cftoc/compiled.py);
-# within the noise of ``fast`` per QP (docs/choices.md), so ``fast`` stays the default.
-SOLVE_PATHS = ("fast", "cvxpy", "compiled", "generated")
+# ``compiled``: one CasADi call from (x(t), X̄, Ū) to the solver's data (cftoc/compiled.py),
+# within the noise of ``fast`` per QP; ``generated``: the whole step in C; ``auto``:
+# ``generated`` where a C compiler is found and the configuration allows it, else ``fast``
+# (control/generated.py, ``auto_path``; docs/choices.md, "Generated C").
+SOLVE_PATHS = ("auto", "fast", "cvxpy", "compiled", "generated")
 # The QP solvers of the generated path, in C: DAQP on the condensed QP (the states eliminated,
 # the ω slacks soft rows), and PIQP's C interface on the sparse QP.
 GENERATED_SOLVERS = ("daqp", "piqp")
 # The condensed QP's dense work grows with the cube of its inputs (N·q): past this many the
 # sparse QP is faster (docs/choices.md, "QP solver and path per horizon").
-CONDENSED_INPUT_LIMIT = 128
+CONDENSED_INPUT_LIMIT = 64
 
 
 def generated_solver(horizon: int, inputs: int) -> str:
@@ -424,7 +426,7 @@ class MPCConfig:
     # within 1e-3 and reproduce the authors' iteration counts (docs/choices.md, "Accuracy and
     # the default solver").
     accuracy: str = "mid"
-    path: str = "fast"
+    path: str = "auto"
     # Off: the paper's figures are made without it (docs/deadlocks.md).
     escape: EscapeConfig | None = None
 

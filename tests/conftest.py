@@ -12,6 +12,11 @@ from impc_framework import load_spec
 SPECS = Path(__file__).parent / "specs"
 
 
+# The suite tests the Python path, the definition, wherever ``mpc.path: auto`` is left to
+# resolve (tests/control/test_generated.py asks for the generated path by name).
+os.environ.setdefault("IMPC_DEFAULT_PATH", "fast")
+
+
 @pytest.fixture(scope="session", autouse=True)
 def generated_cache(tmp_path_factory):
     """Generated controllers are built into a cache of this session's (as on a new machine),

@@ -303,8 +303,9 @@ def trajectory_record(spec: Spec, traj: Trajectory, summary: RunSummary) -> dict
     dict of str to Any
         The summary's fields, ``steps`` (one dict per attempted step: ``t``, ``time``, the
         parameters if the spec has any, ``x``, ``u``, ``iterations``, ``status``,
-        ``qp_status``, ``input_projection``, ``time_s``, ``message``), ``config`` (the
-        resolved spec), ``versions``, ``machine`` and ``created_at``.
+        ``qp_status``, ``input_projection``, ``time_s``, ``message``), ``path`` (the solve
+        path in use) and ``path_note`` (why ``auto`` fell back to ``fast``, when it did),
+        ``config`` (the resolved spec), ``versions``, ``machine`` and ``created_at``.
     """
     from impc_framework.provenance import machine, now, versions
 
@@ -330,8 +331,11 @@ def trajectory_record(spec: Spec, traj: Trajectory, summary: RunSummary) -> dict
         }
         for t, result in enumerate(traj.results)
     ]
+    recorded = traj.results[0].settings if traj.results else {}
     return {
         **summary.to_dict(),
+        # The path the controller took (``mpc.path: auto`` resolved), and why when it fell back.
+        **{key: recorded[key] for key in ("path", "path_note") if key in recorded},
         "steps": steps,
         "config": spec.resolved(),
         "versions": versions(),

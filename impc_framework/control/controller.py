@@ -17,6 +17,7 @@ from impc_framework.control.generated import (
     GeneratedController,
     GeneratedRun,
     GeneratedSettings,
+    auto_path,
 )
 from impc_framework.control.iteration import (
     IterationRun,
@@ -96,8 +97,13 @@ class IterativeMPC:
     ) -> None:
         self.spec = spec
         self.model = spec.model
-        self.config = spec.mpc
-        generated = self.config.path == "generated"
+        path, self.path_note = spec.mpc.path, ""
+        if path == "auto":
+            path, self.path_note = auto_path(spec, solver, iteration is not None)
+        self.config = spec.mpc.with_(path=path)
+        #: The path in use (``mpc.path: auto`` resolved).
+        self.path = path
+        generated = path == "generated"
         if generated:
             # A C solver solves every QP: the one asked for, else the rule's by size.
             asked = getattr(solver, "name", solver)
@@ -142,6 +148,10 @@ class IterativeMPC:
         self._world_now: tuple[float, np.ndarray | None] = (0.0, None)
         self._timed: set[bool] = {False}
         self.escape = Escape(spec) if self.config.escape is not None else None
+        # What every result records of the solve: the solver's options and the path.
+        self._recorded = {**self.settings.options, "path": self.path}
+        if self.path_note:
+            self._recorded["path_note"] = self.path_note
         self._moving_numbers = moving_numbers(self.model, spec.reference)
         self._merit: Merit | None = None
 
@@ -476,7 +486,7 @@ class IterativeMPC:
             qp_iterations=np.array(run.qp_iterations),
             errors=np.array(run.errors),
             message=message,
-            settings=dict(self.settings.options),
+            settings=self._recorded,
             iterates=tuple(run.iterates),
             input_projection=projection,
         )

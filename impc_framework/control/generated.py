@@ -10,6 +10,7 @@ it (cached) and steps it. The measurements behind it are in docs/choices.md ("Ge
 from __future__ import annotations
 
 import ctypes
+import os
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,6 +25,7 @@ from impc_framework.codegen.build import (
     GeneratedLibrary,
     build_library,
     core_sources,
+    find_compiler,
     solver_library,
 )
 from impc_framework.codegen.emit import c_array, c_double
@@ -35,7 +37,7 @@ from impc_framework.config import (
     generated_solver,
 )
 from impc_framework.control.results import StepStatus, Timings
-from impc_framework.errors import SpecError
+from impc_framework.errors import CompilerNotFound, SpecError
 from impc_framework.fileio import atomic_write
 from impc_framework.model.spec import Spec
 from impc_framework.solvers.condensing import CondensingPlan, SplitPlan
@@ -140,6 +142,57 @@ class GeneratedSettings:
             )
         default = DEFAULT_ITER_LIMIT[chosen]
         return cls(chosen, ACCURACY_TIERS[config.accuracy], int(options.get("max_iter", default)))
+
+
+DEFAULT_PATH_VARIABLE = "IMPC_DEFAULT_PATH"
+
+
+def auto_path(spec: Spec, solver: object = None, scheme_given: bool = False) -> tuple[str, str]:
+    """The path ``mpc.path: auto`` takes for ``spec``, and why when it is not ``generated``.
+
+    ``generated`` where a C compiler and the solver libraries are found, the accuracy is a
+    tier, no solver without a C backend was named (as ``solver=`` or in the spec) and no
+    iteration scheme of the caller's was given; ``fast`` otherwise. The environment variable
+    ``IMPC_DEFAULT_PATH`` (``fast`` or ``generated``) pins it.
+
+    Parameters
+    ----------
+    spec : Spec
+    solver : str or SolverPlugin, optional
+        The controller's ``solver`` argument.
+    scheme_given : bool
+        Whether the controller was given an iteration scheme (a Python object).
+
+    Returns
+    -------
+    tuple of str
+        ``(path, note)``; ``note`` is empty on ``generated``.
+
+    Raises
+    ------
+    SpecError
+        For an ``IMPC_DEFAULT_PATH`` other than ``fast`` or ``generated``.
+    """
+    pinned = os.environ.get(DEFAULT_PATH_VARIABLE)
+    if pinned is not None and pinned not in ("fast", "generated"):
+        raise SpecError(DEFAULT_PATH_VARIABLE, pinned, "must be fast or generated")
+    if pinned == "fast":
+        return "fast", f"{DEFAULT_PATH_VARIABLE}=fast"
+    named = getattr(solver, "name", solver) or (spec.solver if spec.solver_given else None)
+    if named is not None and named not in GENERATED_SOLVERS:
+        return "fast", f"solver {named} has no generated C path"
+    if spec.mpc.accuracy not in ACCURACY_TIERS:
+        return "fast", f"accuracy {spec.mpc.accuracy} is a solver profile"
+    if scheme_given:
+        return "fast", "the iteration scheme is a Python object"
+    try:
+        find_compiler()
+        solver_library()
+    except CompilerNotFound as exc:
+        if pinned == "generated":
+            raise
+        return "fast", str(exc)
+    return "generated", ""
 
 
 # ---------------------------------------------------------------------------- the C sources

@@ -103,6 +103,9 @@ class Spec:
         plugin when a controller is built.
     agents : AgentLayout or None, optional
         Where each agent lives, when the spec was expanded from an ``agents`` block.
+    solver_given : bool, optional
+        Whether the document (or the loader's ``solver`` argument) named the solver, rather
+        than leaving the default (``mpc.path: auto`` keeps a named solver's path).
     """
 
     name: str
@@ -115,6 +118,7 @@ class Spec:
     reference: Reference | None = None
     solver_options: Mapping[str, Any] = field(default_factory=dict)
     agents: AgentLayout | None = None
+    solver_given: bool = False
 
     def with_mpc(self, **changes: Any) -> Spec:
         """A copy with MPC fields changed (validated again).
@@ -188,7 +192,7 @@ class Spec:
             The copy; its ``solver_options`` are kept only when ``solver`` is the spec's own.
         """
         options = self.solver_options if solver == self.solver else {}
-        return replace(self, solver=solver, solver_options=options)
+        return replace(self, solver=solver, solver_options=options, solver_given=True)
 
     def resolved(self) -> dict[str, Any]:
         """The resolved configuration as plain JSON-ready data.
@@ -694,7 +698,10 @@ def load_spec(
     chosen = _profile_solver(mpc.accuracy, asked, explicit=solver is not None)
     # The spec's options are its own solver's: another solver asked for runs at its defaults.
     options = asked_options or (options if chosen == named else {})
-    return Spec(model.name, model, mpc, x0, steps, chosen, origin, reference, options, agents)
+    given = solver is not None or "solver" in d
+    return Spec(
+        model.name, model, mpc, x0, steps, chosen, origin, reference, options, agents, given
+    )
 
 
 def _solver(value: Any) -> tuple[str, dict[str, Any]]:

@@ -22,7 +22,7 @@ from impc_framework import IterativeMPC, load_spec, simulate
 from impc_framework.codegen.build import build_library, find_compiler
 from impc_framework.config import ConvergenceConfig
 from impc_framework.data import data_path
-from impc_framework.errors import CompilerNotFound
+from impc_framework.errors import CompilerNotFound, SpecError
 from impc_framework.solvers import get_solver
 from tests.scripts import ROOT
 
@@ -147,7 +147,10 @@ def test_an_infeasible_qp_is_reported_infeasible_never_solved(unicycle):
 @pytest.mark.parametrize("source", ["unicycle", "examples/moving_obstacle.yaml"])
 def test_the_closed_loop_is_the_python_daqp_paths(source):
     spec = load_spec(source if source == "unicycle" else ROOT / source)
-    python, generated = simulate(IterativeMPC(spec, "daqp")), simulate(_generated(spec))
+    python, generated = (
+        simulate(IterativeMPC(spec, "daqp")),
+        simulate(_generated(spec, solver="daqp")),
+    )
     assert generated.status == python.status
     assert generated.states.shape == python.states.shape
     assert np.max(np.abs(generated.states - python.states)) < 1e-9
@@ -160,7 +163,8 @@ def test_the_closed_loop_is_the_python_daqp_paths(source):
 @pytest.mark.parametrize("source", EXAMPLES, ids=lambda p: os.path.basename(p))
 def test_every_example_closes_the_loop_as_the_python_daqp_path(source):
     spec = load_spec(source)
-    python, generated = simulate(IterativeMPC(spec, "daqp")), simulate(_generated(spec))
+    controller = _generated(spec)  # the rule's solver: its plugin is the Python reference
+    python, generated = simulate(IterativeMPC(spec, controller.solver_name)), simulate(controller)
     assert generated.status == python.status
     assert np.max(np.abs(generated.states - python.states)) < 1e-6
     assert sum(r.iterations for r in generated.results) == sum(r.iterations for r in python.results)
@@ -345,3 +349,54 @@ def test_the_exported_library_builds_with_make_and_runs_the_pythons_loop(unicycl
         )
         subprocess.run(["cmake", "--build", str(build)], check=True, capture_output=True, env=env)
         assert (build / "example").is_file()
+
+
+def test_auto_takes_the_generated_path_where_a_compiler_is_found(unicycle, monkeypatch):
+    monkeypatch.delenv("IMPC_DEFAULT_PATH", raising=False)
+    controller = IterativeMPC(unicycle)
+    result = controller.step(unicycle.initial_state)
+    assert controller.path == "generated" and result.settings["path"] == "generated"
+    assert np.isfinite(result.native_time_s) and "path_note" not in result.settings
+    # A solver without a C backend, named in the spec, keeps its Python path, and says why.
+    named = load_spec("unicycle", solver="osqp")
+    fallback = IterativeMPC(named)
+    assert fallback.path == "fast" and "osqp" in fallback.path_note
+    assert IterativeMPC(unicycle, "clarabel").path == "fast"
+    monkeypatch.setenv("IMPC_DEFAULT_PATH", "sideways")
+    with pytest.raises(SpecError, match="IMPC_DEFAULT_PATH"):
+        IterativeMPC(unicycle)
+
+
+def test_without_a_compiler_auto_runs_fast_and_the_record_says_so(tmp_path):
+    env = {**os.environ, "CC": str(tmp_path / "no-cc"), "IMPC_CACHE_DIR": str(tmp_path / "c")}
+    env.pop("IMPC_DEFAULT_PATH", None)
+    out = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "impc_framework",
+            "simulate",
+            "unicycle",
+            "--steps",
+            "2",
+            "--json",
+            str(tmp_path / "run.json"),
+        ],
+        capture_output=True,
+        text=True,
+        env=env,
+    )
+    assert out.returncode == 0, out.stderr
+    record = json.loads((tmp_path / "run.json").read_text())
+    assert record["path"] == "fast" and "C compiler" in record["path_note"]
+    assert "path: fast, not generated" in out.stderr
+
+
+def test_piqps_c_interface_is_the_abi_the_generated_path_declares():
+    # The struct layouts of codegen/csrc/impc_piqp.h against libpiqpc's own defaults.
+    spec = load_spec("unicycle", horizon=40)
+    python = simulate(IterativeMPC(spec, "piqp"), steps=8)
+    generated = simulate(_generated(spec, solver="piqp"), steps=8)
+    assert generated.results[0].solver == "piqp"
+    assert np.max(np.abs(generated.states - python.states)) < 1e-8
+    assert [r.iterations for r in generated.results] == [r.iterations for r in python.results]
