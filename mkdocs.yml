@@ -41,6 +41,7 @@ nav:
   - Getting started: getting-started.md
   - Spec reference: spec-reference.md
   - Gallery: gallery.md
+  - Generated C: generated.md
   - A changing world: changing-world.md
   - Many agents: agents.md
   - Deadlocks and the escape: deadlocks.md

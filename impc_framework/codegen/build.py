@@ -17,7 +17,7 @@ import shutil
 import subprocess
 import tempfile
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
@@ -236,16 +236,26 @@ def library_key(
     return digest.hexdigest()[:32]
 
 
-def build_library(sources: Mapping[str, str], *, with_piqp: bool = False) -> GeneratedLibrary:
+def build_library(
+    sources: Mapping[str, str] | Callable[[], Mapping[str, str]],
+    *,
+    with_piqp: bool = False,
+    definition: str | None = None,
+) -> GeneratedLibrary:
     """Compile ``sources`` (C files and headers, by name) into a shared library, or find it
     in the cache.
 
     Parameters
     ----------
-    sources : mapping of str to str
-        Every file the library is made of; ``*.c`` files are compiled.
+    sources : mapping of str to str, or a callable returning one
+        Every file the library is made of; ``*.c`` files are compiled. A callable is called
+        only when the library must be built.
     with_piqp : bool
         Also link PIQP's C interface from the CasADi wheel (``-DIMPC_WITH_PIQP``).
+    definition : str, optional
+        A hash of what the sources are made from; with it the key is that hash's (with the
+        fixed sources, the compiler, the flags and the archive), so that finding the library
+        needs no sources. Without it the key is the sources' own hash.
 
     Returns
     -------
@@ -259,7 +269,12 @@ def build_library(sources: Mapping[str, str], *, with_piqp: bool = False) -> Gen
     compiler, solver = find_compiler(), solver_library()
     extra = ("-DIMPC_WITH_PIQP",) if with_piqp else ()
     libraries = solver.piqp_link() if with_piqp else ()
-    key = library_key(sources, compiler, solver, (*extra, *libraries))
+    flags = (*extra, *libraries)
+    if definition is not None:
+        key = library_key({"definition": definition, **core_sources()}, compiler, solver, flags)
+    else:
+        sources = sources() if callable(sources) else sources
+        key = library_key(sources, compiler, solver, flags)
     root = cache_dir() / "generated"
     target = root / key / "libimpc.so"
     if target.is_file():
@@ -270,6 +285,7 @@ def build_library(sources: Mapping[str, str], *, with_piqp: bool = False) -> Gen
         if target.is_file():  # built by another process while this one waited
             return GeneratedLibrary(target, key, False, 0.0)
         start = time.perf_counter()
+        sources = sources() if callable(sources) else sources
         with tempfile.TemporaryDirectory(dir=root, prefix=f".{key}.") as scratch:
             work = Path(scratch)
             for name, text in sources.items():

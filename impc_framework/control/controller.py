@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Mapping
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -132,14 +133,21 @@ class IterativeMPC:
         self.scheme = iteration if iteration is not None else scheme_for(self.config)
         start = time.perf_counter()
         # The hard state box, and the elastic mode a scheme may switch to on an infeasible QP.
-        build = CompiledCFTOC if self.config.path == "compiled" else CFTOC
-        self._cftocs = cftoc_pair(self.model, self.config, spec.reference, build)
-        self.cftoc = self._cftocs[False]
-        self._generated = (
-            GeneratedController(self._cftocs, self._generated_settings, record_iterates)
-            if generated
-            else None
-        )
+        if generated:
+            # The C holds the CFTOCs: Python builds them only to write the C, or when asked.
+            self._generated = GeneratedController(
+                self.model,
+                self.config,
+                spec.reference,
+                self._generated_settings,
+                lambda: self._cftocs,
+                record_iterates,
+            )
+        else:
+            build = CompiledCFTOC if self.config.path == "compiled" else CFTOC
+            self._cftocs = cftoc_pair(self.model, self.config, spec.reference, build)
+            self.cftoc = self._cftocs[False]
+            self._generated = None
         self.compile_time_s = time.perf_counter() - start
         self._solvers: dict[bool, QPSolver] = {}
         self._U_prev: np.ndarray | None = None
@@ -154,6 +162,16 @@ class IterativeMPC:
             self._recorded["path_note"] = self.path_note
         self._moving_numbers = moving_numbers(self.model, spec.reference)
         self._merit: Merit | None = None
+
+    @cached_property
+    def _cftocs(self) -> dict[bool, CFTOC]:
+        # The generated path's CFTOCs, built on first use (the Python paths set them).
+        return cftoc_pair(self.model, self.config, self.spec.reference)
+
+    @cached_property
+    def cftoc(self) -> CFTOC:
+        """The CFTOC of the hard state box (Eq. (16))."""
+        return self._cftocs[False]
 
     @property
     def solver_name(self) -> str:

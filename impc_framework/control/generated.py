@@ -10,9 +10,12 @@ it (cached) and steps it. The measurements behind it are in docs/choices.md ("Ge
 from __future__ import annotations
 
 import ctypes
+import dataclasses
+import hashlib
 import os
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 
 import casadi as ca
@@ -39,7 +42,9 @@ from impc_framework.config import (
 from impc_framework.control.results import StepStatus, Timings
 from impc_framework.errors import CompilerNotFound, SpecError
 from impc_framework.fileio import atomic_write
+from impc_framework.model.barriers import Model
 from impc_framework.model.spec import Spec
+from impc_framework.model.world import Reference
 from impc_framework.solvers.condensing import CondensingPlan, SplitPlan
 
 # The C statuses (impc.h) as the Python ones.
@@ -198,22 +203,21 @@ def auto_path(spec: Spec, solver: object = None, scheme_given: bool = False) -> 
 # ---------------------------------------------------------------------------- the C sources
 
 
-def _functions(cftoc: CFTOC) -> list[ca.Function]:
-    """The model's functions the C calls, named as the definition refers to them."""
-    model, config = cftoc.model, cftoc.config
+def _functions(model: Model, config: MPCConfig, reference: Reference | None) -> list[ca.Function]:
+    """The model's functions the C calls, named as the definition refers to them (the
+    barriers of the CFTOC: none without DHOCBF orders)."""
     system, world = model.system, model.world
     stage = system.stage_linearization(config.linearization)
     functions = [
         ca.Function("impc_f", [system.x, system.u], [system.update]),
         ca.Function("impc_stage", stage.sx_in(), stage.call(stage.sx_in())),
     ]
-    for b, barrier in enumerate(cftoc.barriers):
+    for b, barrier in enumerate(model.barriers if config.mcbf > 0 else ()):
         G, e = barrier.plane_expr()
         args = [system.x, barrier.world.t, barrier.world.p]
         functions.append(ca.Function(f"impc_plane_{b}", args, [G, e]))
         functions.append(ca.Function(f"impc_psi_{b}", args, [barrier.self_linearization]))
-    reference = cftoc._moving
-    if reference is not None:
+    if reference is not None and reference.varies:
         functions.append(
             ca.Function(
                 "impc_reference",
@@ -493,12 +497,72 @@ def controller_sources(cftocs: Mapping[bool, CFTOC], settings: GeneratedSettings
     dict of str to str
         File name to text.
     """
-    functions = _functions(cftocs[False])
+    hard = cftocs[False]
+    functions = _functions(hard.model, hard.config, hard._moving)
     return {
         "impc_functions.c": _casadi_source(functions),
         "impc_model.c": model_source(cftocs, settings, functions),
         **core_sources(),
     }
+
+
+def definition_key(
+    model: Model, config: MPCConfig, reference: Reference | None, settings: GeneratedSettings
+) -> str:
+    """A hash of everything the generated sources are made from, without making them.
+
+    The serialized CasADi functions (dynamics, stage linearization, every barrier's
+    half-plane and self-linearization, the reference), the configuration, the bounds and
+    barriers' layout, the solver settings, and the versions of the code and the libraries that
+    turn them into C (this package, CVXPY, CasADi, NumPy, SciPy). With the compiler, the flags
+    and the solver's archive (:func:`~impc_framework.codegen.build.library_key`) it names the
+    library in the cache, so a second process loads it without building a CFTOC.
+
+    Parameters
+    ----------
+    model : Model
+    config : MPCConfig
+    reference : Reference or None
+    settings : GeneratedSettings
+
+    Returns
+    -------
+    str
+    """
+    from importlib.metadata import version
+
+    digest = hashlib.sha256()
+    for fn in _functions(model, config, reference):
+        digest.update(fn.serialize().encode())
+    system = model.system
+    barriers = model.barriers if config.mcbf > 0 else ()
+    layout = [(b.name, b.index, b.world is model.world, b.world.defaults) for b in barriers]
+    parts = (
+        config,
+        settings,
+        (system.x_lower, system.x_upper, system.u_lower, system.u_upper, system.dt),
+        system.jacobian_sparsity,
+        layout,
+        model.world.defaults,
+        tuple(version(name) for name in ("impc-framework", "cvxpy", "casadi", "numpy", "scipy")),
+    )
+    for part in parts:
+        digest.update(_stable(part).encode() + b"\0")
+    return digest.hexdigest()
+
+
+def _stable(value: object) -> str:
+    """Text of ``value`` with every array whole (NumPy's repr elides long ones)."""
+    if isinstance(value, np.ndarray):
+        return f"array({value.dtype},{value.shape},{value.tobytes().hex()})"
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        fields = (f"{f.name}={_stable(getattr(value, f.name))}" for f in dataclasses.fields(value))
+        return f"{type(value).__name__}({','.join(fields)})"
+    if isinstance(value, list | tuple):
+        return "(" + ",".join(_stable(v) for v in value) + ")"
+    if isinstance(value, dict):
+        return "{" + ",".join(f"{_stable(k)}:{_stable(v)}" for k, v in value.items()) + "}"
+    return repr(value)
 
 
 # ---------------------------------------------------------------------------- the library
@@ -563,13 +627,17 @@ class GeneratedRun:
 
 
 class GeneratedController:
-    """The C controller of one set of CFTOCs, built (or found in the cache) and loaded.
+    """The C controller of one CFTOC pair, built (or found in the cache) and loaded.
 
     Parameters
     ----------
-    cftocs : mapping of bool to CFTOC
-        The hard CFTOC (``False``) and, with an elastic box, the elastic one (``True``).
+    model : Model
+    config : MPCConfig
+    reference : Reference or None
     settings : GeneratedSettings
+    cftocs : callable
+        Makes the CFTOC pair (:func:`~impc_framework.cftoc.problem.cftoc_pair`), called only
+        when the sources must be written (a cache miss) or :meth:`solve_qp` asks for them.
     record_iterates : bool
         Keep ``X`` of every iteration.
 
@@ -581,17 +649,21 @@ class GeneratedController:
 
     def __init__(
         self,
-        cftocs: Mapping[bool, CFTOC],
+        model: Model,
+        config: MPCConfig,
+        reference: Reference | None,
         settings: GeneratedSettings,
+        cftocs: Callable[[], Mapping[bool, CFTOC]],
         record_iterates: bool = False,
     ) -> None:
-        hard = cftocs[False]
-        system, config = hard.model.system, hard.config
+        system = model.system
         self.settings = settings
-        self._cftocs = dict(cftocs)
-        self.sources = controller_sources(cftocs, settings)
+        self._make_cftocs = cftocs
+        key = definition_key(model, config, reference, settings)
         self.library: GeneratedLibrary = build_library(
-            self.sources, with_piqp=settings.solver == "piqp"
+            lambda: controller_sources(self._cftocs, settings),
+            with_piqp=settings.solver == "piqp",
+            definition=key,
         )
         lib = self.library.load()
         self._lib = lib
@@ -626,9 +698,10 @@ class GeneratedController:
         if not self._ws:
             raise MemoryError("impc_init: out of memory")
         self._N, self._n, self._q = config.horizon, system.n, system.q
-        self._omega_shape = (len(hard.barriers), config.mcbf, config.horizon)
+        barriers = len(model.barriers) if config.mcbf > 0 else 0
+        self._omega_shape = (barriers, config.mcbf, config.horizon)
         self._x = np.zeros(system.n)
-        self._p = np.zeros(max(hard.model.world.size, 1))
+        self._p = np.zeros(max(model.world.size, 1))
         self._u = np.zeros(system.q)
         self._U = np.zeros((config.horizon, system.q))
         self._result = _Result()
@@ -639,6 +712,18 @@ class GeneratedController:
         self._result_ref = ctypes.byref(self._result)
         self.max_iterations = config.convergence.max_iterations
         self._view = self._views()
+
+    @cached_property
+    def _cftocs(self) -> dict[bool, CFTOC]:
+        return dict(self._make_cftocs())
+
+    @property
+    def sources(self) -> dict[str, str]:
+        """The library's C sources, as written into the cache."""
+        return {
+            p.name: p.read_text(encoding="utf-8")
+            for p in sorted(self.library.path.parent.glob("*.[ch]"))
+        }
 
     def __del__(self) -> None:
         ws, lib = getattr(self, "_ws", None), getattr(self, "_lib", None)
