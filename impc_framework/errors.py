@@ -98,5 +98,7 @@ class SolverNotFound(ImpcError, LookupError):
 
 
 class CompilerNotFound(ImpcError, RuntimeError):
-    """No C compiler for the generated controller (``mpc.path: generated``): the message
-    says what to install, or which compiler failed and how."""
+    """No C compiler for the generated controller (``mpc.path: generated``).
+
+    The message says what to install, or which compiler failed and how.
+    """

@@ -104,7 +104,9 @@ def _problems(qualname: str, obj) -> list[str]:
             body = doc.split("Parameters\n----------", 1)[1]
             body = _SECTION.split(body)[0]
             missing = [p for p in params if not re.search(rf"^{p}\b", body, re.M)]
-            missing = [p for p in missing if not re.search(rf"^[\w, ]*\b{p}\b[\w, ]*$", body, re.M)]
+            missing = [
+                p for p in missing if not re.search(rf"^[\w, ]*\b{p}\b[\w, ]*(:.*)?$", body, re.M)
+            ]
             if missing:
                 problems.append(f"Parameters does not name {missing}")
     if inspect.isfunction(obj):

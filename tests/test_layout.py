@@ -27,7 +27,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("errors", "provenance", "data"),
     ("validate", "limits", "fileio"),
     ("config", "boundary"),
-    ("model", "solvers"),
+    ("model", "solvers", "codegen"),
     ("cftoc",),
     ("control",),
     ("baselines",),

@@ -528,8 +528,9 @@ BASELINE_METHODS = ("nmpc", "acados")
 
 
 def baseline_name(label: str) -> str:
-    """Name a baseline as the report does: ``"nmpc ipopt"`` → ``"IPOPT"``, ``"acados sqp"``
-    → ``"ACADOS SQP"``.
+    """Name a baseline as the report does: ``"nmpc ipopt"`` → ``"IPOPT"``.
+
+    ``"acados sqp"`` becomes ``"ACADOS SQP"``.
 
     Parameters
     ----------

@@ -759,8 +759,10 @@ def cftoc_pair(
     reference: Reference | None = None,
     build: type[CFTOC] = CFTOC,
 ) -> dict[bool, CFTOC]:
-    """The CFTOCs a controller iterates on: the hard state box (``False``) and, when
-    ``config.elastic_box`` is set, the elastic one (``True``).
+    """The CFTOCs a controller iterates on: the hard state box, and the elastic one.
+
+    The hard one under ``False``; the elastic one under ``True``, when
+    ``config.elastic_box`` is set.
 
     Two compiled problems, each for its own persistent solver, so that the elastic rows cost
     nothing while the hard box is feasible.

@@ -152,8 +152,10 @@ def _file_digest(path: Path) -> str:
 
 
 def cache_dir() -> Path:
-    """Where built libraries are kept: ``$IMPC_CACHE_DIR``, else
-    ``$XDG_CACHE_HOME/impc_framework`` (``~/.cache/impc_framework``).
+    """Where built libraries are kept.
+
+    ``$IMPC_CACHE_DIR``, else ``$XDG_CACHE_HOME/impc_framework``
+    (``~/.cache/impc_framework``).
 
     Returns
     -------
@@ -242,8 +244,7 @@ def build_library(
     with_piqp: bool = False,
     definition: str | None = None,
 ) -> GeneratedLibrary:
-    """Compile ``sources`` (C files and headers, by name) into a shared library, or find it
-    in the cache.
+    """Compile ``sources`` into a shared library, or find it in the cache.
 
     Parameters
     ----------

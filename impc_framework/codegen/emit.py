@@ -11,8 +11,9 @@ _PER_LINE = 8
 
 
 def c_double(value: float) -> str:
-    """One double as a C literal that reads back to the same bits (hexadecimal floating point,
-    ``INFINITY``/``NAN`` where not finite).
+    """One double as a C literal that reads back to the same bits.
+
+    Hexadecimal floating point; ``INFINITY`` or ``NAN`` where not finite.
 
     Parameters
     ----------
@@ -31,8 +32,9 @@ def c_double(value: float) -> str:
 
 
 def c_array(name: str, values: Iterable[float] | np.ndarray, kind: str = "double") -> str:
-    """``static const <kind> name[] = {…};`` (one zero entry for an empty array, which C does
-    not allow).
+    """``static const <kind> name[] = {…};``, for the values of an array.
+
+    An empty array gets one zero entry (C has no empty array).
 
     Parameters
     ----------

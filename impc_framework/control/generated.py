@@ -64,8 +64,7 @@ DEFAULT_ITER_LIMIT = {"daqp": 1000, "piqp": 250}
 
 @dataclass(frozen=True)
 class GeneratedSettings:
-    """What the generated controller's QP solves are asked: a solver in C, the tier's
-    tolerance.
+    """What the generated controller's QP solves are asked: a solver in C, a tolerance.
 
     Parameters
     ----------
@@ -99,8 +98,9 @@ class GeneratedSettings:
         solver: str | None = None,
         options: Mapping[str, object] | None = None,
     ) -> GeneratedSettings:
-        """The settings for ``config``: the solver asked for or the rule's
-        (:func:`~impc_framework.config.generated_solver`), its ``max_iter`` from ``options``.
+        """The settings for ``config``: the solver asked for or the rule's, its ``max_iter``.
+
+        The rule is :func:`~impc_framework.config.generated_solver`.
 
         Parameters
         ----------
@@ -594,7 +594,7 @@ class _Result(ctypes.Structure):
 class GeneratedRun:
     """One run of the C scheme, copied out of the workspace.
 
-    Attributes
+    Parameters
     ----------
     status : StepStatus
     X : (N+1, n) ndarray
@@ -603,9 +603,11 @@ class GeneratedRun:
     u : (q,) ndarray
         The input to apply (NaN unless applied; :meth:`GeneratedController.step` only).
     timings : Timings
-    qp_iterations, errors : ndarray
+    qp_iterations : (n_qp,) ndarray
+    errors : (n_solved,) ndarray
     iterates : tuple of (N+1, n) ndarray
-    raw, message : str
+    raw : str
+    message : str
     projection : float
     time_s : float
         Wall time inside C.
@@ -819,8 +821,13 @@ class GeneratedController:
         return self._run(False)
 
     def set_previous(self, U: np.ndarray | None) -> None:
-        """Keep ``U: (N, q)`` as the previous plan, whose shift starts the next step (``None``:
-        none)."""
+        """Keep ``U`` as the previous plan, whose shift starts the next step.
+
+        Parameters
+        ----------
+        U : (N, q) ndarray or None
+            The plan; ``None`` forgets it (the next step starts from ``U = 0``).
+        """
         if U is None:
             self._lib.impc_set_previous(self._ws, None)
             return
@@ -842,7 +849,9 @@ class GeneratedController:
         ----------
         x : (n,) ndarray
         Xbar : (N+1, n) ndarray
-        Ubar, lower, upper : (N, q) ndarray
+        Ubar : (N, q) ndarray
+        lower : (N, q) ndarray
+        upper : (N, q) ndarray
         elastic : bool
 
         Returns
@@ -960,7 +969,7 @@ def export_files(spec: Spec) -> dict[str, str | bytes]:
     CompilerNotFound
         When the CasADi wheel has no DAQP to ship with it.
     """
-    from impc_framework import __version__
+    from importlib.metadata import version
 
     config = spec.mpc
     system = spec.model.system
@@ -974,7 +983,7 @@ def export_files(spec: Spec) -> dict[str, str | bytes]:
     system = spec.model.system
     files["README.md"] = _README.format(
         name=spec.name,
-        version=__version__,
+        version=version("impc-framework"),
         horizon=config.horizon,
         mcbf=config.mcbf,
         gamma=list(config.gamma),

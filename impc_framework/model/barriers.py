@@ -169,9 +169,11 @@ class Barrier:
         return self.expr
 
     def plane_expr(self) -> tuple[ca.SX, ca.SX]:
-        """:meth:`linearize` as expressions: ``G (len(index),)`` and ``e`` of
-        ``ψ̃_0(x) = G · x[index] + e`` at the nominal state ``system.x``, in the symbols of
-        the state, ``world.t`` and ``world.p`` (what the generated controller evaluates).
+        """:meth:`linearize` as expressions of the nominal state, time and parameters.
+
+        ``G`` and ``e`` of ``ψ̃_0(x) = G · x[index] + e`` at the nominal state ``system.x``, in
+        the symbols of the state, ``world.t`` and ``world.p`` (what the generated controller
+        evaluates).
 
         Returns
         -------

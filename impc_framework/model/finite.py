@@ -33,8 +33,10 @@ def _where(times: np.ndarray, X: np.ndarray, k: int) -> str:
 
 
 def moving_numbers(model: Model, reference: Reference) -> bool:
-    """Whether :func:`check_numbers` with ``varying_only`` checks anything but the states: a
-    barrier (other than a shape) or a reference that depends on time or the parameters.
+    """Whether :func:`check_numbers` with ``varying_only`` checks anything but the states.
+
+    That is a barrier (other than a shape) or a reference that depends on time or the
+    parameters.
 
     Parameters
     ----------

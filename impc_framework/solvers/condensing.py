@@ -32,7 +32,7 @@ class CondensingPlan:
     by ``I_x x̂``. A slack of one of those rows (one entry in ``A``, a positive diagonal of its
     own in ``P`` and no bound) leaves the QP as a soft row.
 
-    Attributes
+    Parameters
     ----------
     n_x : int
         States (equality rows).
@@ -275,11 +275,13 @@ def _structural_last(
 
 @dataclass(frozen=True)
 class SplitPlan:
-    """The rows of ``l ≤ A z ≤ u`` as a sparse interior-point solver takes them: equalities
-    ``A_e z = b``, two-sided rows ``h_l ≤ G z ≤ h_u`` and variable bounds ``x_l ≤ z ≤ x_u``
-    (the single-entry inequality rows), with where each nonzero comes from in ``A.data``.
+    """The rows of ``l ≤ A z ≤ u`` as a sparse interior-point solver takes them.
 
-    Attributes
+    Equalities ``A_e z = b``, two-sided rows ``h_l ≤ G z ≤ h_u`` and variable bounds
+    ``x_l ≤ z ≤ x_u`` (the single-entry inequality rows), with where each nonzero comes from
+    in ``A.data``.
+
+    Parameters
     ----------
     eq_rows, ineq_rows : ndarray
         The rows of ``A_e`` and of ``G``.
