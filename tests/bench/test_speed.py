@@ -23,6 +23,7 @@ from impc_framework.bench.speed import (
     speedup_frame,
     summary_frame,
 )
+from impc_framework.config import generated_solver
 from tests.test_cli import _impc
 
 
@@ -65,13 +66,15 @@ def test_the_reports_default_row_is_the_shipped_default_and_targets_name_baselin
     rows = {c.label: c for c in CONTENDERS}
     default = rows[DEFAULT_CONTENDER]
     tuned = load_spec(unicycle.source, **default.mpc)
-    assert default.solver == unicycle.solver
+    # The default path where a C compiler is found (mpc.path: auto), with the rule's solver.
+    assert unicycle.mpc.path == "auto" and tuned.mpc.path == "generated"
+    assert default.solver == generated_solver(unicycle.mpc.horizon, unicycle.model.system.q)
     assert tuned.mpc.linearization == unicycle.mpc.linearization
     assert tuned.mpc.scheme == unicycle.mpc.scheme == "trust-region"
     assert load_spec(unicycle.source, **rows[PAPER_CONTENDER].mpc).mpc.linearization == (
         "previous-iterate"
     )
-    assert all(rows[t.baseline].method == "nmpc" for t in SPEEDUP_TARGETS)
+    assert all(rows[t.baseline].method in ("nmpc", "acados") for t in SPEEDUP_TARGETS)
 
 
 @pytest.mark.parametrize(
@@ -193,25 +196,30 @@ def test_targets_are_checked_on_both_statistics(tmp_path):
     frame = summary_frame(load_record(_record(tmp_path)))
     targets = check_targets(frame, 24, DEFAULT_CONTENDER)
     met = dict(zip(targets.target + " " + targets.statistic, targets.met, strict=True))
+    # Targets over a baseline the record lacks (acados here) are left out.
     assert met == {
-        "cold ≥ 5× IPOPT median speed-up": True,
-        "cold ≥ 5× IPOPT mean speed-up": True,
-        "loop ≥ 10× IPOPT median speed-up": True,
-        "loop ≥ 10× IPOPT mean speed-up": True,
-        "loop ≥ 3× FATROP JIT median speed-up": True,
-        "loop ≥ 3× FATROP JIT mean speed-up": True,
-        "cold > 1× FATROP JIT median speed-up": True,
-        "cold > 1× FATROP JIT mean speed-up": False,
+        "loop ≥ 15× IPOPT median speed-up": False,
+        "loop ≥ 15× IPOPT mean speed-up": False,
+        "loop ≥ 5× FATROP JIT median speed-up": False,
+        "loop ≥ 5× FATROP JIT mean speed-up": False,
+        "cold ≥ 10× IPOPT median speed-up": False,
+        "cold ≥ 10× IPOPT mean speed-up": False,
+        "cold ≥ 4× FATROP JIT median speed-up": False,
+        "cold ≥ 4× FATROP JIT mean speed-up": False,
         "cold ≤ 0.2 ms per QP mean per QP": True,
-        # The quality targets: the median cost, not its p90 (1.03 here).
-        "plan cost ≤ 1.02× NMPC median ratio": True,
+        # The quality targets: the median cost, not its p90 (1.03 here).
+        "plan cost ≤ 1.01× NMPC median ratio": True,
         "no plan rolls into an obstacle plans": True,
         "j_max on ≤ 2 % of states % of states": True,
-        "infeasible ≤ the NMPC's + 2 points % of states": True,
+        "infeasible ≤ the NMPC's + 1 point % of states": True,
+        "closed loop cost ≤ 1.01× NMPC ratio": True,
+        "closed loop safe on the plant min h": True,
     }
     assert [t.name for t in SPEEDUP_TARGETS] == [
-        "cold ≥ 5× IPOPT",
-        "loop ≥ 10× IPOPT",
-        "loop ≥ 3× FATROP JIT",
-        "cold > 1× FATROP JIT",
+        "loop ≥ 2× ACADOS RTI-1",
+        "loop ≥ 15× IPOPT",
+        "loop ≥ 5× FATROP JIT",
+        "cold ≥ 10× IPOPT",
+        "cold ≥ 4× FATROP JIT",
+        "cold ≥ 8× ACADOS SQP",
     ]

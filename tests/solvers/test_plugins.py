@@ -284,7 +284,9 @@ def test_step_records_settings_and_solver_time(name, unicycle):
     controller = IterativeMPC(unicycle, name)
     result = controller.step(np.asarray(unicycle.initial_state))
     assert result.status is StepStatus.CONVERGED
-    assert result.settings == dict(get_solver(name).settings(unicycle.mpc.accuracy).options)
+    options = dict(get_solver(name).settings(unicycle.mpc.accuracy).options)
+    assert {k: result.settings[k] for k in options} == options
+    assert result.settings["path"] == controller.path
     assert np.all(result.timings.solver > 0)
 
 
